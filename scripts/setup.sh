@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# Set up everything the project needs on a fresh Debian machine:
+#   - the system library Open3D's import needs (libusb-1.0-0);
+#   - a virtualenv cached outside the clone, keyed by a hash of pyproject.toml, built from
+#     nothing when absent (torch==2.13.0 first: a CPU wheel that pip finds on local disk).
+# Usage: bash scripts/setup.sh            # install (idempotent)
+#        bash scripts/setup.sh --print-venv  # print the venv path and exit
+set -euo pipefail
+cd "$(dirname "$0")/.."
+key=$(sha256sum pyproject.toml | cut -c1-16)
+venv="${MOT_VENV_CACHE:-$HOME/.cache/mot-workbench}/venv-$key"
+if [ "${1:-}" = "--print-venv" ]; then echo "$venv"; exit 0; fi
+
+if ! ldconfig -p | grep -q "libusb-1.0.so.0"; then
+    echo "installing libusb-1.0-0 (needed by Open3D)" >&2
+    SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO="sudo"
+    $SUDO apt-get update -qq && $SUDO apt-get install -y -qq libusb-1.0-0 >/dev/null
+fi
+
+if [ ! -f "$venv/.complete" ]; then
+    echo "building virtualenv $venv" >&2
+    rm -rf "$venv"
+    python3 -m venv "$venv"
+    "$venv/bin/pip" install -q --upgrade pip
+    "$venv/bin/pip" install -q torch==2.13.0
+    "$venv/bin/pip" install -q -e ".[test]"
+    touch "$venv/.complete"
+else
+    # The venv is shared between clones: point the editable install at this clone.
+    "$venv/bin/pip" install -q --no-deps -e . >/dev/null
+fi
+echo "venv ready: $venv" >&2

@@ -1,0 +1,253 @@
+"""Box geometry: corners, frame changes, projection into image_02, BEV footprints and IoU.
+
+Corner order of :func:`corners_cam` (camera frame, y down; the box seen from above, heading
+along +x' of the box frame)::
+
+        top (y - h)             bottom (y, on the ground)
+        4 ------- 5              0 ------- 1        front = +x' (length l / 2)
+        |         |              |         |        left  = +z' (width w / 2)
+        7 ------- 6              3 ------- 2
+
+    0: (+l/2, 0, +w/2)  1: (+l/2, 0, -w/2)  2: (-l/2, 0, -w/2)  3: (-l/2, 0, +w/2)
+    4..7: the same x', z' with y' = -h.
+
+The BEV footprint is the bottom face (corners 0-3) on the x-z plane. All IoU functions return an
+(N, M) float64 matrix in [0, 1].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tracker.boxes import BoxesCam
+
+KITTI_IMAGE_WH = (1242, 375)
+
+_SIGN_X = np.array([1, 1, -1, -1, 1, 1, -1, -1], dtype=np.float64)
+_SIGN_Z = np.array([1, -1, -1, 1, 1, -1, -1, 1], dtype=np.float64)
+_IS_TOP = np.array([0, 0, 0, 0, 1, 1, 1, 1], dtype=np.float64)
+#: The 12 edges of a box as pairs of corner indices (bottom ring, top ring, pillars).
+BOX_EDGES = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4],
+                      [0, 4], [1, 5], [2, 6], [3, 7]])
+
+
+def rotation_y(angle_rad: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations about the camera y axis (KITTI's rotation_y convention)."""
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    R = np.zeros((len(np.atleast_1d(angle_rad)), 3, 3))
+    R[:, 0, 0], R[:, 0, 2], R[:, 1, 1], R[:, 2, 0], R[:, 2, 2] = c, s, 1.0, -s, c
+    return R
+
+
+def corners_cam(boxes: BoxesCam) -> np.ndarray:
+    """(N, 8, 3) box corners in the camera frame, in the order drawn in the module docstring."""
+    h, w, l = boxes.hwl_m.T
+    local = np.stack([
+        _SIGN_X[None] * l[:, None] / 2,
+        -_IS_TOP[None] * h[:, None],
+        _SIGN_Z[None] * w[:, None] / 2,
+    ], axis=-1)                                                     # (N, 8, 3)
+    R = rotation_y(boxes.rotation_y_rad)
+    return np.einsum("nij,nkj->nki", R, local) + boxes.xyz_cam_m[:, None, :]
+
+
+def bev_corners(boxes: BoxesCam) -> np.ndarray:
+    """(N, 4, 2) footprint corners (x, z) on the ground plane, counter-clockwise in (x, z)."""
+    return corners_cam(boxes)[:, :4][:, :, [0, 2]]
+
+
+def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply a (4, 4) rigid transform to (..., 3) points."""
+    return points @ T[:3, :3].T + T[:3, 3]
+
+
+def project_to_image(P: np.ndarray, points_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Project (..., 3) camera points with a (3, 4) matrix: ((..., 2) pixels, (...,) depth).
+
+    Points with depth <= 0 get NaN pixels.
+    """
+    homog = points_cam @ P[:, :3].T + P[:, 3]
+    depth = homog[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = homog[..., :2] / depth[..., None]
+    uv[depth <= 0] = np.nan
+    return uv, depth
+
+
+def projected_hull(boxes: BoxesCam, P: np.ndarray, near_m: float = 0.1
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Unclipped 2D hull (N, 4) x1, y1, x2, y2 of each projected box, and (N,) in-front flags.
+
+    Edges crossing the near plane (z = near_m) are cut there, so boxes partly behind the camera
+    still get a correct hull; rows entirely behind it are NaN.
+    """
+    n = len(boxes)
+    corners = corners_cam(boxes)
+    a, b = corners[:, BOX_EDGES[:, 0]], corners[:, BOX_EDGES[:, 1]]   # (N, 12, 3)
+    za, zb = a[..., 2], b[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.clip((near_m - za) / (zb - za), 0.0, 1.0)
+    cut = a + t[..., None] * (b - a)
+    # Each edge contributes its endpoints in front of the near plane and its crossing point.
+    crosses = (za < near_m) != (zb < near_m)
+    pts = np.concatenate([a, b, cut], axis=1)                           # (N, 36, 3)
+    keep = np.concatenate([za >= near_m, zb >= near_m, crosses], axis=1)
+    pts[..., 2] = np.maximum(pts[..., 2], near_m)
+    uv, _ = project_to_image(P, pts)
+    uv = np.where(keep[..., None], uv, np.nan)
+    in_front = keep.any(axis=1)
+    hull = np.full((n, 4), np.nan)
+    hull[in_front, :2] = np.nanmin(uv[in_front], axis=1)
+    hull[in_front, 2:] = np.nanmax(uv[in_front], axis=1)
+    return hull, in_front
+
+
+def project_boxes_to_image(
+    boxes: BoxesCam, P: np.ndarray, image_wh: tuple[int, int] = KITTI_IMAGE_WH,
+    near_m: float = 0.1,
+) -> tuple[np.ndarray, np.ndarray]:
+    """2D hull of each projected 3D box, clipped to the image (how KITTI labels' boxes are made).
+
+    Returns ``box2d_px`` (N, 4) x1, y1, x2, y2 and ``visible`` (N,) bool (some part in front of
+    the camera and inside the image); invisible rows are zeros.
+    """
+    hull, in_front = projected_hull(boxes, P, near_m)
+    box2d = _clip_to_image(hull, image_wh)
+    visible = in_front & (box2d[:, 2] > box2d[:, 0]) & (box2d[:, 3] > box2d[:, 1])
+    box2d[~visible] = 0.0
+    return box2d, visible
+
+
+def _clip_to_image(xyxy: np.ndarray, image_wh: tuple[int, int]) -> np.ndarray:
+    W, H = image_wh
+    out = xyxy.copy()
+    out[:, [0, 2]] = np.clip(out[:, [0, 2]], 0, W - 1)
+    out[:, [1, 3]] = np.clip(out[:, [1, 3]], 0, H - 1)
+    return out
+
+
+def truncation_fraction(boxes: BoxesCam, P: np.ndarray,
+                        image_wh: tuple[int, int] = KITTI_IMAGE_WH) -> np.ndarray:
+    """(N,) fraction of the unclipped projected hull's area outside the image (1 if unseen)."""
+    hull, in_front = projected_hull(boxes, P)
+    area_full = _area(np.nan_to_num(hull))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        frac = 1.0 - _area(_clip_to_image(np.nan_to_num(hull), image_wh)) / area_full
+    frac[~in_front | ~(area_full > 0)] = 1.0
+    return np.clip(frac, 0.0, 1.0)
+
+
+def _area(xyxy: np.ndarray) -> np.ndarray:
+    return np.clip(xyxy[:, 2] - xyxy[:, 0], 0, None) * np.clip(xyxy[:, 3] - xyxy[:, 1], 0, None)
+
+
+# ---------------------------------------------------------------------------------------- IoU
+def iou_2d(a_xyxy: np.ndarray, b_xyxy: np.ndarray) -> np.ndarray:
+    """(N, M) IoU of image boxes x1, y1, x2, y2 (continuous coordinates, as the KITTI devkit)."""
+    a = np.asarray(a_xyxy, np.float64).reshape(-1, 4)
+    b = np.asarray(b_xyxy, np.float64).reshape(-1, 4)
+    iw = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
+    ih = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
+    inter = np.where((iw > 0) & (ih > 0), iw * ih, 0.0)
+    union = _area(a)[:, None] + _area(b)[None, :] - inter
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(union > 0, inter / union, 0.0)
+
+
+def _cross2(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
+def convex_intersection_area(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """(K,) intersection areas of K pairs of convex quadrilaterals P[k], Q[k], each (K, 4, 2).
+
+    The intersection of two convex polygons is the convex hull of the corners of each inside the
+    other and of the edge crossings. The candidates (4 + 4 + 16 per pair) are ordered by angle
+    about their centroid and summed with the shoelace formula, all pairs at once.
+    """
+    k = len(P)
+    if k == 0:
+        return np.zeros(0)
+    # Orient both counter-clockwise so that "inside" is "left of every edge".
+    for poly in (P, Q):
+        flip = _shoelace(poly) < 0
+        poly[flip] = poly[flip][:, ::-1]
+    scale = np.maximum(np.abs(P).max(axis=(1, 2)), np.abs(Q).max(axis=(1, 2))) + 1.0
+    eps = 1e-9 * scale[:, None, None] ** 2
+
+    def inside(points, poly):          # points (K, n, 2) inside poly (K, 4, 2)
+        edge = np.roll(poly, -1, axis=1) - poly                   # (K, 4, 2)
+        rel = points[:, :, None, :] - poly[:, None, :, :]         # (K, n, 4, 2)
+        return (_cross2(edge[:, None], rel) >= -eps).all(axis=2)
+
+    p0, p1 = P, np.roll(P, -1, axis=1)
+    q0, q1 = Q, np.roll(Q, -1, axis=1)
+    r = (p1 - p0)[:, :, None, :]                                   # (K, 4, 1, 2)
+    s = (q1 - q0)[:, None, :, :]                                   # (K, 1, 4, 2)
+    qp = q0[:, None, :, :] - p0[:, :, None, :]                     # (K, 4, 4, 2)
+    denom = _cross2(r, s)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = _cross2(qp, s) / denom
+        u = _cross2(qp, r) / denom
+    hit = (np.abs(denom) > 1e-12) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
+    crossings = (p0[:, :, None, :] + t[..., None] * r).reshape(k, 16, 2)
+
+    points = np.concatenate([P, Q, crossings], axis=1)             # (K, 24, 2)
+    valid = np.concatenate([inside(P, Q), inside(Q, P), hit.reshape(k, 16)], axis=1)
+    points = np.where(valid[..., None], points, 0.0)
+    count = valid.sum(axis=1)
+    centroid = points.sum(axis=1) / np.maximum(count, 1)[:, None]
+    rel = points - centroid[:, None]
+    angle = np.where(valid, np.arctan2(rel[..., 1], rel[..., 0]), np.inf)
+    order = np.argsort(angle, axis=1)
+    ordered = np.take_along_axis(rel, order[..., None], axis=1)
+    # Invalid slots (sorted last) repeat the first point: they add zero area to the shoelace sum.
+    slot_valid = np.take_along_axis(valid, order, axis=1)
+    ordered = np.where(slot_valid[..., None], ordered, ordered[:, :1])
+    area = 0.5 * _cross2(ordered, np.roll(ordered, -1, axis=1)).sum(axis=1)
+    return np.where(count >= 3, np.abs(area), 0.0)
+
+
+def _shoelace(poly: np.ndarray) -> np.ndarray:
+    return 0.5 * _cross2(poly, np.roll(poly, -1, axis=1)).sum(axis=1)
+
+
+def _candidate_pairs(a: BoxesCam, b: BoxesCam) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs whose footprints' circumscribed circles overlap (all others have zero overlap)."""
+    ra = np.hypot(a.hwl_m[:, 1], a.hwl_m[:, 2]) / 2
+    rb = np.hypot(b.hwl_m[:, 1], b.hwl_m[:, 2]) / 2
+    ca, cb = a.xyz_cam_m[:, [0, 2]], b.xyz_cam_m[:, [0, 2]]
+    d2 = ((ca[:, None, :] - cb[None, :, :]) ** 2).sum(-1)
+    return np.nonzero(d2 < (ra[:, None] + rb[None, :]) ** 2)
+
+
+def bev_overlap_area(a: BoxesCam, b: BoxesCam) -> np.ndarray:
+    """(N, M) footprint intersection areas in m^2."""
+    out = np.zeros((len(a), len(b)))
+    i, j = _candidate_pairs(a, b)
+    if len(i):
+        out[i, j] = convex_intersection_area(bev_corners(a)[i], bev_corners(b)[j])
+    return out
+
+
+def iou_bev(a: BoxesCam, b: BoxesCam) -> np.ndarray:
+    """(N, M) IoU of the rotated ground footprints (l x w rectangles on the x-z plane)."""
+    inter = bev_overlap_area(a, b)
+    area_a = a.hwl_m[:, 1] * a.hwl_m[:, 2]
+    area_b = b.hwl_m[:, 1] * b.hwl_m[:, 2]
+    union = area_a[:, None] + area_b[None, :] - inter
+    return np.clip(np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0), 0.0, 1.0)
+
+
+def iou_3d(a: BoxesCam, b: BoxesCam) -> np.ndarray:
+    """(N, M) 3D IoU: footprint overlap x height overlap / union of volumes (AB3DMOT's IoU3D).
+
+    Heights span [y - h, y] in the camera frame (y down, y = bottom).
+    """
+    inter_bev = bev_overlap_area(a, b)
+    ya, yb = a.xyz_cam_m[:, 1], b.xyz_cam_m[:, 1]
+    top = np.maximum((ya - a.hwl_m[:, 0])[:, None], (yb - b.hwl_m[:, 0])[None, :])
+    bottom = np.minimum(ya[:, None], yb[None, :])
+    inter = inter_bev * np.clip(bottom - top, 0.0, None)
+    union = a.volume_m3[:, None] + b.volume_m3[None, :] - inter
+    return np.clip(np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0), 0.0, 1.0)

@@ -1,0 +1,1 @@
+"""Workbench: replay to Rerun, error analysis, reports, annotations and sample-data generation."""
