@@ -1,13 +1,17 @@
 #!/usr/bin/env bash
 # Set up everything the project needs on a fresh Debian machine:
 #   - the system library Open3D's import needs (libusb-1.0-0);
-#   - a virtualenv cached outside the clone, keyed by a hash of pyproject.toml, built from
+#   - a virtualenv cached outside the clone, keyed by a hash of the dependency lists, built from
 #     nothing when absent (torch==2.13.0 first: a CPU wheel that pip finds on local disk).
 # Usage: bash scripts/setup.sh            # install (idempotent)
 #        bash scripts/setup.sh --print-venv  # print the venv path and exit
 set -euo pipefail
 cd "$(dirname "$0")/.."
-key=$(sha256sum pyproject.toml | cut -c1-16)
+# Key = the dependency lists only (not the lint or test settings) plus the Python version.
+key=$(python3 -c 'import hashlib, sys, tomllib
+p = tomllib.load(open("pyproject.toml", "rb"))["project"]
+deps = repr((p["dependencies"], p.get("optional-dependencies"), sys.version_info[:2]))
+print(hashlib.sha256(deps.encode()).hexdigest()[:16])')
 venv="${MOT_VENV_CACHE:-$HOME/.cache/mot-workbench}/venv-$key"
 if [ "${1:-}" = "--print-venv" ]; then echo "$venv"; exit 0; fi
 

@@ -131,7 +131,8 @@ class BoxesCam:
                 raise BoxesError(f"field {name!r} must have shape ({n}, {width})")
         real = self.cls != DONTCARE
         for name in ("xyz_cam_m", "hwl_m", "rotation_y_rad", "box2d_px", "score"):
-            bad = ~np.isfinite(getattr(self, name)).reshape(n, -1).all(axis=1)
+            values = getattr(self, name).reshape(n, -1 if n else 1)
+            bad = ~np.isfinite(values).all(axis=1)
             if name != "box2d_px" and name != "score":
                 bad &= real
             if bad.any():
@@ -139,7 +140,8 @@ class BoxesCam:
         bad = real & ~(self.hwl_m > 0).all(axis=1)
         if bad.any():
             i = int(np.argmax(bad))
-            raise BoxesError(f"field 'hwl_m' must be positive, row {i} has {self.hwl_m[i].tolist()}")
+            raise BoxesError(f"field 'hwl_m' must be positive, row {i} has "
+                             f"{self.hwl_m[i].tolist()}")
 
     # ------------------------------------------------------------------ access
     def __len__(self) -> int:

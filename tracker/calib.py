@@ -1,7 +1,8 @@
-"""KITTI tracking calibration: camera projection and the velodyne / IMU extrinsics.
+"""KITTI tracking calibration: the camera projection and the velodyne / IMU extrinsics.
 
 Frames: ``velo`` (x forward, y left, z up), ``imu`` (same axes as velo, offset), rectified camera
-``cam`` (x right, y down, z forward). ``T_a_from_b`` maps homogeneous points of frame b into frame a.
+``cam`` (x right, y down, z forward). ``T_a_from_b`` maps homogeneous points of frame b into
+frame a.
 """
 
 from __future__ import annotations

@@ -154,62 +154,54 @@ def iou_2d(a_xyxy: np.ndarray, b_xyxy: np.ndarray) -> np.ndarray:
         return np.where(union > 0, inter / union, 0.0)
 
 
-def _cross2(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
-
-
 def convex_intersection_area(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
     """(K,) intersection areas of K pairs of convex quadrilaterals P[k], Q[k], each (K, 4, 2).
 
-    The intersection of two convex polygons is the convex hull of the corners of each inside the
-    other and of the edge crossings. The candidates (4 + 4 + 16 per pair) are ordered by angle
-    about their centroid and summed with the shoelace formula, all pairs at once.
+    Green's theorem: twice the area of P & Q is the sum of cross(start, end) over the pieces of
+    P's edges inside Q and of Q's edges inside P (both counter-clockwise). Each edge is clipped
+    against the other polygon's four half-planes (Cyrus-Beck), all pairs at once, no sorting.
+    An edge shared by both boundaries is counted once (from P, when both run the same way), so
+    identical footprints give their full area and boxes touching side by side give 0.
+    Arrays are laid out (vertex, pair): numpy reduces over short leading axes much faster.
     """
-    k = len(P)
-    if k == 0:
+    if len(P) == 0:
         return np.zeros(0)
-    # Orient both counter-clockwise so that "inside" is "left of every edge".
-    for poly in (P, Q):
-        flip = _shoelace(poly) < 0
-        poly[flip] = poly[flip][:, ::-1]
-    scale = np.maximum(np.abs(P).max(axis=(1, 2)), np.abs(Q).max(axis=(1, 2))) + 1.0
-    eps = 1e-9 * scale[:, None, None] ** 2
+    px, py = _counter_clockwise(P[..., 0].T, P[..., 1].T)
+    qx, qy = _counter_clockwise(Q[..., 0].T, Q[..., 1].T)
+    twice = (_edges_inside_area(px, py, qx, qy, keep_shared=True)
+             + _edges_inside_area(qx, qy, px, py, keep_shared=False))
+    return np.clip(0.5 * twice, 0.0, None)
 
-    def inside(points, poly):          # points (K, n, 2) inside poly (K, 4, 2)
-        edge = np.roll(poly, -1, axis=1) - poly                   # (K, 4, 2)
-        rel = points[:, :, None, :] - poly[:, None, :, :]         # (K, n, 4, 2)
-        return (_cross2(edge[:, None], rel) >= -eps).all(axis=2)
 
-    p0, p1 = P, np.roll(P, -1, axis=1)
-    q0, q1 = Q, np.roll(Q, -1, axis=1)
-    r = (p1 - p0)[:, :, None, :]                                   # (K, 4, 1, 2)
-    s = (q1 - q0)[:, None, :, :]                                   # (K, 1, 4, 2)
-    qp = q0[:, None, :, :] - p0[:, :, None, :]                     # (K, 4, 4, 2)
-    denom = _cross2(r, s)
+def _counter_clockwise(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Reverse the vertex order of the clockwise ones among (4, K) polygons."""
+    x, y = np.ascontiguousarray(x), np.ascontiguousarray(y)
+    clockwise = (x * np.roll(y, -1, axis=0) - np.roll(x, -1, axis=0) * y).sum(axis=0) < 0
+    return np.where(clockwise, x[::-1], x), np.where(clockwise, y[::-1], y)
+
+
+def _edges_inside_area(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray,
+                       keep_shared: bool) -> np.ndarray:
+    """(K,) sum of cross(start, end) over the parts of a's edges inside b; a, b (4, K), CCW."""
+    dx, dy = np.roll(ax, -1, axis=0) - ax, np.roll(ay, -1, axis=0) - ay      # a's edges i
+    ex, ey = np.roll(bx, -1, axis=0) - bx, np.roll(by, -1, axis=0) - by      # b's edges j
+    # Point a_i + t d_i is inside half-plane j when n0 + t n1 >= 0; arrays (i, j, K).
+    n0 = ex[None] * (ay[:, None] - by[None]) - ey[None] * (ax[:, None] - bx[None])
+    n1 = ex[None] * dy[:, None] - ey[None] * dx[:, None]
+    len_e2 = (ex * ex + ey * ey)[None]
+    parallel = n1 * n1 <= 1e-24 * (dx * dx + dy * dy)[:, None] * len_e2
+    scale = 1.0 + np.abs(ax).max(axis=0) + np.abs(ay).max(axis=0)
+    on_line = n0 * n0 <= 1e-18 * len_e2 * scale**2
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = _cross2(qp, s) / denom
-        u = _cross2(qp, r) / denom
-    hit = (np.abs(denom) > 1e-12) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
-    crossings = (p0[:, :, None, :] + t[..., None] * r).reshape(k, 16, 2)
-
-    points = np.concatenate([P, Q, crossings], axis=1)             # (K, 24, 2)
-    valid = np.concatenate([inside(P, Q), inside(Q, P), hit.reshape(k, 16)], axis=1)
-    points = np.where(valid[..., None], points, 0.0)
-    count = valid.sum(axis=1)
-    centroid = points.sum(axis=1) / np.maximum(count, 1)[:, None]
-    rel = points - centroid[:, None]
-    angle = np.where(valid, np.arctan2(rel[..., 1], rel[..., 0]), np.inf)
-    order = np.argsort(angle, axis=1)
-    ordered = np.take_along_axis(rel, order[..., None], axis=1)
-    # Invalid slots (sorted last) repeat the first point: they add zero area to the shoelace sum.
-    slot_valid = np.take_along_axis(valid, order, axis=1)
-    ordered = np.where(slot_valid[..., None], ordered, ordered[:, :1])
-    area = 0.5 * _cross2(ordered, np.roll(ordered, -1, axis=1)).sum(axis=1)
-    return np.where(count >= 3, np.abs(area), 0.0)
-
-
-def _shoelace(poly: np.ndarray) -> np.ndarray:
-    return 0.5 * _cross2(poly, np.roll(poly, -1, axis=1)).sum(axis=1)
+        root = -n0 / n1
+    t_lo = np.where(~parallel & (n1 > 0), root, 0.0).max(axis=1).clip(0.0, None)
+    t_hi = np.where(~parallel & (n1 < 0), root, 1.0).min(axis=1).clip(None, 1.0)
+    same_direction = (dx[:, None] * ex[None] + dy[:, None] * ey[None]) > 0
+    parallel_inside = np.where(on_line, keep_shared & same_direction, n0 > 0)
+    inside = np.where(parallel, parallel_inside, True).all(axis=1) & (t_hi > t_lo)
+    x0, y0 = ax + t_lo * dx, ay + t_lo * dy
+    x1, y1 = ax + t_hi * dx, ay + t_hi * dy
+    return np.where(inside, x0 * y1 - x1 * y0, 0.0).sum(axis=0)
 
 
 def _candidate_pairs(a: BoxesCam, b: BoxesCam) -> tuple[np.ndarray, np.ndarray]:

@@ -34,7 +34,8 @@ def load_oxts(path: str | Path) -> np.ndarray:
         if not parts:
             continue
         if len(parts) != len(OXTS_FIELDS):
-            raise DataError(f"{path}:{line_no}: expected {len(OXTS_FIELDS)} fields, got {len(parts)}")
+            raise DataError(f"{path}:{line_no}: expected {len(OXTS_FIELDS)} fields, "
+                            f"got {len(parts)}")
         try:
             rows.append([float(v) for v in parts])
         except ValueError:

@@ -1,0 +1,19 @@
+"""Shared fixtures: the real KITTI train split beside the checkout (skipped when absent)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_KITTI = REPO.parent / "shared" / "kitti"
+TRAIN_SEQS = ("0000", "0002", "0003", "0004", "0005", "0007", "0009", "0011", "0017", "0020")
+
+
+@pytest.fixture(scope="session")
+def kitti_root() -> Path:
+    """Root of ../shared/kitti (training/label_02, training/calib, detections/)."""
+    if not (SHARED_KITTI / "training" / "label_02").is_dir():
+        pytest.skip(f"real KITTI data not found at {SHARED_KITTI}")
+    return SHARED_KITTI

@@ -1,0 +1,231 @@
+"""Detection graph of a window: candidate links, the variable layout y and the constraints A y = 0.
+
+The model is the flow formulation of Frossard & Urtasun (deep structured tracking by detection).
+Every detection j has four kinds of binary variables::
+
+    y = [ y_det (N) | y_link (L) | y_new (N) | y_end (N) ]       (3N + L variables)
+
+and two flow-conservation constraints (2N rows of ``A``)::
+
+    row j       (in):   y_new_j + sum_{l: dst_l = j} y_link_l - y_det_j = 0
+    row N + j   (out):  y_end_j + sum_{l: src_l = j} y_link_l - y_det_j = 0
+
+Negating the "out" rows makes every column hold at most one +1 and one -1: ``A`` is then the
+incidence matrix of a directed graph (source -> in_j -> out_j -> in_k ... -> sink), hence totally
+unimodular, and the LP relaxation of the tracking problem has integral optima. Skip links
+(``t -> t + k`` for ``k <= max_gap``) are more arcs of the same network, so this stays true.
+
+Candidate links join detections of frames ``t`` and ``t + k`` (``1 <= k <= max_gap``) of the same
+class whose ground-plane (x, z) centre distance is below a speed bound,
+``gate_base_m + max_speed_mps * frame_dt_s * k``. When per-frame poses are given, centres are
+first expressed in the camera frame of the window's first frame (ego-motion compensation), so
+the bound applies to the objects' own motion; without poses it applies to the motion relative
+to the ego car, which is why the default speed bound is generous.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from tracker.boxes import BoxesCam
+
+
+@dataclass(frozen=True)
+class GraphConfig:
+    """How candidate links are generated.
+
+    max_gap:        longest link in frames (1 = consecutive frames only; K > 1 adds skip links).
+    max_speed_mps:  speed bound of the gate, metres per second (relative to the ego car when no
+                    poses are given).
+    gate_base_m:    slack added to the gate radius, metres (detector noise).
+    frame_dt_s:     time between frames (KITTI: 0.1 s).
+    match_class:    only link detections of the same class.
+    """
+
+    max_gap: int = 1
+    max_speed_mps: float = 40.0
+    gate_base_m: float = 1.5
+    frame_dt_s: float = 0.1
+    match_class: bool = True
+
+    def gate_radius_m(self, gap: np.ndarray | int) -> np.ndarray:
+        """Gate radius in metres for a link spanning ``gap`` frames."""
+        return self.gate_base_m + self.max_speed_mps * self.frame_dt_s * np.asarray(gap)
+
+
+@dataclass(frozen=True, eq=False)
+class DetectionGraph:
+    """The tracking graph of one window (see the module docstring for the layout of y and A).
+
+    Attributes (N detections, L candidate links):
+        detections:  BoxesCam (N rows), sorted by frame (stable), in each frame's camera frame.
+        boxes_ref:   the same boxes expressed in the camera frame of ``reference_frame`` (equal
+                     to ``detections`` when no poses were given); link features use these.
+        reference_frame: frame index whose camera frame ``boxes_ref`` is in (-1 without poses).
+        link_src:    (L,) int64 index of the earlier detection of each link.
+        link_dst:    (L,) int64 index of the later detection.
+        link_gap:    (L,) int64 frame difference dst - src (>= 1).
+        A:           (2N, 3N + L) scipy.sparse CSR float64 constraint matrix, A y = 0.
+    """
+
+    detections: BoxesCam
+    boxes_ref: BoxesCam
+    reference_frame: int
+    link_src: np.ndarray
+    link_dst: np.ndarray
+    link_gap: np.ndarray
+    A: sp.csr_matrix
+
+    @property
+    def n_det(self) -> int:
+        return len(self.detections)
+
+    @property
+    def n_link(self) -> int:
+        return len(self.link_src)
+
+    @property
+    def n_variables(self) -> int:
+        return 3 * self.n_det + self.n_link
+
+    @property
+    def n_constraints(self) -> int:
+        return 2 * self.n_det
+
+    @property
+    def det_slice(self) -> slice:
+        return slice(0, self.n_det)
+
+    @property
+    def link_slice(self) -> slice:
+        return slice(self.n_det, self.n_det + self.n_link)
+
+    @property
+    def new_slice(self) -> slice:
+        return slice(self.n_det + self.n_link, 2 * self.n_det + self.n_link)
+
+    @property
+    def end_slice(self) -> slice:
+        return slice(2 * self.n_det + self.n_link, 3 * self.n_det + self.n_link)
+
+
+def transform_boxes(boxes: BoxesCam, T_ref_from_cam: np.ndarray) -> BoxesCam:
+    """Boxes moved by per-box rigid transforms (K, 4, 4) (or one (4, 4)), headings included.
+
+    Only the rotation about the camera y axis is applied to the heading (roads are nearly flat);
+    sizes are unchanged. Returns a new BoxesCam.
+    """
+    T = np.broadcast_to(T_ref_from_cam, (len(boxes), 4, 4))
+    xyz = np.einsum("nij,nj->ni", T[:, :3, :3], boxes.xyz_cam_m) + T[:, :3, 3]
+    # Rotation about y by angle a maps the box x' axis (cos r, 0, -sin r) to (cos(r+a), ...).
+    yaw_delta = np.arctan2(T[:, 0, 2], T[:, 0, 0])
+    return boxes.replace(xyz_cam_m=xyz, rotation_y_rad=boxes.rotation_y_rad + yaw_delta)
+
+
+def build_graph(detections: BoxesCam, config: GraphConfig = GraphConfig(),
+                T_world_from_cam: np.ndarray | None = None) -> DetectionGraph:
+    """Build the detection graph of a window.
+
+    Args:
+        detections: the window's detections (any order; the graph keeps them frame-sorted).
+        config: gating.
+        T_world_from_cam: optional (F, 4, 4) per-frame poses indexed by frame number (the row
+            for frame t maps camera-t coordinates to the world). Frames of the detections must be
+            < F. None: no ego-motion compensation.
+
+    Returns:
+        A :class:`DetectionGraph`; links ordered by (gap, src, dst). O(N log N + L) time and
+        memory: candidate pairs come from a k-d tree, never from an N x N matrix.
+    """
+    order = np.argsort(detections.frame, kind="stable")
+    dets = detections[order]
+    n = len(dets)
+    boxes_ref, reference = dets, -1
+    if T_world_from_cam is not None and n:
+        poses = np.asarray(T_world_from_cam, dtype=np.float64)
+        if poses.ndim != 3 or poses.shape[1:] != (4, 4) or dets.frame.max() >= len(poses):
+            raise ValueError(f"T_world_from_cam must be (F, 4, 4) covering frame "
+                             f"{int(dets.frame.max())}, got shape {poses.shape}")
+        reference = int(dets.frame[0])
+        T_ref_from_cam = np.linalg.inv(poses[reference])[None] @ poses[dets.frame]
+        boxes_ref = transform_boxes(dets, T_ref_from_cam)
+
+    src, dst, gap = _candidate_links(boxes_ref, config)
+    return DetectionGraph(detections=dets, boxes_ref=boxes_ref, reference_frame=reference,
+                          link_src=src, link_dst=dst, link_gap=gap,
+                          A=constraint_matrix(n, src, dst))
+
+
+def _candidate_links(boxes: BoxesCam, config: GraphConfig
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gated (src, dst, gap) pairs, one k-d tree query per gap.
+
+    Points are (x, z, frame * S) with S larger than any gate diameter, so a ball query around
+    (x, z, (frame + k) * S) only reaches detections of frame + k.
+    """
+    n = len(boxes)
+    empty = np.zeros(0, np.int64)
+    if n == 0 or config.max_gap < 1:
+        return empty, empty, empty
+    radius_max = float(config.gate_radius_m(config.max_gap))
+    stride = 4.0 * radius_max + 1.0
+    frames = boxes.frame.astype(np.float64)
+    points = np.column_stack([boxes.xyz_cam_m[:, 0], boxes.xyz_cam_m[:, 2], frames * stride])
+    tree = cKDTree(points)
+    parts = []
+    for k in range(1, config.max_gap + 1):
+        shifted = points.copy()
+        shifted[:, 2] += k * stride
+        pairs = tree.sparse_distance_matrix(cKDTree(shifted), float(config.gate_radius_m(k)),
+                                            output_type="ndarray")
+        dst, src = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
+        keep = boxes.frame[dst] - boxes.frame[src] == k
+        if config.match_class:
+            keep &= boxes.cls[dst] == boxes.cls[src]
+        src, dst = src[keep], dst[keep]
+        o = np.lexsort((dst, src))
+        parts.append((src[o], dst[o], np.full(len(o), k, np.int64)))
+    src, dst, gap = (np.concatenate(p) for p in zip(*parts, strict=True))
+    return src, dst, gap
+
+
+def constraint_matrix(n_det: int, link_src: np.ndarray, link_dst: np.ndarray) -> sp.csr_matrix:
+    """The (2N, 3N + L) CSR flow-conservation matrix of the module docstring."""
+    n, n_link = n_det, len(link_src)
+    det = np.arange(n)
+    links = n + np.arange(n_link)
+    rows = np.concatenate([det, n + det, link_dst, n + link_src, det, n + det])
+    cols = np.concatenate([det, det, links, links, n + n_link + det, 2 * n + n_link + det])
+    vals = np.concatenate([-np.ones(2 * n), np.ones(2 * n_link), np.ones(2 * n)])
+    return sp.csr_matrix((vals, (rows, cols)), shape=(2 * n, 3 * n + n_link))
+
+
+def tracks_from_solution(graph: DetectionGraph, y: np.ndarray) -> np.ndarray:
+    """(N,) int64 track label per detection (0..T-1 in order of first frame), -1 if unselected.
+
+    ``y`` must be an integral feasible solution: every selected detection then has at most one
+    selected incoming and one selected outgoing link, so tracks are the chains of selected links.
+    """
+    n = graph.n_det
+    y = np.asarray(y)
+    selected = y[graph.det_slice] > 0
+    used = y[graph.link_slice] > 0
+    nxt = np.full(n, -1, np.int64)
+    nxt[graph.link_src[used]] = graph.link_dst[used]
+    has_prev = np.zeros(n, bool)
+    has_prev[graph.link_dst[used]] = True
+    label = np.full(n, -1, np.int64)
+    starts = np.flatnonzero(selected & ~has_prev)     # frame-sorted detections: first-frame order
+    # Walk all chains in lock-step: one vectorised step per frame of the longest track.
+    current = starts.copy()
+    ids = np.arange(len(starts))
+    while len(current):
+        label[current] = ids
+        current = nxt[current]
+        alive = current >= 0
+        current, ids = current[alive], ids[alive]
+    return label
