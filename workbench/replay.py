@@ -1,0 +1,291 @@
+"""Replay a sequence through the tracker and put what it saw and decided on Rerun timelines.
+
+    python -m workbench.replay --seq 0000            # sample data, saves recordings/0000.rrd
+
+Data flow: the tracker runs on the whole sequence's detections first (tables only, thousands of
+frames per second) and returns tracks plus per-window debug records; the metrics compare the
+tracks with the ground truth and return per-event records. Then the frames are streamed: each
+frame's LIDAR scan and image are read, logged and dropped, so memory does not grow with the
+length of the sequence.
+
+What is exposed: ``--save`` writes a file. ``--serve`` starts rerun's gRPC server on
+``--bind`` (default 127.0.0.1, this machine only) so a viewer can connect live with
+``rerun --connect``; ``--web`` also starts rerun's web-viewer HTTP server, which in rerun-sdk
+0.41 binds every network interface (0.0.0.0) whatever ``--bind`` says.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import socket
+import sys
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from tracker.boxes import BoxesCam
+from tracker.errors import DataError
+from tracker.geometry import iou_2d
+from tracker.kitti import Sequence, load_tracking_file
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_RECORDINGS = Path("recordings")
+MATCH_CLASSES = {"car": ("Car", "Van"), "pedestrian": ("Pedestrian", "Person_sitting"),
+                 "cyclist": ("Cyclist",)}
+DISTANCE_BINS_M = np.array([0, 10, 20, 30, 40, 50, 60, 80, 1000], dtype=np.float64)
+TRUNCATION_BINS = np.array([0.0, 0.01, 0.25, 0.5, 0.75, 1.01])
+
+
+# ------------------------------------------------------------------------------- the data
+@dataclass(frozen=True, eq=False)
+class ReplayData:
+    """Everything the replay logs, computed before streaming the sensors.
+
+    tracking: the tracker's output (None when replaying saved ``--results``).
+    tracks:   the tracks (frame-sorted BoxesCam with track ids).
+    evaluation: metrics against the ground truth (None without labels).
+    detection_gt_id: (N,) GT id each (class-filtered) detection matches by 2D IoU >= 0.5, or -1.
+    """
+
+    sequence: Sequence
+    cls: str
+    tracks: BoxesCam
+    detections: BoxesCam
+    tracking: object | None
+    evaluation: object | None
+    detection_gt_id: np.ndarray
+
+
+def match_to_gt(boxes: BoxesCam, gt: BoxesCam, classes: tuple[str, ...],
+                threshold: float = 0.5) -> np.ndarray:
+    """(N,) GT track id matched to each box per frame (Hungarian on 2D IoU), -1 when none."""
+    from scipy.optimize import linear_sum_assignment
+
+    out = np.full(len(boxes), -1, dtype=np.int64)
+    gt = gt[np.isin(gt.cls, classes)]
+    for frame in np.unique(boxes.frame):
+        rows = np.nonzero(boxes.frame == frame)[0]
+        gt_rows = np.nonzero(gt.frame == frame)[0]
+        if len(gt_rows) == 0:
+            continue
+        iou = iou_2d(boxes.box2d_px[rows], gt.box2d_px[gt_rows])
+        r, c = linear_sum_assignment(-iou)
+        ok = iou[r, c] >= threshold
+        out[rows[r[ok]]] = gt.track_id[gt_rows[c[ok]]]
+    return out
+
+
+def prepare(seq: Sequence, cls: str, results: Path | None, model: Path | None,
+            solver: str, window: int, overlap: int) -> ReplayData:
+    """Run (or load) the tracker and the evaluation for one sequence."""
+    from tracker.metrics import EvalConfig, evaluate
+    from tracker.track import DEFAULT_MODELS, Tracker, TrackerConfig, load_model
+
+    tracking = None
+    if results is not None:
+        path = results / f"{seq.name}.txt" if results.is_dir() else results
+        tracks = load_tracking_file(path)
+        tracks = tracks[np.isin(tracks.cls, MATCH_CLASSES.get(cls.lower(), (cls,)))]
+        detections = seq.detections[seq.detections.cls == cls] if len(seq.detections) else \
+            seq.detections
+    else:
+        model = model if model is not None else DEFAULT_MODELS.get(cls.lower())
+        if model is None:
+            raise DataError(f"no default cost model for class {cls!r}: pass --model PATH")
+        cost_model, fitted = load_model(model)
+        config = replace(fitted if fitted is not None else TrackerConfig(), cls=cls,
+                         solver=solver, window=window, overlap=overlap)
+        tracking = Tracker(cost_model, config).track_sequence(seq)
+        tracks, detections = tracking.tracks, tracking.detections
+    evaluation = None
+    gt_ids = np.full(len(detections), -1, dtype=np.int64)
+    eval_cls = cls.lower()
+    if seq.sensors["labels"] and eval_cls in MATCH_CLASSES:
+        evaluation = evaluate({seq.name: seq.gt}, {seq.name: tracks}, {seq.name: seq.num_frames},
+                              EvalConfig(cls=eval_cls, mode="2d"))
+        gt_ids = match_to_gt(detections, seq.gt, MATCH_CLASSES[eval_cls])
+    return ReplayData(seq, cls, tracks, detections, tracking, evaluation, gt_ids)
+
+
+# ----------------------------------------------------------------------------- the CLI
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="python -m workbench.replay",
+        description="Replay a KITTI-format sequence through the tracker into a Rerun recording.",
+        epilog="Exposure: --save writes a file only. --serve starts rerun's gRPC server on "
+               "--bind (default 127.0.0.1: this machine only). --web additionally starts rerun's "
+               "web-viewer HTTP server, which binds ALL network interfaces (0.0.0.0) in "
+               "rerun-sdk 0.41.")
+    parser.add_argument("--seq", default="0000", help="sequence name (default 0000)")
+    parser.add_argument("--data", type=Path, default=None,
+                        help="dataset root holding training/ (default: the sample data, "
+                             "rendered on first use)")
+    parser.add_argument("--dets", type=Path, default=None,
+                        help="detections folder with 00NN.txt (default: the data's "
+                             "detections/{sim,pointrcnn}/CLS)")
+    parser.add_argument("--cls", default="Car", help="class to track (default Car)")
+    parser.add_argument("--results", type=Path, default=None,
+                        help="replay saved tracks (folder of 00NN.txt or one file) instead of "
+                             "running the tracker")
+    parser.add_argument("--model", type=Path, default=None, help="cost model JSON")
+    parser.add_argument("--solver", choices=("lp", "mcf"), default="lp")
+    parser.add_argument("--window", type=int, default=0,
+                        help="frames per window (0 = whole sequence)")
+    parser.add_argument("--overlap", type=int, default=0)
+    parser.add_argument("--frames", default=None, help="A:B, the frames to log (default all)")
+    parser.add_argument("--save", type=Path, default=None,
+                        help="output .rrd (default recordings/SEQ.rrd)")
+    parser.add_argument("--spawn", action="store_true",
+                        help="also open a native viewer (needs a display)")
+    parser.add_argument("--serve", action="store_true",
+                        help="also stream live over rerun's gRPC server; keeps serving until "
+                             "Ctrl-C (or --linger seconds)")
+    parser.add_argument("--bind", default="127.0.0.1", help="gRPC bind address for --serve")
+    parser.add_argument("--port", type=int, default=9876, help="gRPC port for --serve (0 = any)")
+    parser.add_argument("--web", action="store_true",
+                        help="with --serve, also serve the web viewer (binds 0.0.0.0!)")
+    parser.add_argument("--web-port", type=int, default=9090)
+    parser.add_argument("--linger", type=float, default=None,
+                        help="with --serve: seconds to keep serving after logging "
+                             "(default: until interrupted)")
+    parser.add_argument("--max-points", type=int, default=None,
+                        help="downsample each LIDAR scan to at most N points")
+    parser.add_argument("--colour-points", choices=("height", "reflectance", "box"),
+                        default="height")
+    parser.add_argument("--memory-limit", default="25%",
+                        help="memory limit of a spawned viewer (default 25%%)")
+    return parser.parse_args(argv)
+
+
+def parse_frames(text: str | None, num_frames: int) -> range:
+    if text is None:
+        return range(num_frames)
+    try:
+        a, b = (part.strip() for part in text.split(":"))
+        start = int(a) if a else 0
+        stop = int(b) if b else num_frames
+    except ValueError:
+        raise DataError(f"--frames {text!r}: expected A:B, e.g. 10:50") from None
+    if not 0 <= start < stop <= num_frames:
+        raise DataError(f"--frames {text!r}: must satisfy 0 <= A < B <= {num_frames}")
+    return range(start, stop)
+
+
+def default_detections(root: Path, cls: str) -> Path | None:
+    for detector in ("sim", "pointrcnn"):
+        folder = root / "detections" / detector / cls
+        if folder.is_dir():
+            return folder
+    return None
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    try:
+        return run(args)
+    except DataError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+def run(args: argparse.Namespace) -> int:
+    import rerun as rr
+
+    from workbench.logger import ReplayLogger
+    from workbench.rerun_log import APPLICATION_ID, default_blueprint
+
+    root = args.data
+    if root is None:
+        from workbench.sample_data import ensure_sample_data
+
+        root = ensure_sample_data()
+    dets = args.dets if args.dets is not None else default_detections(root, args.cls)
+    seq = Sequence(root, args.seq, detections=dets)
+    if not seq.sensors["detections"] and args.results is None:
+        raise DataError(f"no detections for sequence {args.seq}: pass --dets DIR "
+                        f"(looked in {root / 'detections'})")
+    missing = [name for name, present in seq.sensors.items() if not present]
+    if missing:
+        print(f"sequence {seq.name}: no {', '.join(missing)} (those layers are not logged)",
+              file=sys.stderr)
+    frames = parse_frames(args.frames, seq.num_frames)
+
+    data = prepare(seq, args.cls, args.results, args.model, args.solver, args.window,
+                   args.overlap)
+
+    rrd = args.save if args.save is not None else DEFAULT_RECORDINGS / f"{seq.name}.rrd"
+    rrd.parent.mkdir(parents=True, exist_ok=True)
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=f"seq-{seq.name}")
+    sinks: list = [rr.FileSink(str(rrd))]
+    grpc = None
+    if args.serve:
+        # Port 0 would leave the real port unknown (the sink reports 0): pick a free one here.
+        grpc = rr.GrpcServerSink(bind_ip=args.bind,
+                                 port=args.port if args.port else free_port(args.bind))
+        sinks.append(grpc)
+    if args.spawn:
+        sinks.extend(spawn_viewer(args.memory_limit))
+    rec.set_sinks(*sinks, default_blueprint=default_blueprint())
+    rec.send_recording_name(f"KITTI tracking {seq.name} ({args.cls})")
+    if grpc is not None:
+        print(f"serving gRPC on {args.bind}: rerun --connect {grpc.uri}", flush=True)
+        if args.web:
+            web_port = args.web_port if args.web_port else free_port()
+            rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=grpc.uri)
+            print(f"web viewer (binds 0.0.0.0) on http://127.0.0.1:{web_port}", flush=True)
+
+    logger = ReplayLogger(rec, data, max_points=args.max_points,
+                          colour_points=args.colour_points, missing_sensors=missing)
+    logger.log_static()
+    for frame in progress(frames, desc=f"replay {seq.name}"):
+        logger.log_frame(frame)
+    rec.flush()
+    if grpc is not None:
+        linger(args.linger)
+    rec.disconnect()
+    print(f"saved {rrd} ({rrd.stat().st_size / 1e6:.1f} MB, {len(frames)} frames)")
+    print(f"open it with: rerun {rrd}")
+    return 0
+
+
+def spawn_viewer(memory_limit: str) -> list:
+    """Start a native viewer with a memory limit; returns the sink that streams to it."""
+    import rerun as rr
+
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        print("--spawn: no display here; saving the recording only", file=sys.stderr)
+        return []
+    port = free_port()
+    rr.spawn(port=port, connect=False, memory_limit=memory_limit)
+    return [rr.GrpcSink(f"rerun+http://127.0.0.1:{port}/proxy")]
+
+
+def linger(seconds: float | None) -> None:
+    """Keep serving until SIGINT / SIGTERM, or for ``seconds``."""
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    print("serving; Ctrl-C to stop", flush=True)
+    stop.wait(timeout=seconds)
+
+
+def progress(frames: range, desc: str) -> Iterator[int]:
+    from tqdm import tqdm
+
+    yield from tqdm(frames, desc=desc, unit="frame", file=sys.stderr,
+                    disable=None if sys.stderr.isatty() else False, mininterval=0.5)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
