@@ -173,6 +173,7 @@ class ReplayLogger:
         self.records = records
         self.record_start = frame_slices(records.frame, n) if records is not None else None
         self.images: OrderedDict[int, np.ndarray] = OrderedDict()
+        self.windows_logged: set[int] = set()
         self.score_range = self._score_range()
 
     # --------------------------------------------------------------------------- setup
@@ -330,8 +331,10 @@ class ReplayLogger:
         log_scalar(self.rec, "lp/frame/links_chosen", int(chosen.sum()))
         log_scalar(self.rec, "lp/frame/new", int(new[in_frame].sum()))
         log_scalar(self.rec, "lp/frame/end", int(end_flag[in_frame].sum()))
-        for w in self.data.tracking.windows:
-            if w.output_frames[0] == t:
+        for index, w in enumerate(self.data.tracking.windows):
+            # A window's stats go out at the first logged frame it output.
+            if w.output_frames[0] <= t < w.output_frames[1] and index not in self.windows_logged:
+                self.windows_logged.add(index)
                 log_scalar(self.rec, "lp/window/objective", w.solution.objective)
                 log_scalar(self.rec, "lp/window/num_variables", w.solution.n_variables)
                 log_scalar(self.rec, "lp/window/solve_ms", 1000 * w.solution.solve_time_s)

@@ -1,0 +1,122 @@
+"""Replay: a real recording written and read back with rerun's own API."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import psutil
+import pytest
+from rerun.chunk import RrdReader
+
+from tests.workbench.rrd import column, entity_paths, rows_per_frame, scalar_series
+from workbench.replay import main
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(autouse=True)
+def rerun_enabled(monkeypatch):
+    monkeypatch.delenv("RERUN", raising=False)      # RERUN=off would silently write nothing
+
+
+@pytest.fixture(scope="module")
+def kitti_rrd(tmp_path_factory, kitti_root) -> Path:
+    """Detections-only data (no images, LIDAR or oxts): sequence 0005, frames 60-119."""
+    rrd = tmp_path_factory.mktemp("replay") / "kitti.rrd"
+    assert main(["--data", str(kitti_root), "--seq", "0005", "--frames", "60:120",
+                 "--save", str(rrd)]) == 0
+    return rrd
+
+
+def test_detections_only_replay_logs_boxes_links_lp_and_errors(kitti_rrd, capsys):
+    paths = set(entity_paths(kitti_rrd))
+    for path in ("/world/ego/gt", "/world/ego/detections", "/world/ego/tracks",
+                 "/world/ego/links", "/world/ego/lp/new", "/world/ego/errors", "/errors/log",
+                 "/metrics/mota", "/lp/window/objective", "/bev/scene",
+                 "/world/ego/camera/tracks_wireframe", "/errors/hist/fn_by_occlusion"):
+        assert path in paths, path
+    assert "/world/ego/lidar" not in paths and "/world/ego/camera/image" not in paths
+    for entity in ("/world/ego/tracks", "/world/ego/detections", "/world/ego/links",
+                   "/world/ego/gt", "/bev/scene"):
+        counts = rows_per_frame(kitti_rrd, entity)
+        assert sorted(counts) == list(range(60, 120)) and set(counts.values()) == {1}, entity
+    missing = column(kitti_rrd, "/info", "missing_sensors", static=True)
+    assert "velodyne" in missing[0][1][0] and "image_02" in missing[0][1][0]
+
+
+def test_links_carry_score_lp_value_and_reduced_cost(kitti_rrd):
+    lp = [np.array(v) for _, v in column(kitti_rrd, "/world/ego/links", "lp_value")]
+    reduced = [np.array(v) for _, v in column(kitti_rrd, "/world/ego/links", "reduced_cost")]
+    assert sum(len(v) for v in lp) > 100
+    assert all(set(np.unique(v)) <= {0.0, 1.0} for v in lp)
+    chosen = np.concatenate(lp) > 0.5
+    assert chosen.any() and (~chosen).any()
+    assert len(np.concatenate(reduced)) == len(chosen)
+
+
+def test_running_metrics_and_errors_are_logged(kitti_rrd):
+    frames, mota = scalar_series(kitti_rrd, "/metrics/mota")
+    assert frames == list(range(60, 120)) and np.all(mota <= 1.0)
+    texts = [v[0] for _, v in column(kitti_rrd, "/errors/log", "TextLog:text")]
+    assert texts and all(" | occlusion " in t for t in texts)
+    assert any(t.startswith(("FP", "FN", "IDS", "FRAG")) for t in texts)
+
+
+def test_recording_holds_the_blueprint_and_versions(kitti_rrd):
+    import rerun as rr
+
+    assert len(RrdReader(kitti_rrd).blueprints()) >= 1
+    version = column(kitti_rrd, "/info", "rerun_sdk_version", static=True)
+    assert version[0][1] == [rr.__version__]
+
+
+def test_bad_frame_range_is_a_clear_error(kitti_root, tmp_path, capsys):
+    assert main(["--data", str(kitti_root), "--seq", "0000", "--frames", "50:10",
+                 "--save", str(tmp_path / "x.rrd")]) == 2
+    assert "--frames" in capsys.readouterr().err
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_serve_binds_grpc_to_localhost_and_shuts_down_cleanly(kitti_root, tmp_path):
+    port = free_port()
+    env = {k: v for k, v in os.environ.items() if k != "RERUN"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "workbench.replay", "--data", str(kitti_root), "--seq", "0000",
+         "--frames", "0:5", "--save", str(tmp_path / "live.rrd"), "--serve", "--port", str(port),
+         "--linger", "60"], cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True)
+    try:
+        deadline = time.monotonic() + 60
+        listening = []
+        while time.monotonic() < deadline and not listening:
+            listening = [c for c in psutil.Process(proc.pid).net_connections("tcp")
+                         if c.status == psutil.CONN_LISTEN and c.laddr.port == port]
+            time.sleep(0.2)
+        assert listening, "gRPC server never listened"
+        assert {c.laddr.ip for c in listening} == {"127.0.0.1"}
+        with socket.create_connection(("127.0.0.1", port), timeout=5):
+            pass
+        # wait until logging is done and it is lingering, then interrupt
+        while time.monotonic() < deadline and not (tmp_path / "live.rrd").exists():
+            time.sleep(0.2)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "serving gRPC on 127.0.0.1" in out
+    assert "/world/ego/tracks" in entity_paths(tmp_path / "live.rrd")
