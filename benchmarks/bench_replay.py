@@ -1,0 +1,70 @@
+"""Benchmark: replay (tracking + Rerun logging) of simulated sequences with full-density LIDAR.
+
+Prints, for 100- and 1000-frame sequences: frames per second of the replay (target >= 30),
+.rrd bytes per frame, points per frame and the replay process's peak RSS (target: flat from 100
+to 1000 frames). Each replay runs in a fresh process so its peak RSS is its own. The sequences
+are generated first (not timed) into a cache folder.
+
+Run: python benchmarks/bench_replay.py [--frames 100,1000] [--cache DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+CHILD = r"""
+import json, resource, sys, time
+from pathlib import Path
+from workbench.replay import main
+data, rrd = sys.argv[1], sys.argv[2]
+t0 = time.perf_counter()
+code = main(["--data", data, "--seq", "0000", "--save", rrd])
+seconds = time.perf_counter() - t0
+peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+print(json.dumps({"code": code, "seconds": seconds, "peak_rss_mb": peak_mb}))
+"""
+
+
+def ensure_world(cache: Path, frames: int) -> Path:
+    from workbench.generate import GenerateConfig, generate
+
+    root = cache / f"sim-1x{frames}"
+    if not (root / "generator_config.json").is_file():
+        generate(root, GenerateConfig(num_sequences=1, num_frames=frames, seed=0))
+    return root
+
+
+def points_per_frame(root: Path) -> float:
+    scans = sorted((root / "training/velodyne/0000").glob("*.bin"))[:20]
+    return sum(p.stat().st_size for p in scans) / 16 / max(len(scans), 1)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--frames", default="100,1000")
+    parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "mot-bench")
+    args = parser.parse_args()
+    rows = []
+    for frames in [int(f) for f in args.frames.split(",")]:
+        root = ensure_world(args.cache, frames)
+        rrd = args.cache / f"replay-{frames}.rrd"
+        out = subprocess.run([sys.executable, "-c", CHILD, str(root), str(rrd)],
+                             capture_output=True, text=True, check=True)
+        result = json.loads(out.stdout.strip().splitlines()[-1])
+        rows.append((frames, points_per_frame(root), frames / result["seconds"],
+                     rrd.stat().st_size / frames, result["peak_rss_mb"]))
+    print("replay of simulated sequence 0000 (tracking + logging, full-density LIDAR)")
+    print(f"{'frames':>7} {'points/frame':>13} {'frames/s':>9} {'rrd kB/frame':>13} "
+          f"{'peak RSS MB':>12}")
+    for frames, points, fps, bytes_per_frame, rss in rows:
+        print(f"{frames:>7} {points:>13.0f} {fps:>9.1f} {bytes_per_frame / 1e3:>13.0f} "
+              f"{rss:>12.0f}")
+
+
+if __name__ == "__main__":
+    main()
