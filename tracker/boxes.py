@@ -87,7 +87,10 @@ class BoxesCam:
 
         def column(value, dtype) -> np.ndarray:
             arr = np.asarray(value, dtype=dtype)
-            return np.full(n, arr, dtype=dtype) if arr.ndim == 0 else arr.reshape(-1)
+            if arr.ndim == 0:
+                # np.full with dtype str_ would keep one character: give strings a width.
+                return np.full(n, arr, dtype="<U16" if dtype is np.str_ else dtype)
+            return arr.reshape(-1)
 
         box2d = np.zeros((n, 4)) if box2d_px is None else np.asarray(box2d_px, np.float64)
         boxes = cls(

@@ -443,16 +443,15 @@ class Sequence:
 
     @functools.cached_property
     def num_frames(self) -> int:
-        """Frame count: the oxts length, else the image / scan count, the devkit's seqmap for
-        KITTI train sequences, else one past the last labelled or detected frame."""
+        """Frame count: the oxts length, else the image / scan count, else one past the last
+        labelled or detected frame (on the KITTI train split this equals the devkit's seqmap,
+        :data:`KITTI_TRAIN_FRAMES`)."""
         if self.poses is not None:
             return len(self.poses)
         for modality in ("image_02", "velodyne"):
             folder = self.split_dir / modality / self.name
             if folder.is_dir():
                 return len(list(folder.iterdir()))
-        if self.split_dir.name == "training" and self.name in KITTI_TRAIN_FRAMES:
-            return KITTI_TRAIN_FRAMES[self.name]
         last = [int(b.frame.max()) for b in (self.gt, self.detections) if len(b)]
         return max(last) + 1 if last else 0
 
