@@ -75,13 +75,13 @@ class StaticBox:
 @dataclass(frozen=True, eq=False)
 class Road:
     """A straight road: centre line through ``origin_xy_m`` along ``yaw_rad``; ``half_width_m``
-    of asphalt, lane boundaries at lateral offsets ``lane_lines_m`` (0 = centre line, solid),
+    of asphalt, lane lines ``(lateral offset, dashed)`` (offset > 0 = left of the direction),
     sidewalk of ``sidewalk_m`` beyond the kerb, crosswalks at ``crosswalks_m`` along the road."""
 
     origin_xy_m: np.ndarray
     yaw_rad: float
     half_width_m: float
-    lane_lines_m: tuple[float, ...]
+    lane_lines_m: tuple[tuple[float, bool], ...]
     sidewalk_m: float = 3.5
     crosswalks_m: tuple[float, ...] = ()
 
@@ -304,11 +304,11 @@ def scenario_urban_day(name: str, F: int, rng: np.random.Generator) -> SequenceW
     travel = float(ego_s[-1])
     b = _Builder(rng, t)
     ev: list[EventSpec] = []
-    lead = b.add("car", straight_path((0, 0), 0), 14.0, ego_t,
+    b.add("car", straight_path((0, 0), 0), 14.0, ego_t,
                  [8.3, 8.3, 4.6, 4.8, 9.5, 9.0], role="lead")
     truck_x0 = 20.0 + 15.0 * 0.65 * D
-    truck = b.add("truck", straight_path((truck_x0, 3.5), np.pi), 0.0, [0, D], [7.0, 7.0],
-                  role="oncoming truck")
+    b.add("truck", straight_path((truck_x0, 3.5), np.pi), 0.0, [0, D], [7.0, 7.0],
+          role="oncoming truck")
     hidden = b.add("car", straight_path((truck_x0 + 10.5, 3.5), np.pi), 0.0, [0, D], [7.0, 7.0],
                    role="hidden behind truck")
     ev.append(EventSpec("occlusion", "a car follows the oncoming truck and is hidden behind it",
@@ -329,7 +329,7 @@ def scenario_urban_day(name: str, F: int, rng: np.random.Generator) -> SequenceW
                         tuple(parked_r), "occluded"))
     ev.append(EventSpec("truncation", "parked cars leave at the right image border as the ego "
                         "passes them", tuple(parked_r), "truncated"))
-    b.add("cyclist", straight_path((18.0, -5.0), 0.0), 0.0, [0, D], [4.5, 4.5])
+    b.add("cyclist", straight_path((18.0, -5.1), 0.0), 0.0, [0, D], [4.5, 4.5])
     b.add("pedestrian", straight_path((9.0, -9.2), 0.0), 0.0, [0, D], [1.4, 1.4])
     b.add("pedestrian", straight_path((24.0, -10.0), 0.0), 0.0, [0, D], [1.2, 1.2])
     b.add("pedestrian", straight_path((40.0, 12.5), np.pi), 0.0, [0, D], [1.3, 1.3])
@@ -339,9 +339,9 @@ def scenario_urban_day(name: str, F: int, rng: np.random.Generator) -> SequenceW
     x_end = travel + 140.0
     statics = (_buildings_along(rng, -30, x_end, -12.5, -1) + _buildings_along(rng, -30, x_end,
                                                                                15.5, 1)
-               + _poles_along(4.0, x_end, -8.0) + _poles_along(15.0, x_end, 11.5))
-    road = Road(np.array([0.0, 1.75]), 0.0, 8.75, (-3.5, 0.0, 3.5, 7.0 - 1.75), 3.5)
-    road = Road(np.array([0.0, 1.75]), 0.0, 8.75, (-1.75, 0.0, 3.5))
+               + _poles_along(4.0, x_end, -8.9) + _poles_along(15.0, x_end, 12.4))
+    road = Road(np.array([0.0, 1.75]), 0.0, 10.05,
+                ((0.0, False), (-3.5, True), (3.5, True), (-7.0, False), (7.0, False)), 3.5)
     return SequenceWorld(name, "daytime urban: occlusion, truncation, distance", F, ego_xy,
                          ego_yaw, b.actors, statics, [road], _day_lighting(F), ev)
 
@@ -366,12 +366,12 @@ def scenario_night(name: str, F: int, rng: np.random.Generator) -> SequenceWorld
     far = b.add("car", straight_path((60.0, 0.0), 0.0), 0.0, ego_t, [10.5, 10.5, 8.0, 9.5],
                 role="far ahead")
     ev.append(EventSpec("distance", "a far car ahead in the dark", (far,), "far"))
-    parked = b.parked_row(10.0, travel + 40.0, -3.4, 0.0, spacing_m=7.2, gap_prob=0.3)
+    parked = b.parked_row(10.0, travel + 40.0, -3.2, 0.0, spacing_m=7.2, gap_prob=0.3)
     ev.append(EventSpec("occlusion", "dark parked cars hide each other", tuple(parked),
                         "occluded"))
     b.add("pedestrian", straight_path((22.0, -6.2), 0.0), 0.0, [0, D], [1.3, 1.3])
-    b.add("pedestrian", straight_path((45.0, 6.2), np.pi), 0.0, [0, D], [1.1, 1.1])
-    b.add("cyclist", straight_path((30.0, -1.2), 0.0), 0.0, [0, D], [5.0, 5.0])
+    b.add("pedestrian", straight_path((45.0, 9.0), np.pi), 0.0, [0, D], [1.1, 1.1])
+    b.add("cyclist", straight_path((30.0, -1.7), 0.0), 0.0, [0, D], [5.0, 5.0])
     # Dusk to night, then auto-exposure overshoots by 3x and adapts back (time constant 0.6 s).
     brightness = np.linspace(0.32, 0.12, F)
     exposure = np.ones(F)
@@ -384,9 +384,9 @@ def scenario_night(name: str, F: int, rng: np.random.Generator) -> SequenceWorld
                         frames=(0, F - 1)))
     x_end = travel + 140.0
     statics = (_buildings_along(rng, -30, x_end, -8.5, -1) + _buildings_along(rng, -30, x_end,
-                                                                              8.5, 1)
+                                                                              11.5, 1)
                + _poles_along(6.0, x_end, -5.2, 25.0))
-    road = Road(np.array([0.0, 1.75]), 0.0, 3.5 + 1.75, (0.0,), 3.2)
+    road = Road(np.array([0.0, 1.75]), 0.0, 6.0, ((0.0, True),), 3.2)
     lighting = Lighting("night", brightness, exposure, 7.0, True)
     return SequenceWorld(name, "dusk/night with headlights and an exposure jump", F, ego_xy,
                          ego_yaw, b.actors, statics, [road], lighting, ev)
@@ -397,9 +397,10 @@ def scenario_turn(name: str, F: int, rng: np.random.Generator) -> SequenceWorld:
     crosswalk, cyclists; overcast daylight."""
     D = F / FRAME_RATE_HZ
     t = np.arange(F) / FRAME_RATE_HZ
-    ego_t = [0, 0.3 * D, 0.45 * D, 0.65 * D, D]
-    ego_v = [9.0, 6.0, 4.0, 4.5, 8.0]
-    turn_start = float(integrate_speed(np.array([0.4 * D]), ego_t, ego_v)[0])
+    ego_t = [0, 0.3 * D, 0.45 * D, 0.65 * D, 0.8 * D, D]
+    ego_v = [9.0, 6.0, 4.0, 4.5, 5.0, 1.5]          # slows down again for the crosswalk
+    # The junction is at least 15 m ahead, so a short sequence never puts traffic onto the ego.
+    turn_start = max(15.0, float(integrate_speed(np.array([0.4 * D]), ego_t, ego_v)[0]))
     radius = 11.0
     path = turn_path((0.0, 0.0), turn_start, radius, np.pi / 2)
     ego_xy, ego_yaw, _ = _ego(t, ego_t, ego_v, path)
@@ -408,7 +409,7 @@ def scenario_turn(name: str, F: int, rng: np.random.Generator) -> SequenceWorld:
     ev: list[EventSpec] = []
     crossing = [
         b.add("car", straight_path((x_cross - 1.75, 0.0), -np.pi / 2), 0.0, [0, D], [8.0, 8.0],
-              t_ref_s=0.22 * D, role="crossing right-to-left... from the left"),
+              t_ref_s=0.22 * D, role="crossing"),
         b.add("car", straight_path((x_cross + 1.75, 0.0), np.pi / 2), 0.0, [0, D], [7.0, 7.0],
               t_ref_s=0.12 * D, role="crossing, then lead after the turn"),
         b.add("van", straight_path((x_cross - 1.75, 0.0), -np.pi / 2), 0.0, [0, D], [7.5, 7.5],
@@ -421,38 +422,36 @@ def scenario_turn(name: str, F: int, rng: np.random.Generator) -> SequenceWorld:
                                                               / 4.0 * FRAME_RATE_HZ)))))
     b.add("car", straight_path((x_cross + 25.0 + 12.0 * D, 3.5), np.pi), 0.0, [0, D], [8.0, 8.0],
           role="oncoming on the main road")
-    # Pedestrians on the crosswalk of the crossing road, 7 m past the junction.
-    peds = [b.add("pedestrian", straight_path((x_cross - 7.0 - 2.0 * k, 7.5 + 0.8 * k), 0.0),
-                  0.0, [0, 0.3 * D, 0.32 * D, D], [0.0, 0.0, 1.3, 1.3]) for k in range(3)]
+    # Pedestrians on the crosswalk of the crossing road, just past the end of the ego's turn.
+    peds = [b.add("pedestrian", straight_path((x_cross - 6.5 - 1.6 * k, 22.0 + 0.7 * k), 0.0),
+                  0.0, [0, 0.42 * D, 0.44 * D, D], [0.0, 0.0, 1.3, 1.3]) for k in range(3)]
     ev.append(EventSpec("crossing", "pedestrians cross the road the ego turns into",
                         tuple(peds), "present"))
     cyclists = [
         b.add("cyclist", straight_path((12.0, -2.6), 0.0), 0.0, [0, D], [4.0, 4.0]),
-        b.add("cyclist", straight_path((x_cross + 2.8, -10.0), np.pi / 2), 0.0, [0, D],
+        b.add("cyclist", straight_path((x_cross + 4.4, -10.0), np.pi / 2), 0.0, [0, D],
               [4.5, 4.5], t_ref_s=0.25 * D),
     ]
     ev.append(EventSpec("crossing", "cyclists on both roads", tuple(cyclists), "present"))
     b.parked_row(x_cross + 12.0, x_cross + 60.0, -3.4, 0.0)
-    b.add("pedestrian", straight_path((x_cross - 6.0, -5.5), 0.0), 0.0, [0, D], [1.2, 1.2])
+    b.add("pedestrian", straight_path((x_cross - 16.0, -5.0), 0.0), 0.0, [0, D], [1.2, 1.2])
     statics = []
-    w = 8.5     # buildings 8.5 m from each road's centre line, in the four corners
-    for sx in (-1, 1):
-        for sy in (-1, 1):
-            x_lo, x_hi = (x_cross - 90.0, x_cross - w) if sx < 0 else (x_cross + w, x_cross + 90)
-            y_lo, y_hi = (-90.0, -w + 1.75) if sy < 0 else (w + 1.75, 90.0)
-            statics.append(StaticBox(np.array([(x_lo + x_hi) / 2, sy * (w + 1.75 + 5.0)
-                                               if sy > 0 else -w + 1.75 - 5.0]), 0.0,
-                                     np.array([x_hi - x_lo - 2.0, 10.0, rng.uniform(8, 18)]),
-                                     np.clip(rng.uniform(0.35, 0.7, 3), 0, 1), "building"))
-            statics.append(StaticBox(np.array([x_cross + sx * (w + 5.0), (y_lo + y_hi) / 2]),
-                                     0.0, np.array([10.0, y_hi - y_lo - 2.0,
-                                                    rng.uniform(8, 18)]),
-                                     np.clip(rng.uniform(0.35, 0.7, 3), 0, 1), "building"))
-    statics.append(StaticBox(np.array([x_cross - 20.0, -5.6]), 0.0, np.array([14.0, 0.3, 1.4]),
+    for sx in (-1, 1):          # building rows in the four corners of the junction
+        x_lo, x_hi = (x_cross - 130.0, x_cross - 9.5) if sx < 0 else (x_cross + 9.5, x_cross + 90)
+        statics += _buildings_along(rng, x_lo, x_hi, -7.5, -1)
+        statics += _buildings_along(rng, x_lo, x_hi, 11.0, 1)
+    for sy in (-1, 1):
+        y_lo, y_hi = (-90.0, -7.5 - 10.0) if sy < 0 else (11.0 + 10.0, 100.0)
+        for sx in (-1, 1):
+            statics += [StaticBox(np.array([x_cross + sx * (9.5 + 5.0), box.centre_xy_m[0]]), 0.0,
+                                  np.array([10.0, box.size_m[0], box.size_m[2]]), box.rgb,
+                                  "building")
+                        for box in _buildings_along(rng, y_lo, y_hi, 0.0, 1)]
+    statics.append(StaticBox(np.array([x_cross - 20.0, -7.0]), 0.0, np.array([14.0, 0.3, 1.4]),
                              np.array([0.55, 0.5, 0.45]), "wall"))
-    statics += _poles_along(x_cross - 60.0, x_cross - 8.0, -5.8, 18.0)
-    roads = [Road(np.array([0.0, 1.75]), 0.0, 5.25, (0.0,), 3.0),
-             Road(np.array([x_cross, 0.0]), np.pi / 2, 5.25, (0.0,), 3.0, (7.5 - 0.0,))]
+    statics += _poles_along(x_cross - 60.0, x_cross - 8.0, -6.2, 18.0)
+    roads = [Road(np.array([0.0, 1.75]), 0.0, 5.25, ((0.0, False),), 3.0),
+             Road(np.array([x_cross, 0.0]), np.pi / 2, 5.25, ((0.0, False),), 3.0, (22.7,))]
     return SequenceWorld(name, "left turn with crossing traffic, pedestrians and cyclists", F,
                          ego_xy, ego_yaw, b.actors, statics, roads,
                          _day_lighting(F, 0.8, "overcast"), ev)
