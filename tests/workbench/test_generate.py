@@ -12,24 +12,14 @@ import json
 from pathlib import Path
 
 import numpy as np
-import pytest
 
+from tests.workbench.conftest import CONFIG, FRAMES
 from tracker.boxes import BoxesCam
 from tracker.calib import kitti_reference_calib
 from tracker.geometry import rotation_y, truncation_fraction
 from tracker.kitti import Sequence, list_sequences, load_detections, load_image, objects
-from workbench.generate import GenerateConfig, generate, main
+from workbench.generate import GenerateConfig, main
 from workbench.sim.world import build_world
-
-FRAMES = 30
-CONFIG = GenerateConfig(num_sequences=2, num_frames=FRAMES, seed=3, lidar_density=0.5,
-                        write_masks=True)
-
-
-@pytest.fixture(scope="session")
-def world_root(tmp_path_factory) -> Path:
-    return generate(tmp_path_factory.mktemp("sim") / "world", CONFIG, progress=False,
-                    workers=1)
 
 
 def _truth(root: Path, name: str) -> dict[str, np.ndarray]:

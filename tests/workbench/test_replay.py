@@ -120,3 +120,65 @@ def test_serve_binds_grpc_to_localhost_and_shuts_down_cleanly(kitti_root, tmp_pa
     assert proc.returncode == 0, err
     assert "serving gRPC on 127.0.0.1" in out
     assert "/world/ego/tracks" in entity_paths(tmp_path / "live.rrd")
+
+
+# ----------------------------------------------------------------------- simulated sensors
+@pytest.fixture(scope="module")
+def sim_rrd(tmp_path_factory, world_root) -> Path:
+    """The simulated day street (LIDAR, images, oxts), all 30 frames, LIDAR coloured by box."""
+    rrd = tmp_path_factory.mktemp("replay") / "sim.rrd"
+    assert main(["--data", str(world_root), "--seq", "0000", "--save", str(rrd),
+                 "--colour-points", "box"]) == 0
+    return rrd
+
+
+def test_sensor_replay_logs_one_row_per_frame_of_points_image_and_pose(sim_rrd, world_root):
+    from tests.workbench.conftest import FRAMES
+    from tracker.kitti import load_velodyne
+
+    for entity in ("/world/ego/lidar", "/world/ego/camera/image", "/world/ego",
+                   "/world/ego/tracks", "/world/ego/links", "/bev/scene"):
+        counts = rows_per_frame(sim_rrd, entity)
+        assert sorted(counts) == list(range(FRAMES)) and set(counts.values()) == {1}, entity
+    positions = column(sim_rrd, "/world/ego/lidar", "Points3D:positions")
+    scan = load_velodyne(world_root / "training/velodyne/0000/000007.bin")
+    assert len(positions[7][1]) == len(scan)            # not downsampled unless asked
+    assert np.allclose(np.array(positions[7][1]), scan[:, :3])
+
+
+def test_match_net_inputs_are_logged_with_their_shapes(sim_rrd):
+    paths = set(entity_paths(sim_rrd))
+    assert {"/features/bev_pair", "/features/frontal_pair", "/features/crop_src",
+            "/features/crop_dst", "/features/link"} <= paths
+    for entity, shape in (("/features/bev_pair", (180, 200, 3)),
+                          ("/features/frontal_pair", (37, 124, 3)),
+                          ("/features/crop_dst", (224, 224, 3))):
+        formats = column(sim_rrd, entity, "Image:format")
+        width, height = formats[0][1][0]["width"], formats[0][1][0]["height"]
+        assert (height, width) == shape[:2], entity
+
+
+def test_projected_gt_wireframes_lie_inside_the_image_where_the_box_is_in_view(sim_rrd,
+                                                                              world_root):
+    from tracker.kitti import load_tracking_file
+
+    labels = load_tracking_file(world_root / "training/label_02/0000.txt")
+    strips = column(sim_rrd, "/world/ego/camera/gt_wireframe", "LineStrips2D:strips")
+    checked = 0
+    for frame, cell in strips:
+        gt = labels[(labels.frame == frame) & ~labels.is_dontcare]
+        if cell is None or len(gt) == 0 or (gt.truncation > 0.0).any():
+            continue     # only frames whose every object is fully inside the image
+        points = np.concatenate([np.array(s) for s in cell])
+        assert points[:, 0].min() >= -1 and points[:, 0].max() <= 1242 + 1
+        assert points[:, 1].min() >= -1 and points[:, 1].max() <= 375 + 1
+        checked += 1
+    assert checked > 0
+
+
+def test_downsampling_caps_the_points(world_root, tmp_path):
+    rrd = tmp_path / "small.rrd"
+    assert main(["--data", str(world_root), "--seq", "0001", "--frames", "0:5",
+                 "--max-points", "5000", "--save", str(rrd)]) == 0
+    positions = column(rrd, "/world/ego/lidar", "Points3D:positions")
+    assert [len(p) for _, p in positions] == [5000] * 5
