@@ -172,6 +172,7 @@ class ReplayLogger:
             records = records[np.argsort(records.frame, kind="stable")]
         self.records = records
         self.record_start = frame_slices(records.frame, n) if records is not None else None
+        self.running = self._running_counts() if records is not None else None
         self.images: OrderedDict[int, np.ndarray] = OrderedDict()
         self.windows_logged: set[int] = set()
         self.score_range = self._score_range()
@@ -397,8 +398,8 @@ class ReplayLogger:
             cell = np.floor(grid.to_pixels(cam[:, [0, 2]])).astype(np.int64)
             ok = (cell[:, 0] >= 0) & (cell[:, 0] < grid.cols) & (cell[:, 1] >= 0) \
                 & (cell[:, 1] < grid.rows) & (cam[:, 1] < 1.4)       # above the road surface
-            counts = np.zeros((grid.rows, grid.cols))
-            np.add.at(counts, (cell[ok, 1], cell[ok, 0]), 1)
+            flat = cell[ok, 1] * grid.cols + cell[ok, 0]
+            counts = np.bincount(flat, minlength=grid.rows * grid.cols).reshape(image.shape[:2])
             image[:] = np.clip(40 * np.log1p(counts), 0, 160).astype(np.uint8)[..., None]
         if len(tracks):
             occupancy = bev_occupancy(tracks, grid).astype(bool)
@@ -426,33 +427,44 @@ class ReplayLogger:
             text = describe_event(kind, int(events.gt_id[i]), int(events.track_id[i]),
                                   int(events.previous_track_id[i]))
             labels.append(text)
-            conditions = (f"occlusion {events.occlusion[i]}, truncation "
-                          f"{events.truncation[i]:.2f}, distance {events.distance_m[i]:.1f} m, "
-                          f"brightness {'n/a' if np.isnan(brightness[i]) else f'{brightness[i]:.0f}'}")
+            conditions = describe_conditions(int(events.occlusion[i]),
+                                             float(events.truncation[i]),
+                                             float(events.distance_m[i]), float(brightness[i]),
+                                             float(events.iou[i]))
             self.rec.log("errors/log", rr.TextLog(f"{text} | {conditions}",
                                                   level=rr.TextLogLevel.WARN))
         colours = np.array([ERROR_COLOURS[str(k)] for k in events.kind], dtype=np.uint8)
         log_boxes(self.rec, "errors", boxes, colours.reshape(-1, 3), labels,
                   kind=events.kind.astype(str), brightness=brightness)
 
+    def _running_counts(self) -> dict[str, np.ndarray]:
+        """Per frame, the counts of each record kind up to and including that frame."""
+        n = self.seq.num_frames
+        records = self.records
+        counts = {}
+        for kind in (*ERROR_KINDS, "TP", "TP_IGNORED"):
+            rows = records.kind == kind
+            counts[kind] = np.cumsum(np.bincount(records.frame[rows], minlength=n)[:n])
+        matched = np.isin(records.kind, ["TP", "TP_IGNORED"])
+        counts["iou_sum"] = np.cumsum(np.bincount(records.frame[matched],
+                                                  weights=records.iou[matched], minlength=n)[:n])
+        return counts
+
     def _log_frame_scalars(self, t: int, tracks: BoxesCam) -> None:
         log_scalar(self.rec, "metrics/num_tracks", len(tracks))
         if self.records is None:
             return
-        done = self.records[:self.record_start[t + 1]]
-        fn = int((done.kind == "FN").sum())
-        fp = int((done.kind == "FP").sum())
-        ids = int((done.kind == "IDS").sum())
-        tp = int((done.kind == "TP").sum())
-        matched = np.isin(done.kind, ["TP", "TP_IGNORED"])
-        n_gt = tp + fn
+        c = self.running
+        n_gt = c["TP"][t] + c["FN"][t]
         if n_gt:
-            log_scalar(self.rec, "metrics/mota", 1.0 - (fn + fp + ids) / n_gt)
-        if matched.any():
-            log_scalar(self.rec, "metrics/motp", float(done.iou[matched].mean()))
-        now = self._records(t)
+            log_scalar(self.rec, "metrics/mota", 1.0 - (c["FN"][t] + c["FP"][t] + c["IDS"][t])
+                       / n_gt)
+        n_matched = c["TP"][t] + c["TP_IGNORED"][t]
+        if n_matched:
+            log_scalar(self.rec, "metrics/motp", c["iou_sum"][t] / n_matched)
         for kind in ERROR_KINDS:
-            log_scalar(self.rec, f"metrics/{kind.lower()}", int((now.kind == kind).sum()))
+            now = c[kind][t] - (c[kind][t - 1] if t > 0 else 0)
+            log_scalar(self.rec, f"metrics/{kind.lower()}", int(now))
 
 
 def describe_event(kind: str, gt_id: int, track_id: int, previous_track_id: int) -> str:
@@ -463,6 +475,16 @@ def describe_event(kind: str, gt_id: int, track_id: int, previous_track_id: int)
     if kind == "FN":
         return f"FN gt {gt_id}"
     return f"FP track {track_id}"
+
+
+def describe_conditions(occlusion: int, truncation: float, distance_m: float,
+                        brightness: float, iou: float) -> str:
+    """The conditions of an error event, e.g. ``occlusion 2, truncation 0.00, distance 34.2 m,
+    brightness 41, best IoU 0.31``; GT-only fields read ``n/a`` for false positives."""
+    return (f"occlusion {occlusion if occlusion >= 0 else 'n/a'}, truncation "
+            f"{f'{truncation:.2f}' if truncation >= 0 else 'n/a'}, distance {distance_m:.1f} m, "
+            f"brightness {'n/a' if np.isnan(brightness) else f'{brightness:.0f}'}, "
+            f"best IoU {iou:.2f}")
 
 
 def pair_image(grids: np.ndarray) -> np.ndarray:
