@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib.metadata
 from collections import OrderedDict
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -175,6 +176,8 @@ class ReplayLogger:
         self.running = self._running_counts() if records is not None else None
         self.images: OrderedDict[int, np.ndarray] = OrderedDict()
         self.windows_logged: set[int] = set()
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sensor-read")
+        self._prefetch: tuple[int, Future] | None = None
         self.score_range = self._score_range()
 
     # --------------------------------------------------------------------------- setup
@@ -236,10 +239,9 @@ class ReplayLogger:
     def log_frame(self, t: int) -> None:
         rec = self.rec
         rec.set_time("frame", sequence=t)
-        frame = self.seq.frame(t)
+        points, image = self._read_sensors(t)
         if self.T_world_from_velo is not None:
             log_ego_pose(rec, self.T_world_from_velo[t])
-        image = frame.image()
         gray = None
         if image is not None:
             self._remember_image(t, image)
@@ -252,7 +254,6 @@ class ReplayLogger:
         track_rows = np.arange(self.track_start[t], self.track_start[t + 1])
         records = self._records(t)
 
-        points = frame.points_velo()
         if points is not None:
             self._log_lidar(points, tracks)
         self._log_boxes(t, gt, dets, tracks, track_rows, records, gray)
@@ -261,6 +262,21 @@ class ReplayLogger:
         if records is not None:
             self._log_errors(t, records, gray)
         self._log_frame_scalars(t, tracks)
+
+    def _read_sensors(self, t: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """This frame's scan and image; the next frame's are read meanwhile in a thread
+        (PNG decoding and file reads release the GIL), one frame ahead at most."""
+        pending = self._prefetch
+        if pending is None or pending[0] != t:
+            pending = (t, self._pool.submit(_load_sensors, self.seq, t))
+        result = pending[1].result()
+        self._prefetch = None
+        if t + 1 < self.seq.num_frames:
+            self._prefetch = (t + 1, self._pool.submit(_load_sensors, self.seq, t + 1))
+        return result
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
 
     def _remember_image(self, t: int, image: np.ndarray) -> None:
         self.images[t] = image
@@ -465,6 +481,11 @@ class ReplayLogger:
         for kind in ERROR_KINDS:
             now = c[kind][t] - (c[kind][t - 1] if t > 0 else 0)
             log_scalar(self.rec, f"metrics/{kind.lower()}", int(now))
+
+
+def _load_sensors(seq, t: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+    frame = seq.frame(t)
+    return frame.points_velo(), frame.image()
 
 
 def describe_event(kind: str, gt_id: int, track_id: int, previous_track_id: int) -> str:

@@ -35,6 +35,7 @@ from tracker.kitti import Sequence, load_tracking_file
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_RECORDINGS = Path("recordings")
+FLUSH_EVERY_FRAMES = 10
 MATCH_CLASSES = {"car": ("Car", "Van"), "pedestrian": ("Pedestrian", "Person_sitting"),
                  "cyclist": ("Cyclist",)}
 DISTANCE_BINS_M = np.array([0, 10, 20, 30, 40, 50, 60, 80, 1000], dtype=np.float64)
@@ -248,8 +249,13 @@ def run(args: argparse.Namespace) -> int:
     logger = ReplayLogger(rec, data, max_points=args.max_points,
                           colour_points=args.colour_points, missing_sensors=missing)
     logger.log_static()
-    for frame in progress(frames, desc=f"replay {seq.name}"):
+    for i, frame in enumerate(progress(frames, desc=f"replay {seq.name}")):
         logger.log_frame(frame)
+        if i % FLUSH_EVERY_FRAMES == FLUSH_EVERY_FRAMES - 1:
+            # Without a flush the SDK queues rows faster than the sink drains them (about
+            # 1 MB a frame here): flushing keeps memory flat in the sequence length.
+            rec.flush()
+    logger.close()
     rec.flush()
     if grpc is not None:
         linger(args.linger)
