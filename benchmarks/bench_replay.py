@@ -1,6 +1,8 @@
 """Benchmark: replay (tracking + Rerun logging) of simulated sequences with full-density LIDAR.
 
-Prints, for 100- and 1000-frame sequences: frames per second of the replay (target >= 30),
+Prints, for 100- and 1000-frame sequences: frames per second of the replay (target >= 30;
+the whole run: tracking, evaluation, reading and logging every frame, writing the file, but not
+the one-time Python imports),
 .rrd bytes per frame, points per frame and the replay process's peak RSS (target: flat from 100
 to 1000 frames). Each replay runs in a fresh process so its peak RSS is its own. The sequences
 are generated first (not timed) into a cache folder.
@@ -20,6 +22,7 @@ from pathlib import Path
 CHILD = r"""
 import json, resource, sys, time
 from pathlib import Path
+import rerun, tracker.metrics, tracker.track, workbench.logger   # imports are not timed
 from workbench.replay import main
 data, rrd = sys.argv[1], sys.argv[2]
 t0 = time.perf_counter()

@@ -7,22 +7,28 @@ positive theta rewards a variable and negative theta penalises it.
 
 The default :class:`SpatialCostModel` needs detections only (no images, no LIDAR)::
 
-    theta_det  = det_scale * score + det_bias + det_offset        (log-odds that a detection is
+    theta_det  = det_weights . psi + det_bias + det_offset        (log-odds that a detection is
                                                                    a true object, + an offset)
-    theta_link = link_scale * log sigmoid(w . phi + b) + link_offset - gap_penalty * (gap - 1)
+    theta_link = link_scale * (w . phi + b) + link_offset - gap_penalty * (gap - 1)
     theta_new  = theta_end = -new_end_cost
 
-``det_scale, det_bias`` come from a logistic regression of detection correctness on the score,
-``w, b`` from a logistic regression of link correctness on the link features phi
-(:class:`LinkFeatures`); the few remaining scalars are chosen on the train split
-(:mod:`tracker.fit`). With ``link_scale = 1, link_offset = 0`` this is the MAP formulation of
-Zhang, Li & Nevatia (2008): log-odds per detection, log link likelihood per link.
+``det_weights, det_bias`` come from a logistic regression of detection correctness on the
+detection features psi (:func:`detection_features`: the score, and the image height and range
+that tell how far the score can be trusted); ``w, b`` from a logistic regression of "same
+object" on the link features phi (:class:`LinkFeatures`), over candidate links between two true
+detections. So theta_det is the log-odds that a detection is real and theta_link a scaled
+log-odds that two real detections are one object: a consistent link rewards a chain, which is
+what lets a track carry a weak detection, while a detection's own evidence is counted once, in
+theta_det. (Scoring links by the log-likelihood log sigmoid(.) <= 0 instead, as in the MAP
+formulation of Zhang, Li & Nevatia 2008, scored lower on the train split, by about a point when
+we compared them: links can then only cost, so a weak detection is never worth keeping.)
+The few remaining scalars are chosen on the train split (:mod:`tracker.fit`).
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -30,7 +36,7 @@ import numpy as np
 
 from tracker.boxes import BoxesCam
 from tracker.geometry import bev_corners, convex_intersection_area
-from tracker.graph import DetectionGraph
+from tracker.graph import DetectionGraph, mean_end_velocity
 
 
 @dataclass(frozen=True, eq=False)
@@ -45,6 +51,18 @@ class Costs:
     theta_link: np.ndarray
     theta_new: float
     theta_end: float
+
+    def with_links(self, keep: np.ndarray) -> Costs:
+        """The costs of a graph reduced by :meth:`DetectionGraph.with_links` with ``keep``."""
+        return Costs(self.theta_det, self.theta_link[keep], self.theta_new, self.theta_end)
+
+    def dominated_links(self) -> np.ndarray:
+        """(L,) bool: links worth less than ending one track and starting another.
+
+        Replacing such a link by an end and a new strictly improves any solution, so no optimum
+        uses it, and removing it from the graph changes no optimal assignment.
+        """
+        return self.theta_link < self.theta_new + self.theta_end
 
     def vector(self) -> np.ndarray:
         """(3N + L,) theta aligned with y = [det | link | new | end]."""
@@ -62,21 +80,47 @@ class CostContext:
     velocity_mpf: (N, 3) per-detection velocity estimate in the graph's reference frame
         (``graph.boxes_ref``), metres per frame; NaN rows where unknown. None: no estimates.
     sequence: the :class:`tracker.kitti.Sequence` (images, LIDAR for learned models), or None.
+    link_features: features already computed for this graph and velocity (saves recomputing
+        them when the caller keeps them for inspection), or None.
     """
 
     velocity_mpf: np.ndarray | None = None
     sequence: Any = None
+    link_features: LinkFeatures | None = None
 
 
 class CostModel(Protocol):
-    """Anything that turns a graph into costs."""
+    """Anything that turns a graph into costs.
+
+    A model may also offer ``surely_dominated(graph, context) -> (L,) bool`` (links it can tell
+    cheaply will be dominated, :meth:`Costs.dominated_links`); the tracker then drops them
+    before asking for the costs.
+    """
 
     def costs(self, graph: DetectionGraph, context: CostContext) -> Costs: ...
 
 
 # ------------------------------------------------------------------------------ features
+DET_FEATURE_NAMES = ("score", "negative_score", "log_height_px", "range_10m", "at_image_side")
+IMAGE_WIDTH_PX = 1242.0
+
+
+def detection_features(boxes: BoxesCam) -> np.ndarray:
+    """(N, 5) detection features, columns named by :data:`DET_FEATURE_NAMES`.
+
+    score (the detector's logit), min(score, 0), log of the 2D box height in pixels, ground
+    range in units of 10 m, and 1 where the 2D box touches the left or right image side.
+    """
+    score = np.asarray(boxes.score, np.float64)
+    height = np.maximum(boxes.height_px, 1.0)
+    side = (boxes.box2d_px[:, 0] < 5.0) | (boxes.box2d_px[:, 2] > IMAGE_WIDTH_PX - 6.0)
+    return np.column_stack([score, np.minimum(score, 0.0), np.log(height),
+                            boxes.distance_m / 10.0, side.astype(np.float64)])
+
+
 LINK_FEATURE_NAMES = ("residual_mpf", "log_residual", "iou_bev", "log_volume_ratio",
-                      "yaw_difference_rad", "extra_gap", "no_prediction", "no_prediction_residual")
+                      "yaw_difference_rad", "extra_gap", "no_prediction", "no_prediction_residual",
+                      "range_10m", "residual_x_range")
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,6 +135,8 @@ class LinkFeatures:
     log_volume_ratio:     (L,) |log(volume_src / volume_dst)|.
     yaw_difference_rad:   (L,) heading difference modulo pi, in [0, pi/2].
     gap:                  (L,) int64 frames spanned.
+    range_m:              (L,) mean ground range of the two boxes from their cameras (LIDAR
+                          detections get noisier with range).
     """
 
     distance_m: np.ndarray
@@ -100,23 +146,31 @@ class LinkFeatures:
     log_volume_ratio: np.ndarray
     yaw_difference_rad: np.ndarray
     gap: np.ndarray
+    range_m: np.ndarray
+
+    def with_links(self, keep: np.ndarray) -> LinkFeatures:
+        """The rows of the links selected by ``keep``."""
+        return LinkFeatures(**{f.name: getattr(self, f.name)[keep] for f in fields(self)})
 
     def matrix(self) -> np.ndarray:
         """(L, F) design matrix, columns named by :data:`LINK_FEATURE_NAMES`."""
         rate = self.residual_m / self.gap
         no_pred = (~self.has_prediction).astype(np.float64)
+        range_10m = self.range_m / 10.0
         return np.column_stack([rate, np.log(0.05 + rate), self.iou_bev, self.log_volume_ratio,
                                 self.yaw_difference_rad, self.gap - 1.0, no_pred,
-                                no_pred * rate])
+                                no_pred * rate, range_10m, rate * range_10m])
 
 
-def link_features(graph: DetectionGraph, velocity_mpf: np.ndarray | None = None
-                  ) -> LinkFeatures:
+def link_features(graph: DetectionGraph, velocity_mpf: np.ndarray | None = None,
+                  iou_upper_bound: bool = False) -> LinkFeatures:
     """Features of every link of ``graph`` (see :class:`LinkFeatures`).
 
     velocity_mpf: (N, 3) velocity per detection in ``graph.boxes_ref``, metres per frame, NaN
     where unknown. The predicted displacement of a link is ``gap`` times the mean of the
     available end velocities.
+    iou_upper_bound: skip the polygon clipping and report 1 for every pair whose footprints
+    may overlap (0 for the others, which is exact): a cheap upper bound of ``iou_bev``.
     """
     boxes = graph.boxes_ref
     src, dst, gap = graph.link_src, graph.link_dst, graph.link_gap
@@ -125,31 +179,42 @@ def link_features(graph: DetectionGraph, velocity_mpf: np.ndarray | None = None
     displacement = np.zeros_like(delta)
     has = np.zeros(len(src), bool)
     if velocity_mpf is not None and len(src):
-        v = np.stack([velocity_mpf[src], velocity_mpf[dst]])                 # (2, L, 3)
-        known = np.isfinite(v).all(axis=2)
-        count = known.sum(axis=0)
-        has = count > 0
-        mean_v = np.where(known[..., None], v, 0.0).sum(axis=0) / np.maximum(count, 1)[:, None]
+        mean_v, has = mean_end_velocity(velocity_mpf, src, dst)
         displacement = mean_v * gapf[:, None]
     residual = delta - displacement
-    predicted_src = boxes[src].replace(xyz_cam_m=boxes.xyz_cam_m[src] + displacement)
+    # Footprints are computed once per detection; the earlier box is moved by the predicted
+    # displacement (a translation) before the overlap is measured.
+    corners = None if iou_upper_bound else bev_corners(boxes)                  # (N, 4, 2)
+    footprint_area = boxes.hwl_m[:, 1] * boxes.hwl_m[:, 2]
+    reach = np.hypot(boxes.hwl_m[:, 1], boxes.hwl_m[:, 2]) / 2
+    residual_m = np.hypot(residual[:, 0], residual[:, 2])
     return LinkFeatures(
         distance_m=np.hypot(delta[:, 0], delta[:, 2]),
-        residual_m=np.hypot(residual[:, 0], residual[:, 2]),
+        residual_m=residual_m,
         has_prediction=has,
-        iou_bev=pairwise_iou_bev(predicted_src, boxes[dst]),
+        iou_bev=(residual_m < reach[src] + reach[dst]).astype(np.float64) if iou_upper_bound
+        else pairwise_iou_bev(corners[src] + displacement[:, None, [0, 2]], corners[dst],
+                              footprint_area[src], footprint_area[dst],
+                              residual_m < reach[src] + reach[dst]),
         log_volume_ratio=np.abs(np.log(boxes.volume_m3[src] / boxes.volume_m3[dst])),
         yaw_difference_rad=yaw_difference(boxes.rotation_y_rad[src], boxes.rotation_y_rad[dst]),
         gap=gap,
+        range_m=(graph.detections.distance_m[src] + graph.detections.distance_m[dst]) / 2,
     )
 
 
-def pairwise_iou_bev(a: BoxesCam, b: BoxesCam) -> np.ndarray:
-    """(K,) BEV IoU of row pairs a[k], b[k] (no K x K matrix)."""
-    if len(a) == 0:
-        return np.zeros(0)
-    inter = convex_intersection_area(bev_corners(a), bev_corners(b))
-    union = a.hwl_m[:, 1] * a.hwl_m[:, 2] + b.hwl_m[:, 1] * b.hwl_m[:, 2] - inter
+def pairwise_iou_bev(corners_a: np.ndarray, corners_b: np.ndarray, area_a: np.ndarray,
+                     area_b: np.ndarray, may_overlap: np.ndarray | None = None) -> np.ndarray:
+    """(K,) IoU of K pairs of footprints (K, 4, 2) with areas (K,), no K x K matrix.
+
+    ``may_overlap`` (K,) bool marks the pairs whose circumscribed circles meet; the others have
+    IoU 0 and are not clipped (most candidate links).
+    """
+    inter = np.zeros(len(corners_a))
+    near = np.arange(len(corners_a)) if may_overlap is None else np.flatnonzero(may_overlap)
+    if len(near):
+        inter[near] = convex_intersection_area(corners_a[near], corners_b[near])
+    union = area_a + area_b - inter
     return np.clip(inter / np.maximum(union, 1e-12), 0.0, 1.0)
 
 
@@ -159,31 +224,26 @@ def yaw_difference(a_rad: np.ndarray, b_rad: np.ndarray) -> np.ndarray:
     return np.minimum(d, np.pi - d)
 
 
-def log_sigmoid(x: np.ndarray) -> np.ndarray:
-    """log(1 / (1 + exp(-x))), stable for large |x|."""
-    return -np.logaddexp(0.0, -x)
-
-
 # --------------------------------------------------------------------------- spatial model
 @dataclass(frozen=True)
 class SpatialCostModel:
     """The default cost model: detector score and box geometry only (module docstring).
 
-    det_scale, det_bias:  logistic model of P(true object | score), per unit of score.
+    det_weights, det_bias: logistic model of P(true object | detection features).
     det_offset:           added to theta_det (trades false positives against misses).
     link_weights:         logistic weights over :data:`LINK_FEATURE_NAMES`.
     link_bias:            logistic bias.
-    link_scale:           multiplies the link log-likelihood.
+    link_scale:           multiplies the link log-odds.
     link_offset:          added to theta_link.
     gap_penalty:          subtracted per skipped frame of a skip link.
     new_end_cost:         -theta_new = -theta_end.
     """
 
-    det_scale: float = 1.0
-    det_bias: float = 0.0
+    det_weights: tuple[float, ...] = (0.75, 0.0, 0.0, 0.0, 0.0)
+    det_bias: float = -2.5
     det_offset: float = 0.0
     link_weights: tuple[float, ...] = field(
-        default=(-3.0, -1.0, 2.0, -2.0, -2.0, -0.5, 0.0, 1.0))
+        default=(-3.0, -1.0, 2.0, -2.0, -2.0, -0.5, 0.0, 1.0, 0.0, 0.0))
     link_bias: float = 2.0
     link_scale: float = 1.0
     link_offset: float = 0.0
@@ -191,50 +251,77 @@ class SpatialCostModel:
     new_end_cost: float = 2.0
 
     def __post_init__(self) -> None:
+        if len(self.det_weights) != len(DET_FEATURE_NAMES):
+            raise ValueError(f"det_weights needs {len(DET_FEATURE_NAMES)} values "
+                             f"({', '.join(DET_FEATURE_NAMES)}), got {len(self.det_weights)}")
         if len(self.link_weights) != len(LINK_FEATURE_NAMES):
             raise ValueError(f"link_weights needs {len(LINK_FEATURE_NAMES)} values "
                              f"({', '.join(LINK_FEATURE_NAMES)}), got {len(self.link_weights)}")
-        values = [self.det_scale, self.det_bias, self.det_offset, *self.link_weights,
+        values = [*self.det_weights, self.det_bias, self.det_offset, *self.link_weights,
                   self.link_bias, self.link_scale, self.link_offset, self.gap_penalty,
                   self.new_end_cost]
         if not np.isfinite(values).all():
             raise ValueError("SpatialCostModel parameters must be finite")
 
-    def detection_log_odds(self, score: np.ndarray) -> np.ndarray:
-        """(N,) fitted log-odds that a detection with this score is a true object."""
-        return self.det_scale * np.asarray(score, np.float64) + self.det_bias
+    def detection_log_odds(self, boxes: BoxesCam) -> np.ndarray:
+        """(N,) fitted log-odds that each detection is a true object."""
+        return detection_features(boxes) @ np.asarray(self.det_weights) + self.det_bias
 
     def link_logit(self, features: LinkFeatures) -> np.ndarray:
         """(L,) fitted log-odds that a link joins two detections of one object."""
         return features.matrix() @ np.asarray(self.link_weights) + self.link_bias
 
     def costs_from_features(self, graph: DetectionGraph, features: LinkFeatures) -> Costs:
-        theta_link = (self.link_scale * log_sigmoid(self.link_logit(features)) + self.link_offset
+        theta_link = (self.link_scale * self.link_logit(features) + self.link_offset
                       - self.gap_penalty * (features.gap - 1))
-        theta_det = self.detection_log_odds(graph.detections.score) + self.det_offset
+        theta_det = self.detection_log_odds(graph.detections) + self.det_offset
         return Costs(theta_det=theta_det, theta_link=theta_link, theta_new=-self.new_end_cost,
                      theta_end=-self.new_end_cost)
 
+    def surely_dominated(self, graph: DetectionGraph, context: CostContext = CostContext()
+                         ) -> np.ndarray:
+        """(L,) bool: links whose theta is certainly below theta_new + theta_end (never used by
+        an optimum, see :meth:`Costs.dominated_links`), found without the costly BEV IoU.
+
+        theta_link is linear in the IoU feature, so evaluating it at the IoU's upper bound (or
+        at 0 when its weight is negative) bounds it from above. Lets the tracker drop most long
+        skip-link candidates before their exact features are computed.
+        """
+        bound = link_features(graph, context.velocity_mpf, iou_upper_bound=True)
+        weight = self.link_scale * self.link_weights[LINK_FEATURE_NAMES.index("iou_bev")]
+        if weight < 0:
+            bound = replace(bound, iou_bev=np.zeros_like(bound.iou_bev))
+        upper = self.costs_from_features(graph, bound)
+        return upper.dominated_links()
+
     def costs(self, graph: DetectionGraph, context: CostContext = CostContext()) -> Costs:
         """Costs of ``graph``; uses ``context.velocity_mpf`` for the link prediction if given."""
-        return self.costs_from_features(graph, link_features(graph, context.velocity_mpf))
+        features = context.link_features
+        if features is None:
+            features = link_features(graph, context.velocity_mpf)
+        return self.costs_from_features(graph, features)
 
     # ---------------------------------------------------------------- persistence
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
+        out["det_weights"] = list(self.det_weights)
+        out["det_feature_names"] = list(DET_FEATURE_NAMES)
         out["link_weights"] = list(self.link_weights)
         out["link_feature_names"] = list(LINK_FEATURE_NAMES)
         return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> SpatialCostModel:
-        names = data.get("link_feature_names")
-        if names is not None and tuple(names) != LINK_FEATURE_NAMES:
-            raise ValueError(f"model link features {names} differ from {LINK_FEATURE_NAMES}")
+        for key, expected in (("det_feature_names", DET_FEATURE_NAMES),
+                              ("link_feature_names", LINK_FEATURE_NAMES)):
+            names = data.get(key)
+            if names is not None and tuple(names) != expected:
+                raise ValueError(f"model {key} {names} differ from {expected}")
         known = {f.name for f in fields(cls)}
         values = {k: v for k, v in data.items() if k in known}
-        if "link_weights" in values:
-            values["link_weights"] = tuple(float(w) for w in values["link_weights"])
+        for key in ("det_weights", "link_weights"):
+            if key in values:
+                values[key] = tuple(float(w) for w in values[key])
         return cls(**values)
 
     def save(self, path: str | Path) -> None:

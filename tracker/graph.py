@@ -20,7 +20,9 @@ class whose ground-plane (x, z) centre distance is below a speed bound,
 ``gate_base_m + max_speed_mps * frame_dt_s * k``. When per-frame poses are given, centres are
 first expressed in the camera frame of the window's first frame (ego-motion compensation), so
 the bound applies to the objects' own motion; without poses it applies to the motion relative
-to the ego car, which is why the default speed bound is generous.
+to the ego car, which is why the default speed bound is generous (on the KITTI train split,
+99.9 % of true links move less than 3.1 m per frame relative to the camera, the fastest 4.8 m
+at a gap of one frame: inside the default gate of 2 m + 3 m per frame).
 """
 
 from __future__ import annotations
@@ -29,7 +31,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.spatial import cKDTree
 
 from tracker.boxes import BoxesCam
 
@@ -44,13 +45,18 @@ class GraphConfig:
     gate_base_m:    slack added to the gate radius, metres (detector noise).
     frame_dt_s:     time between frames (KITTI: 0.1 s).
     match_class:    only link detections of the same class.
+    max_residual_mpf: when velocity estimates are given, a link with a prediction must land
+                    within ``gate_base_m + max_residual_mpf * gap`` metres of the predicted
+                    position (on the train split 99 % of true links land within 0.55 m after
+                    one frame and 1.5 m after eight).
     """
 
     max_gap: int = 1
-    max_speed_mps: float = 40.0
-    gate_base_m: float = 1.5
+    max_speed_mps: float = 30.0
+    gate_base_m: float = 2.0
     frame_dt_s: float = 0.1
     match_class: bool = True
+    max_residual_mpf: float = 0.5
 
     def gate_radius_m(self, gap: np.ndarray | int) -> np.ndarray:
         """Gate radius in metres for a link spanning ``gap`` frames."""
@@ -112,6 +118,13 @@ class DetectionGraph:
     def end_slice(self) -> slice:
         return slice(2 * self.n_det + self.n_link, 3 * self.n_det + self.n_link)
 
+    def with_links(self, keep: np.ndarray) -> DetectionGraph:
+        """The same detections with only the links selected by ``keep`` ((L,) bool or index)."""
+        src, dst, gap = self.link_src[keep], self.link_dst[keep], self.link_gap[keep]
+        return DetectionGraph(detections=self.detections, boxes_ref=self.boxes_ref,
+                              reference_frame=self.reference_frame, link_src=src, link_dst=dst,
+                              link_gap=gap, A=constraint_matrix(self.n_det, src, dst))
+
 
 def transform_boxes(boxes: BoxesCam, T_ref_from_cam: np.ndarray) -> BoxesCam:
     """Boxes moved by per-box rigid transforms (K, 4, 4) (or one (4, 4)), headings included.
@@ -127,7 +140,8 @@ def transform_boxes(boxes: BoxesCam, T_ref_from_cam: np.ndarray) -> BoxesCam:
 
 
 def build_graph(detections: BoxesCam, config: GraphConfig = GraphConfig(),
-                T_world_from_cam: np.ndarray | None = None) -> DetectionGraph:
+                T_world_from_cam: np.ndarray | None = None,
+                velocity_mpf: np.ndarray | None = None) -> DetectionGraph:
     """Build the detection graph of a window.
 
     Args:
@@ -136,10 +150,16 @@ def build_graph(detections: BoxesCam, config: GraphConfig = GraphConfig(),
         T_world_from_cam: optional (F, 4, 4) per-frame poses indexed by frame number (the row
             for frame t maps camera-t coordinates to the world). Frames of the detections must be
             < F. None: no ego-motion compensation.
+        velocity_mpf: optional (N, 3) velocity per detection in the reference frame of the
+            graph (see ``boxes_ref``), metres per frame, NaN where unknown, **in the frame-sorted
+            order** of ``detections`` (what a previous graph of the same detections had). An
+            earlier detection with an estimate is then linked only near its predicted position,
+            and every link with an estimate at either end must pass the residual gate of the
+            mean end velocity (``max_residual_mpf``): most long skip-link candidates go.
 
     Returns:
-        A :class:`DetectionGraph`; links ordered by (gap, src, dst). O(N log N + L) time and
-        memory: candidate pairs come from a k-d tree, never from an N x N matrix.
+        A :class:`DetectionGraph`; links ordered by (gap, src, dst). Time and memory grow with
+        N x (detections per frame) x max_gap, never with N x N.
     """
     order = np.argsort(detections.frame, kind="stable")
     dets = detections[order]
@@ -154,43 +174,81 @@ def build_graph(detections: BoxesCam, config: GraphConfig = GraphConfig(),
         T_ref_from_cam = np.linalg.inv(poses[reference])[None] @ poses[dets.frame]
         boxes_ref = transform_boxes(dets, T_ref_from_cam)
 
-    src, dst, gap = _candidate_links(boxes_ref, config)
+    src, dst, gap = _candidate_links(boxes_ref, config, velocity_mpf)
+    if velocity_mpf is not None and len(src):
+        keep = _velocity_gate(boxes_ref, src, dst, gap, np.asarray(velocity_mpf), config)
+        src, dst, gap = src[keep], dst[keep], gap[keep]
     return DetectionGraph(detections=dets, boxes_ref=boxes_ref, reference_frame=reference,
                           link_src=src, link_dst=dst, link_gap=gap,
                           A=constraint_matrix(n, src, dst))
 
 
-def _candidate_links(boxes: BoxesCam, config: GraphConfig
+def _candidate_links(boxes: BoxesCam, config: GraphConfig,
+                     velocity_mpf: np.ndarray | None = None
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Gated (src, dst, gap) pairs, one k-d tree query per gap.
+    """Gated (src, dst, gap) pairs, ordered by (gap, src, dst). ``boxes`` must be frame-sorted.
 
-    Points are (x, z, frame * S) with S larger than any gate diameter, so a ball query around
-    (x, z, (frame + k) * S) only reaches detections of frame + k.
+    For each gap k, every detection of frame t is paired with the detections of frame t + k
+    (a contiguous block of the frame-sorted rows), all pairs of all frames at once, and the
+    pairs outside the gate are dropped: work and memory grow with N times the detections per
+    frame, never with N x N. An earlier detection with a velocity estimate is gated around its
+    predicted position with the small residual gate, one without around its position with the
+    speed gate.
     """
     n = len(boxes)
     empty = np.zeros(0, np.int64)
     if n == 0 or config.max_gap < 1:
         return empty, empty, empty
-    radius_max = float(config.gate_radius_m(config.max_gap))
-    stride = 4.0 * radius_max + 1.0
-    frames = boxes.frame.astype(np.float64)
-    points = np.column_stack([boxes.xyz_cam_m[:, 0], boxes.xyz_cam_m[:, 2], frames * stride])
-    tree = cKDTree(points)
+    frame = boxes.frame
+    first_frame = int(frame[0])
+    bounds = np.searchsorted(frame, np.arange(first_frame, int(frame[-1]) + config.max_gap + 2))
+    xz = boxes.xyz_cam_m[:, [0, 2]]
+    if velocity_mpf is None:
+        has_velocity = np.zeros(n, bool)
+        step = np.zeros((n, 2))
+    else:
+        has_velocity = np.isfinite(velocity_mpf).all(axis=1)
+        step = np.where(has_velocity[:, None], velocity_mpf[:, [0, 2]], 0.0)
+    same_class = None
+    if config.match_class:
+        _, same_class = np.unique(boxes.cls, return_inverse=True)
     parts = []
     for k in range(1, config.max_gap + 1):
-        shifted = points.copy()
-        shifted[:, 2] += k * stride
-        pairs = tree.sparse_distance_matrix(cKDTree(shifted), float(config.gate_radius_m(k)),
-                                            output_type="ndarray")
-        dst, src = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
-        keep = boxes.frame[dst] - boxes.frame[src] == k
-        if config.match_class:
-            keep &= boxes.cls[dst] == boxes.cls[src]
-        src, dst = src[keep], dst[keep]
-        o = np.lexsort((dst, src))
-        parts.append((src[o], dst[o], np.full(len(o), k, np.int64)))
+        target = frame - first_frame + k
+        lo, hi = bounds[target], bounds[target + 1]
+        count = hi - lo
+        src = np.repeat(np.arange(n), count)
+        offset = np.arange(len(src)) - np.repeat(np.cumsum(count) - count, count)
+        dst = np.repeat(lo, count) + offset
+        radius = np.where(has_velocity, config.gate_base_m + config.max_residual_mpf * k,
+                          config.gate_radius_m(k))
+        d = xz[dst] - xz[src] - k * step[src]
+        keep = np.einsum("ij,ij->i", d, d) <= radius[src] ** 2
+        if same_class is not None:
+            keep &= same_class[src] == same_class[dst]
+        parts.append((src[keep], dst[keep], np.full(int(keep.sum()), k, np.int64)))
     src, dst, gap = (np.concatenate(p) for p in zip(*parts, strict=True))
     return src, dst, gap
+
+
+def _velocity_gate(boxes: BoxesCam, src: np.ndarray, dst: np.ndarray, gap: np.ndarray,
+                   velocity_mpf: np.ndarray, config: GraphConfig) -> np.ndarray:
+    """(L,) bool: links without an estimate at either end, or predicted within the gate."""
+    mean_v, known = mean_end_velocity(velocity_mpf, src, dst)
+    residual = boxes.xyz_cam_m[dst] - boxes.xyz_cam_m[src] - mean_v * gap[:, None]
+    near = np.hypot(residual[:, 0], residual[:, 2]) <= \
+        config.gate_base_m + config.max_residual_mpf * gap
+    return ~known | near
+
+
+def mean_end_velocity(velocity_mpf: np.ndarray, src: np.ndarray, dst: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Per link, the mean of the known end velocities (L, 3) (0 where none) and (L,) known."""
+    v = np.stack([velocity_mpf[src], velocity_mpf[dst]])                   # (2, L, 3)
+    known = np.isfinite(v).all(axis=2)
+    count = known.sum(axis=0)
+    mean_v = np.where(known[..., None], v, 0.0).sum(axis=0) / np.maximum(count, 1)[:, None]
+    return mean_v, count > 0
 
 
 def constraint_matrix(n_det: int, link_src: np.ndarray, link_dst: np.ndarray) -> sp.csr_matrix:

@@ -23,14 +23,13 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import bellman_ford
 
 from tracker.costs import Costs
 from tracker.graph import DetectionGraph
 
 SOLVERS = ("lp", "mcf")
 INTEGRALITY_TOL = 1e-6
+GLOP_PARAMETERS = "use_dual_simplex: true"
 
 
 class SolverError(RuntimeError):
@@ -62,20 +61,23 @@ class Solution:
     dual_time_s: float = 0.0
 
 
-def solve(graph: DetectionGraph, costs: Costs, solver: str = "lp") -> Solution:
+def solve(graph: DetectionGraph, costs: Costs, solver: str = "lp",
+          reduced_costs: bool = True) -> Solution:
     """Maximise theta . y over the tracking polytope of ``graph``.
 
     Args:
         graph: the window's detection graph.
         costs: theta for every variable (``costs.vector()`` is aligned with y).
         solver: ``"lp"`` (GLOP) or ``"mcf"`` (min-cost flow).
+        reduced_costs: False skips the min-cost flow's node potentials (the solution's
+            ``reduced_cost`` is then NaN); the LP's duals come with its solution anyway.
 
     Raises:
         ValueError: unknown solver, or costs not matching the graph / not finite.
         SolverError: solver failure or a non-integral LP solution.
     """
     theta = _check_costs(graph, costs)
-    return _solve_theta(graph, theta, solver)
+    return _solve_theta(graph, theta, solver, reduced_costs)
 
 
 def solve_loss_augmented(graph: DetectionGraph, costs: Costs, y_hat: np.ndarray,
@@ -112,13 +114,14 @@ def _check_costs(graph: DetectionGraph, costs: Costs) -> np.ndarray:
     return theta
 
 
-def _solve_theta(graph: DetectionGraph, theta: np.ndarray, solver: str) -> Solution:
+def _solve_theta(graph: DetectionGraph, theta: np.ndarray, solver: str,
+                 reduced_costs: bool = True) -> Solution:
     if solver not in SOLVERS:
         raise ValueError(f"unknown solver {solver!r} (choose from {', '.join(SOLVERS)})")
     if graph.n_det == 0:
         return Solution(y=np.zeros(0, np.int8), objective=0.0, solve_time_s=0.0, n_variables=0,
                         n_constraints=0, reduced_cost=np.zeros(0), solver=solver)
-    return _solve_lp(graph, theta) if solver == "lp" else _solve_mcf(graph, theta)
+    return _solve_lp(graph, theta) if solver == "lp" else _solve_mcf(graph, theta, reduced_costs)
 
 
 # ------------------------------------------------------------------------------------- GLOP
@@ -132,6 +135,9 @@ def _solve_lp(graph: DetectionGraph, theta: np.ndarray) -> Solution:
                                       np.zeros(n_con), graph.A)
     model.set_maximize(True)
     lp = mbh.ModelSolverHelper("glop")
+    # The dual simplex is ~10x faster than GLOP's default primal here (0.07 s vs 0.7 s on
+    # KITTI 0020) and, being a simplex, still ends on a vertex, hence an integral solution.
+    lp.set_solver_specific_parameters(GLOP_PARAMETERS)
     lp.solve(model)
     status = lp.status()
     if status != mbh.SolveStatus.OPTIMAL:
@@ -166,7 +172,8 @@ def flow_network(graph: DetectionGraph) -> tuple[np.ndarray, np.ndarray, int]:
     return tails, heads, 2 + 2 * n
 
 
-def _solve_mcf(graph: DetectionGraph, theta: np.ndarray) -> Solution:
+def _solve_mcf(graph: DetectionGraph, theta: np.ndarray, reduced_costs: bool = True
+               ) -> Solution:
     from ortools.graph.python import min_cost_flow
 
     start = time.perf_counter()
@@ -192,9 +199,10 @@ def _solve_mcf(graph: DetectionGraph, theta: np.ndarray) -> Solution:
     y = flows[:-1].astype(np.int8)
 
     dual_start = time.perf_counter()
-    potential = _node_potentials(all_tails, all_heads, all_cost, flows, capacity, n_nodes)
-    reduced_min = cost + potential[tails] - potential[heads]
-    reduced = -reduced_min / scale
+    reduced = np.full(len(theta), np.nan)
+    if reduced_costs:
+        potential = _node_potentials(all_tails, all_heads, all_cost, flows, capacity, n_nodes)
+        reduced = -(cost + potential[tails] - potential[heads]) / scale
     dual_time = time.perf_counter() - dual_start
     return Solution(y=y, objective=float(theta @ y), solve_time_s=elapsed,
                     n_variables=graph.n_variables, n_constraints=2 * n, reduced_cost=reduced,
@@ -203,19 +211,29 @@ def _solve_mcf(graph: DetectionGraph, theta: np.ndarray) -> Solution:
 
 def _node_potentials(tails: np.ndarray, heads: np.ndarray, cost: np.ndarray, flows: np.ndarray,
                      capacity: np.ndarray, n_nodes: int) -> np.ndarray:
-    """(n_nodes,) potentials p with cost + p[tail] - p[head] >= 0 on every residual arc.
+    """(n_nodes,) int64 potentials p with cost + p[tail] - p[head] >= 0 on every residual arc.
 
     Shortest distances from a virtual root joined to every node at cost 0, in the residual
-    graph of an optimal flow (which has no negative cycle). Zero-cost arcs get a cost of 1e-9
-    because scipy's graph routines read a stored 0 as "no edge"; the costs are integers, so this
-    never changes which path is shortest and moves potentials by < 1e-9 * n_nodes.
+    graph of an optimal flow (which has no negative cycle), by a vectorised Bellman-Ford that
+    stops as soon as nothing changes: the root reaches every node in one hop, so the number of
+    rounds is the hop depth of the shortest-path tree (about 15 on KITTI sequences), not the
+    node count. scipy's Bellman-Ford always runs all rounds (seconds here).
     """
     forward = flows < capacity
     backward = flows > 0
-    u = np.concatenate([tails[forward], heads[backward], np.full(n_nodes, n_nodes)])
-    v = np.concatenate([heads[forward], tails[backward], np.arange(n_nodes)])
-    w = np.concatenate([cost[forward], -cost[backward], np.zeros(n_nodes)]).astype(np.float64)
-    w[w == 0] = 1e-9
-    residual = sp.csr_matrix((w, (u, v)), shape=(n_nodes + 1, n_nodes + 1))
-    dist = bellman_ford(residual, directed=True, indices=n_nodes)
-    return dist[:n_nodes]
+    u = np.concatenate([tails[forward], heads[backward]])
+    v = np.concatenate([heads[forward], tails[backward]])
+    w = np.concatenate([cost[forward], -cost[backward]])
+    order = np.argsort(v, kind="stable")
+    u, v, w = u[order], v[order], w[order]
+    starts = np.flatnonzero(np.r_[True, v[1:] != v[:-1]])
+    targets = v[starts]
+    dist = np.zeros(n_nodes, np.int64)
+    if len(u) == 0:
+        return dist
+    for _ in range(n_nodes + 1):
+        best = np.minimum(dist[targets], np.minimum.reduceat(dist[u] + w, starts))
+        if np.array_equal(best, dist[targets]):
+            return dist
+        dist[targets] = best
+    raise SolverError("residual graph has a negative cycle: the flow is not optimal")
