@@ -29,6 +29,7 @@ from tracker.geometry import (
     corners_cam,
     project_to_image,
     projected_hull,
+    transform_boxes,
 )
 
 CROP_SIZE = 224
@@ -80,21 +81,6 @@ def appearance_crops(image: np.ndarray, boxes: BoxesCam, P: np.ndarray, size: in
 
 
 # ------------------------------------------------------------------------------------- BEV
-def compensate_ego_motion(boxes: BoxesCam, T_to_from_cam: np.ndarray) -> BoxesCam:
-    """Boxes moved into another camera frame (ego-motion compensation).
-
-    ``T_to_from_cam``: one (4, 4) transform for all boxes or (N, 4, 4), one per box. The heading
-    turns with the transform's yaw about the vertical axis; the small pitch and roll of the ego
-    car between two frames are ignored for the heading.
-    """
-    T = np.broadcast_to(T_to_from_cam, (len(boxes), 4, 4))
-    xyz = np.einsum("nij,nj->ni", T[:, :3, :3], boxes.xyz_cam_m) + T[:, :3, 3]
-    # rotation_y maps the box x axis (1, 0, 0) to (cos ry, 0, -sin ry): R_y(phi) has
-    # R[0, 0] = cos phi and R[2, 0] = -sin phi.
-    yaw = np.arctan2(-T[:, 2, 0], T[:, 0, 0])
-    return boxes.replace(xyz_cam_m=xyz, rotation_y_rad=boxes.rotation_y_rad + yaw)
-
-
 def bev_occupancy(boxes: BoxesCam, grid: BevGrid = BevGrid()) -> np.ndarray:
     """(N, rows, cols) uint8 grids, 1 inside each box's rotated footprint (cell centres)."""
     out = np.zeros((len(boxes), grid.rows, grid.cols), dtype=np.uint8)
@@ -125,7 +111,7 @@ def pair_bev_occupancy(a: BoxesCam, b: BoxesCam, T_camb_from_cama: np.ndarray | 
     oxts poses: inv(T_world_from_cam[t_b]) @ T_world_from_cam[t_a]); None = no ego motion.
     """
     if T_camb_from_cama is not None:
-        a = compensate_ego_motion(a, T_camb_from_cama)
+        a = transform_boxes(a, T_camb_from_cama)
     return np.stack([bev_occupancy(a, grid), bev_occupancy(b, grid)], axis=1)
 
 

@@ -68,6 +68,20 @@ def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.stack([R[i, 0] * x + R[i, 1] * y + R[i, 2] * z + t[i] for i in range(3)], axis=-1)
 
 
+def transform_boxes(boxes: BoxesCam, T_to_from_cam: np.ndarray) -> BoxesCam:
+    """Boxes moved into another camera frame, e.g. ego-motion compensation between frames.
+
+    ``T_to_from_cam``: one (4, 4) transform for all boxes or (N, 4, 4), one per box. The heading
+    turns with the transform's rotation about the vertical (y) axis; the small pitch and roll of
+    the ego car between frames are ignored for it (roads are nearly flat). Sizes are unchanged.
+    """
+    T = np.broadcast_to(T_to_from_cam, (len(boxes), 4, 4))
+    xyz = np.einsum("nij,nj->ni", T[:, :3, :3], boxes.xyz_cam_m) + T[:, :3, 3]
+    # R_y(a) has R[0, 0] = cos a and R[0, 2] = sin a; it adds a to rotation_y.
+    yaw = np.arctan2(T[:, 0, 2], T[:, 0, 0])
+    return boxes.replace(xyz_cam_m=xyz, rotation_y_rad=boxes.rotation_y_rad + yaw)
+
+
 def project_to_image(P: np.ndarray, points_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Project (..., 3) camera points with a (3, 4) matrix: ((..., 2) pixels, (...,) depth).
 

@@ -33,6 +33,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from tracker.boxes import BoxesCam
+from tracker.geometry import transform_boxes
 
 
 @dataclass(frozen=True)
@@ -124,19 +125,6 @@ class DetectionGraph:
         return DetectionGraph(detections=self.detections, boxes_ref=self.boxes_ref,
                               reference_frame=self.reference_frame, link_src=src, link_dst=dst,
                               link_gap=gap, A=constraint_matrix(self.n_det, src, dst))
-
-
-def transform_boxes(boxes: BoxesCam, T_ref_from_cam: np.ndarray) -> BoxesCam:
-    """Boxes moved by per-box rigid transforms (K, 4, 4) (or one (4, 4)), headings included.
-
-    Only the rotation about the camera y axis is applied to the heading (roads are nearly flat);
-    sizes are unchanged. Returns a new BoxesCam.
-    """
-    T = np.broadcast_to(T_ref_from_cam, (len(boxes), 4, 4))
-    xyz = np.einsum("nij,nj->ni", T[:, :3, :3], boxes.xyz_cam_m) + T[:, :3, 3]
-    # Rotation about y by angle a maps the box x' axis (cos r, 0, -sin r) to (cos(r+a), ...).
-    yaw_delta = np.arctan2(T[:, 0, 2], T[:, 0, 0])
-    return boxes.replace(xyz_cam_m=xyz, rotation_y_rad=boxes.rotation_y_rad + yaw_delta)
 
 
 def build_graph(detections: BoxesCam, config: GraphConfig = GraphConfig(),
