@@ -182,3 +182,21 @@ def test_downsampling_caps_the_points(world_root, tmp_path):
                  "--max-points", "5000", "--save", str(rrd)]) == 0
     positions = column(rrd, "/world/ego/lidar", "Points3D:positions")
     assert [len(p) for _, p in positions] == [5000] * 5
+
+
+def test_replaying_saved_results_shows_them_and_scores_them(kitti_root, tmp_path):
+    """Ground truth written as results: every frame's tracks are the labels, MOTA stays 1."""
+    from tracker.kitti import load_tracking_file, write_results
+
+    labels = load_tracking_file(kitti_root / "training/label_02/0005.txt")
+    cars = labels[labels.cls == "Car"]
+    write_results(tmp_path / "results" / "0005.txt", cars.replace(score=np.ones(len(cars))))
+    rrd = tmp_path / "results.rrd"
+    assert main(["--data", str(kitti_root), "--seq", "0005", "--frames", "0:40",
+                 "--results", str(tmp_path / "results"), "--save", str(rrd)]) == 0
+    ids = column(rrd, "/world/ego/tracks", "track_id")
+    for frame, cell in ids:
+        assert sorted(cell) == sorted(cars.track_id[cars.frame == frame].tolist())
+    _, mota = scalar_series(rrd, "/metrics/mota")
+    assert len(mota) == 40 and np.all(mota == 1.0)
+    assert not rows_per_frame(rrd, "/world/ego/links")      # no tracker run, no LP to show
