@@ -30,6 +30,7 @@ from tracker.geometry import transform_points
 from workbench.replay import DISTANCE_BINS_M, TRUNCATION_BINS, ReplayData
 from workbench.rerun_log import (
     ERROR_COLOURS,
+    ERROR_HISTOGRAMS,
     log_bar_chart,
     log_boxes,
     log_ego_pose,
@@ -44,13 +45,6 @@ from workbench.rerun_log import (
     track_colour,
 )
 
-#: Bar charts of error counts by condition: (entity name, record kind, condition).
-ERROR_HISTOGRAMS = (
-    ("fn_by_occlusion", "FN", "occlusion"), ("fn_by_truncation", "FN", "truncation"),
-    ("fn_by_distance", "FN", "distance"), ("ids_by_occlusion", "IDS", "occlusion"),
-    ("ids_by_truncation", "IDS", "truncation"), ("ids_by_distance", "IDS", "distance"),
-    ("fp_by_distance", "FP", "distance"),
-)
 ERROR_KINDS = ("FP", "FN", "IDS", "FRAG")
 
 
@@ -467,7 +461,7 @@ class ReplayLogger:
         return counts
 
     def _log_frame_scalars(self, t: int, tracks: BoxesCam) -> None:
-        log_scalar(self.rec, "metrics/num_tracks", len(tracks))
+        log_scalar(self.rec, "metrics/count/tracks", len(tracks))
         if self.records is None:
             return
         c = self.running
@@ -480,7 +474,7 @@ class ReplayLogger:
             log_scalar(self.rec, "metrics/motp", c["iou_sum"][t] / n_matched)
         for kind in ERROR_KINDS:
             now = c[kind][t] - (c[kind][t - 1] if t > 0 else 0)
-            log_scalar(self.rec, f"metrics/{kind.lower()}", int(now))
+            log_scalar(self.rec, f"metrics/count/{kind.lower()}", int(now))
 
 
 def _load_sensors(seq, t: int) -> tuple[np.ndarray | None, np.ndarray | None]:

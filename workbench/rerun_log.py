@@ -27,6 +27,13 @@ CLASS_COLOURS = {1: (230, 80, 60), 2: (240, 150, 50), 3: (200, 120, 200), 4: (60
                  5: (60, 200, 160), 6: (70, 130, 240), 7: (180, 180, 60), 8: (150, 150, 150),
                  9: (90, 90, 90)}
 RECT_CAM_ENTITIES = ("gt", "detections", "tracks", "links", "errors", "lp")
+#: Bar charts of error counts by condition: (entity name, record kind, condition).
+ERROR_HISTOGRAMS = (
+    ("fn_by_occlusion", "FN", "occlusion"), ("fn_by_truncation", "FN", "truncation"),
+    ("fn_by_distance", "FN", "distance"), ("ids_by_occlusion", "IDS", "occlusion"),
+    ("ids_by_truncation", "IDS", "truncation"), ("ids_by_distance", "IDS", "distance"),
+    ("fp_by_distance", "FP", "distance"),
+)
 ERROR_COLOURS = {"FP": (255, 60, 200), "FN": (255, 220, 0), "IDS": (255, 0, 0),
                  "FRAG": (255, 140, 0)}
 
@@ -226,22 +233,29 @@ def default_blueprint() -> rrb.Blueprint:
             rrb.Vertical(
                 rrb.Tabs(
                     rrb.Spatial2DView(name="BEV", origin="/bev"),
-                    rrb.Spatial2DView(name="match-net inputs", origin="/features"),
+                    rrb.Grid(  # each input in its own view: they would overlap in one
+                        rrb.Spatial2DView(name="BEV pair (red earlier, green later)",
+                                          origin="/features/bev_pair"),
+                        rrb.Spatial2DView(name="frontal-view pair",
+                                          origin="/features/frontal_pair"),
+                        rrb.Spatial2DView(name="crop, earlier", origin="/features/crop_src"),
+                        rrb.Spatial2DView(name="crop, later", origin="/features/crop_dst"),
+                        rrb.TextDocumentView(name="link", origin="/features/link"),
+                        grid_columns=2, name="match-net inputs"),
                 ),
                 rrb.Tabs(
-                    rrb.TimeSeriesView(name="metrics", origin="/metrics"),
-                    rrb.TimeSeriesView(name="LP", origin="/lp"),
+                    # Rates (0-1) and counts apart, so neither squashes the other's axis.
+                    rrb.TimeSeriesView(name="MOTA / MOTP", origin="/metrics",
+                                       contents=["$origin/mota", "$origin/motp"]),
+                    rrb.TimeSeriesView(name="errors per frame", origin="/metrics/count"),
+                    rrb.TimeSeriesView(name="LP per frame", origin="/lp/frame"),
+                    rrb.TimeSeriesView(name="LP per window", origin="/lp/window"),
                 ),
                 rrb.Tabs(
                     rrb.TextLogView(name="errors", origin="/errors/log"),
-                    rrb.BarChartView(name="FP by distance", origin="/errors/hist/fp_by_distance"),
-                    rrb.BarChartView(name="FN by occlusion",
-                                     origin="/errors/hist/fn_by_occlusion"),
-                    rrb.BarChartView(name="FN by distance", origin="/errors/hist/fn_by_distance"),
-                    rrb.BarChartView(name="IDS by occlusion",
-                                     origin="/errors/hist/ids_by_occlusion"),
-                    rrb.BarChartView(name="FN by truncation",
-                                     origin="/errors/hist/fn_by_truncation"),
+                    *(rrb.BarChartView(name=f"{kind} by {condition}",
+                                       origin=f"/errors/hist/{name}")
+                      for name, kind, condition in ERROR_HISTOGRAMS),
                     rrb.TextDocumentView(name="about", origin="/README"),
                 ),
                 row_shares=[2, 2, 2]),
