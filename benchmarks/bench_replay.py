@@ -24,9 +24,9 @@ import json, resource, sys, time
 from pathlib import Path
 import rerun, tracker.metrics, tracker.track, workbench.logger   # imports are not timed
 from workbench.replay import main
-data, rrd = sys.argv[1], sys.argv[2]
+data, rrd, extra = sys.argv[1], sys.argv[2], sys.argv[3:]
 t0 = time.perf_counter()
-code = main(["--data", data, "--seq", "0000", "--save", rrd])
+code = main(["--data", data, "--seq", "0000", "--save", rrd, *extra])
 seconds = time.perf_counter() - t0
 peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 print(json.dumps({"code": code, "seconds": seconds, "peak_rss_mb": peak_mb}))
@@ -55,18 +55,20 @@ def main() -> None:
     rows = []
     for frames in [int(f) for f in args.frames.split(",")]:
         root = ensure_world(args.cache, frames)
-        rrd = args.cache / f"replay-{frames}.rrd"
-        out = subprocess.run([sys.executable, "-c", CHILD, str(root), str(rrd)],
-                             capture_output=True, text=True, check=True)
-        result = json.loads(out.stdout.strip().splitlines()[-1])
-        rows.append((frames, points_per_frame(root), frames / result["seconds"],
-                     rrd.stat().st_size / frames, result["peak_rss_mb"]))
+        # Whole-sequence solve (the tracker's default), then 100-frame windows.
+        for window in (["--window", "0"], ["--window", "100", "--overlap", "20"]):
+            rrd = args.cache / f"replay-{frames}.rrd"
+            out = subprocess.run([sys.executable, "-c", CHILD, str(root), str(rrd), *window],
+                                 capture_output=True, text=True, check=True)
+            result = json.loads(out.stdout.strip().splitlines()[-1])
+            rows.append((frames, window[1], points_per_frame(root), frames / result["seconds"],
+                         rrd.stat().st_size / frames, result["peak_rss_mb"]))
     print("replay of simulated sequence 0000 (tracking + logging, full-density LIDAR)")
-    print(f"{'frames':>7} {'points/frame':>13} {'frames/s':>9} {'rrd kB/frame':>13} "
-          f"{'peak RSS MB':>12}")
-    for frames, points, fps, bytes_per_frame, rss in rows:
-        print(f"{frames:>7} {points:>13.0f} {fps:>9.1f} {bytes_per_frame / 1e3:>13.0f} "
-              f"{rss:>12.0f}")
+    print(f"{'frames':>7} {'window':>7} {'points/frame':>13} {'frames/s':>9} "
+          f"{'rrd kB/frame':>13} {'peak RSS MB':>12}")
+    for frames, window, points, fps, bytes_per_frame, rss in rows:
+        print(f"{frames:>7} {window:>7} {points:>13.0f} {fps:>9.1f} "
+              f"{bytes_per_frame / 1e3:>13.0f} {rss:>12.0f}")
 
 
 if __name__ == "__main__":

@@ -82,11 +82,14 @@ class CostContext:
     sequence: the :class:`tracker.kitti.Sequence` (images, LIDAR for learned models), or None.
     link_features: features already computed for this graph and velocity (saves recomputing
         them when the caller keeps them for inspection), or None.
+    link_feature_bounds: the same with ``iou_bev`` at its cheap upper bound
+        (:func:`link_features` with ``iou_upper_bound=True``), for ``surely_dominated``; or None.
     """
 
     velocity_mpf: np.ndarray | None = None
     sequence: Any = None
     link_features: LinkFeatures | None = None
+    link_feature_bounds: LinkFeatures | None = None
 
 
 class CostModel(Protocol):
@@ -174,33 +177,63 @@ def link_features(graph: DetectionGraph, velocity_mpf: np.ndarray | None = None,
     """
     boxes = graph.boxes_ref
     src, dst, gap = graph.link_src, graph.link_dst, graph.link_gap
-    gapf = gap.astype(np.float64)
     delta = boxes.xyz_cam_m[dst] - boxes.xyz_cam_m[src]
-    displacement = np.zeros_like(delta)
-    has = np.zeros(len(src), bool)
-    if velocity_mpf is not None and len(src):
-        mean_v, has = mean_end_velocity(velocity_mpf, src, dst)
-        displacement = mean_v * gapf[:, None]
+    displacement, has = _predicted_displacement(graph, velocity_mpf)
     residual = delta - displacement
-    # Footprints are computed once per detection; the earlier box is moved by the predicted
-    # displacement (a translation) before the overlap is measured.
-    corners = None if iou_upper_bound else bev_corners(boxes)                  # (N, 4, 2)
-    footprint_area = boxes.hwl_m[:, 1] * boxes.hwl_m[:, 2]
-    reach = np.hypot(boxes.hwl_m[:, 1], boxes.hwl_m[:, 2]) / 2
     residual_m = np.hypot(residual[:, 0], residual[:, 2])
     return LinkFeatures(
         distance_m=np.hypot(delta[:, 0], delta[:, 2]),
         residual_m=residual_m,
         has_prediction=has,
-        iou_bev=(residual_m < reach[src] + reach[dst]).astype(np.float64) if iou_upper_bound
-        else pairwise_iou_bev(corners[src] + displacement[:, None, [0, 2]], corners[dst],
-                              footprint_area[src], footprint_area[dst],
-                              residual_m < reach[src] + reach[dst]),
+        iou_bev=_may_overlap(graph, residual_m).astype(np.float64) if iou_upper_bound
+        else _link_iou_bev(graph, displacement, residual_m),
         log_volume_ratio=np.abs(np.log(boxes.volume_m3[src] / boxes.volume_m3[dst])),
         yaw_difference_rad=yaw_difference(boxes.rotation_y_rad[src], boxes.rotation_y_rad[dst]),
         gap=gap,
         range_m=(graph.detections.distance_m[src] + graph.detections.distance_m[dst]) / 2,
     )
+
+
+def with_exact_iou(bounds: LinkFeatures, graph: DetectionGraph,
+                   velocity_mpf: np.ndarray | None = None) -> LinkFeatures:
+    """``link_features(graph, velocity_mpf)``, given the upper-bound features of the same links.
+
+    ``bounds`` must be ``link_features(g, velocity_mpf, iou_upper_bound=True)`` of a graph ``g``
+    restricted to ``graph``'s links (``with_links``): every feature but the IoU is computed per
+    link, so only the IoU is left to compute, and the result is the same to the last bit.
+    """
+    displacement, _ = _predicted_displacement(graph, velocity_mpf)
+    return replace(bounds, iou_bev=_link_iou_bev(graph, displacement, bounds.residual_m))
+
+
+def _predicted_displacement(graph: DetectionGraph, velocity_mpf: np.ndarray | None
+                            ) -> tuple[np.ndarray, np.ndarray]:
+    """(L, 3) predicted displacement of each link (0 without an estimate) and (L,) bool has."""
+    src, dst = graph.link_src, graph.link_dst
+    if velocity_mpf is None or len(src) == 0:
+        return np.zeros((len(src), 3)), np.zeros(len(src), bool)
+    mean_v, has = mean_end_velocity(velocity_mpf, src, dst)
+    return mean_v * graph.link_gap.astype(np.float64)[:, None], has
+
+
+def _may_overlap(graph: DetectionGraph, residual_m: np.ndarray) -> np.ndarray:
+    """(L,) bool: the circumscribed circles of the link's (predicted) footprints meet."""
+    hwl = graph.boxes_ref.hwl_m
+    reach = np.hypot(hwl[:, 1], hwl[:, 2]) / 2
+    return residual_m < reach[graph.link_src] + reach[graph.link_dst]
+
+
+def _link_iou_bev(graph: DetectionGraph, displacement: np.ndarray, residual_m: np.ndarray
+                  ) -> np.ndarray:
+    """(L,) BEV IoU of the later box and the earlier box moved by ``displacement`` (L, 3)."""
+    boxes, src, dst = graph.boxes_ref, graph.link_src, graph.link_dst
+    # Footprints are computed once per detection; the earlier box is moved by the predicted
+    # displacement (a translation) before the overlap is measured.
+    corners = bev_corners(boxes)                                               # (N, 4, 2)
+    footprint_area = boxes.hwl_m[:, 1] * boxes.hwl_m[:, 2]
+    return pairwise_iou_bev(corners[src] + displacement[:, None, [0, 2]], corners[dst],
+                            footprint_area[src], footprint_area[dst],
+                            _may_overlap(graph, residual_m))
 
 
 def pairwise_iou_bev(corners_a: np.ndarray, corners_b: np.ndarray, area_a: np.ndarray,
@@ -287,7 +320,9 @@ class SpatialCostModel:
         at 0 when its weight is negative) bounds it from above. Lets the tracker drop most long
         skip-link candidates before their exact features are computed.
         """
-        bound = link_features(graph, context.velocity_mpf, iou_upper_bound=True)
+        bound = context.link_feature_bounds
+        if bound is None:
+            bound = link_features(graph, context.velocity_mpf, iou_upper_bound=True)
         weight = self.link_scale * self.link_weights[LINK_FEATURE_NAMES.index("iou_bev")]
         if weight < 0:
             bound = replace(bound, iou_bev=np.zeros_like(bound.iou_bev))

@@ -27,6 +27,7 @@ at a gap of one frame: inside the default gate of 2 m + 3 m per frame).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -76,7 +77,9 @@ class DetectionGraph:
         link_src:    (L,) int64 index of the earlier detection of each link.
         link_dst:    (L,) int64 index of the later detection.
         link_gap:    (L,) int64 frame difference dst - src (>= 1).
-        A:           (2N, 3N + L) scipy.sparse CSR float64 constraint matrix, A y = 0.
+        A:           (2N, 3N + L) scipy.sparse CSR float64 constraint matrix, A y = 0; built on
+                     first access (the min-cost flow never needs it, and building it for every
+                     intermediate graph of a window took ~5 % of the tracking time).
     """
 
     detections: BoxesCam
@@ -85,7 +88,10 @@ class DetectionGraph:
     link_src: np.ndarray
     link_dst: np.ndarray
     link_gap: np.ndarray
-    A: sp.csr_matrix
+
+    @functools.cached_property
+    def A(self) -> sp.csr_matrix:
+        return constraint_matrix(self.n_det, self.link_src, self.link_dst)
 
     @property
     def n_det(self) -> int:
@@ -124,7 +130,7 @@ class DetectionGraph:
         src, dst, gap = self.link_src[keep], self.link_dst[keep], self.link_gap[keep]
         return DetectionGraph(detections=self.detections, boxes_ref=self.boxes_ref,
                               reference_frame=self.reference_frame, link_src=src, link_dst=dst,
-                              link_gap=gap, A=constraint_matrix(self.n_det, src, dst))
+                              link_gap=gap)
 
 
 def build_graph(detections: BoxesCam, config: GraphConfig = GraphConfig(),
@@ -167,8 +173,7 @@ def build_graph(detections: BoxesCam, config: GraphConfig = GraphConfig(),
         keep = _velocity_gate(boxes_ref, src, dst, gap, np.asarray(velocity_mpf), config)
         src, dst, gap = src[keep], dst[keep], gap[keep]
     return DetectionGraph(detections=dets, boxes_ref=boxes_ref, reference_frame=reference,
-                          link_src=src, link_dst=dst, link_gap=gap,
-                          A=constraint_matrix(n, src, dst))
+                          link_src=src, link_dst=dst, link_gap=gap)
 
 
 def _candidate_links(boxes: BoxesCam, config: GraphConfig,

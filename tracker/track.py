@@ -55,6 +55,7 @@ from tracker.costs import (
     LinkFeatures,
     SpatialCostModel,
     link_features,
+    with_exact_iou,
 )
 from tracker.errors import DataError
 from tracker.graph import DetectionGraph, GraphConfig, build_graph, tracks_from_solution
@@ -130,7 +131,9 @@ class WindowRecord:
                        frame-sorted detections (:attr:`TrackingOutput.detections`).
     graph, costs, solution, link_features: of the final pass. The graph holds the gated
                        candidate links minus those no optimum can use (worth less than an end
-                       plus a new, :meth:`tracker.costs.Costs.dominated_links`).
+                       plus a new, :meth:`tracker.costs.Costs.dominated_links`). The
+                       solution's reduced costs are NaN with the mcf solver when the tracker
+                       was made with ``reduced_costs=False``.
     first_pass:        the first-pass solution when ``two_pass`` (else None); it refers to
                        ``first_pass_graph``; with the mcf solver its reduced costs are NaN
                        (not computed).
@@ -173,11 +176,18 @@ class TrackingOutput:
 
 
 class Tracker:
-    """Tracks detections with a cost model and exact inference (module docstring)."""
+    """Tracks detections with a cost model and exact inference (module docstring).
 
-    def __init__(self, model: CostModel, config: TrackerConfig = TrackerConfig()):
+    ``reduced_costs=False`` leaves the final solutions' reduced costs NaN with the mcf solver
+    (the workbench shows them; the result files do not need them, and the node potentials
+    behind them cost as much as a tenth of the min-cost flow's time). Tracks are the same.
+    """
+
+    def __init__(self, model: CostModel, config: TrackerConfig = TrackerConfig(),
+                 reduced_costs: bool = True):
         self.model = model
         self.config = config
+        self.reduced_costs = reduced_costs
         self._next_id = 0
 
     # ----------------------------------------------------------------------------- entry
@@ -263,7 +273,8 @@ class Tracker:
         graph, costs, features = self._graph_and_costs(
             build_graph(dets, first_config, T_world_from_cam), None, sequence)
         # The first pass only feeds velocities: its reduced costs are not needed.
-        solution = solve(graph, costs, cfg.solver, reduced_costs=not cfg.two_pass)
+        solution = solve(graph, costs, cfg.solver,
+                         reduced_costs=self.reduced_costs and not cfg.two_pass)
         first_pass, first_graph, velocity = None, None, None
         if cfg.two_pass and graph.n_det:
             first_pass, first_graph = solution, graph
@@ -271,7 +282,7 @@ class Tracker:
             velocity = estimate_velocities(graph.boxes_ref, labels, cfg.velocity_span)
             graph, costs, features = self._graph_and_costs(
                 build_graph(dets, cfg.graph, T_world_from_cam, velocity), velocity, sequence)
-            solution = solve(graph, costs, cfg.solver)
+            solution = solve(graph, costs, cfg.solver, reduced_costs=self.reduced_costs)
         labels = tracks_from_solution(graph, solution.y)
         track_id = self._stitch(labels, rows, prev_ids)
         return WindowRecord(frames=frames, output_frames=output_frames, detection_index=rows,
@@ -283,11 +294,17 @@ class Tracker:
                          sequence: Any) -> tuple[DetectionGraph, Costs, LinkFeatures]:
         """Costs of ``graph``, then the graph without its dominated links (exact: no optimum
         uses a link worth less than an end plus a new; see :meth:`Costs.dominated_links`).
-        Links the model can rule out cheaply go first, before their features are computed."""
+        Links the model can rule out cheaply go first, before their BEV IoU is computed (the
+        other features of the survivors are those of the cheap bound, not computed again)."""
         surely_dominated = getattr(self.model, "surely_dominated", None)
         if surely_dominated is not None and graph.n_link:
-            graph = graph.with_links(~surely_dominated(graph, CostContext(velocity_mpf=velocity)))
-        features = link_features(graph, velocity)
+            bounds = link_features(graph, velocity, iou_upper_bound=True)
+            keep = ~surely_dominated(graph, CostContext(velocity_mpf=velocity,
+                                                        link_feature_bounds=bounds))
+            graph = graph.with_links(keep)
+            features = with_exact_iou(bounds.with_links(keep), graph, velocity)
+        else:
+            features = link_features(graph, velocity)
         costs = self.model.costs(graph, CostContext(velocity_mpf=velocity, sequence=sequence,
                                                     link_features=features))
         keep = ~costs.dominated_links()
@@ -542,7 +559,7 @@ def _run(args: argparse.Namespace) -> int:
         raise DataError(f"{dets_dir}: no 00NN.txt detection files")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    tracker = Tracker(model, config)
+    tracker = Tracker(model, config, reduced_costs=False)     # the result files need no duals
     sequences = [Sequence(args.data, name, dets_dir, split=args.split) for name in names]
     total = sum(s.num_frames for s in sequences)
     n_tracks = 0
