@@ -4,7 +4,8 @@
 
 Prints:
 1. tracking frames per second over the train-split Car detections (shipped spatial model,
-   detections read beforehand: file reading excluded);
+   detections read beforehand: file reading excluded), first in the CLI's configuration
+   (reduced costs not computed), then with reduced costs (the workbench's) and with the LP;
 2. whole-sequence solve times of sequence 0020 with the LP (GLOP) and the min-cost flow;
 3. solve time against the number of detections on synthetic graphs, and peak memory;
 4. the devkit 2D MOTA / IDS (car) of the shipped model on the train split, and the
@@ -29,7 +30,7 @@ sys.path.insert(0, str(REPO))
 
 from tracker.boxes import BoxesCam  # noqa: E402
 from tracker.graph import build_graph  # noqa: E402
-from tracker.solve import solve  # noqa: E402
+from tracker.solve import SOLVERS, solve  # noqa: E402
 from tracker.track import DEFAULT_MODELS, Tracker, load_model  # noqa: E402
 
 
@@ -64,19 +65,32 @@ def best_of(fn, repeat: int = 3) -> float:
 
 
 def bench_fps(data: Path, model, config) -> None:
+    """Frames per second of ``Tracker.track_sequence`` over the train-split Car detections.
+
+    Sequences (detections, poses, calibration) are read before the clock starts. The headline
+    figure is the CLI's configuration (``python -m tracker.track``: the model's solver, final
+    reduced costs not computed); the other lines add the reduced costs the workbench shows and
+    the LP solver. Best of three runs.
+    """
     from tracker.kitti import Sequence
 
     dets_dir = data / "detections" / "pointrcnn" / "Car"
     names = sorted(p.stem for p in dets_dir.glob("*.txt"))
     seqs = [Sequence(data, n, dets_dir) for n in names]
-    loaded = [(s.detections, s.num_frames) for s in seqs]
-    frames = sum(n for _, n in loaded)
-    dets = sum(len(d) for d, _ in loaded)
-    for solver in ("mcf", "lp"):
-        tracker = Tracker(model, replace(config, solver=solver))
-        seconds = best_of(lambda t=tracker: [t.track_detections(d, n) for d, n in loaded], 3)
-        print(f"  {solver}: {frames} frames, {dets} detections in {seconds:.3f} s: "
-              f"{frames / seconds:,.0f} frames/s ({dets / seconds:,.0f} detections/s)")
+    # File reading excluded: what track_sequence reads is read (and cached) before the clock.
+    dets = sum(len(s.detections) for s in seqs)
+    _ = [s.calib for s in seqs if s.poses is not None]
+    frames = sum(s.num_frames for s in seqs)
+    runs = [(f"{config.solver}, without reduced costs (the CLI)", config.solver, False),
+            (f"{config.solver}, with reduced costs (the workbench)", config.solver, True)]
+    runs += [(f"{other}, duals included", other, True) for other in SOLVERS
+             if other != config.solver]
+    for i, (label, solver, reduced_costs) in enumerate(runs):
+        tracker = Tracker(model, replace(config, solver=solver), reduced_costs=reduced_costs)
+        seconds = best_of(lambda t=tracker: [t.track_sequence(s) for s in seqs], 3)
+        headline = "TRACKING SPEED " if i == 0 else "               "
+        print(f"  {headline}{frames / seconds:7,.0f} frames/s ({dets / seconds:,.0f} "
+              f"detections/s; {frames} frames in {seconds:.3f} s): {label}")
 
 
 def bench_sequence(data: Path, model, config, name: str = "0020") -> None:

@@ -195,16 +195,17 @@ def _candidate_links(boxes: BoxesCam, config: GraphConfig,
     frame = boxes.frame
     first_frame = int(frame[0])
     bounds = np.searchsorted(frame, np.arange(first_frame, int(frame[-1]) + config.max_gap + 2))
-    xz = boxes.xyz_cam_m[:, [0, 2]]
-    if velocity_mpf is None:
-        has_velocity = np.zeros(n, bool)
-        step = np.zeros((n, 2))
-    else:
+    # Separate contiguous x and z columns: gathering them per pair is the bulk of the work,
+    # and 1-D gathers (and repeats for the source side) are several times faster than rows.
+    x, z = (np.ascontiguousarray(boxes.xyz_cam_m[:, i]) for i in (0, 2))
+    if velocity_mpf is not None:
         has_velocity = np.isfinite(velocity_mpf).all(axis=1)
-        step = np.where(has_velocity[:, None], velocity_mpf[:, [0, 2]], 0.0)
+        step_x, step_z = (np.where(has_velocity, velocity_mpf[:, i], 0.0) for i in (0, 2))
     same_class = None
     if config.match_class:
         _, same_class = np.unique(boxes.cls, return_inverse=True)
+        if same_class.max(initial=0) == 0:      # one class (the tracker's case): nothing to do
+            same_class = None
     parts = []
     for k in range(1, config.max_gap + 1):
         target = frame - first_frame + k
@@ -213,10 +214,17 @@ def _candidate_links(boxes: BoxesCam, config: GraphConfig,
         src = np.repeat(np.arange(n), count)
         offset = np.arange(len(src)) - np.repeat(np.cumsum(count) - count, count)
         dst = np.repeat(lo, count) + offset
-        radius = np.where(has_velocity, config.gate_base_m + config.max_residual_mpf * k,
-                          config.gate_radius_m(k))
-        d = xz[dst] - xz[src] - k * step[src]
-        keep = np.einsum("ij,ij->i", d, d) <= radius[src] ** 2
+        # Per pair: (dst - src) - k * step_src, squared distance against radius_src ** 2.
+        dx = x[dst] - np.repeat(x, count)
+        dz = z[dst] - np.repeat(z, count)
+        if velocity_mpf is None:           # no steps to subtract, one radius for all
+            keep = dx * dx + dz * dz <= config.gate_radius_m(k) ** 2
+        else:
+            radius = np.where(has_velocity, config.gate_base_m + config.max_residual_mpf * k,
+                              config.gate_radius_m(k))
+            dx -= np.repeat(k * step_x, count)
+            dz -= np.repeat(k * step_z, count)
+            keep = dx * dx + dz * dz <= np.repeat(radius**2, count)
         if same_class is not None:
             keep &= same_class[src] == same_class[dst]
         parts.append((src[keep], dst[keep], np.full(int(keep.sum()), k, np.int64)))
@@ -237,10 +245,11 @@ def _velocity_gate(boxes: BoxesCam, src: np.ndarray, dst: np.ndarray, gap: np.nd
 def mean_end_velocity(velocity_mpf: np.ndarray, src: np.ndarray, dst: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray]:
     """Per link, the mean of the known end velocities (L, 3) (0 where none) and (L,) known."""
-    v = np.stack([velocity_mpf[src], velocity_mpf[dst]])                   # (2, L, 3)
-    known = np.isfinite(v).all(axis=2)
-    count = known.sum(axis=0)
-    mean_v = np.where(known[..., None], v, 0.0).sum(axis=0) / np.maximum(count, 1)[:, None]
+    # Known / zeroed per detection first, then gathered per link (L >> N).
+    known = np.isfinite(velocity_mpf).all(axis=1)
+    zeroed = np.where(known[:, None], velocity_mpf, 0.0)
+    count = known[src].astype(np.int64) + known[dst]
+    mean_v = (zeroed[src] + zeroed[dst]) / np.maximum(count, 1)[:, None]
     return mean_v, count > 0
 
 

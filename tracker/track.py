@@ -180,7 +180,7 @@ class Tracker:
 
     ``reduced_costs=False`` leaves the final solutions' reduced costs NaN with the mcf solver
     (the workbench shows them; the result files do not need them, and the node potentials
-    behind them cost as much as a tenth of the min-cost flow's time). Tracks are the same.
+    behind them take about 5 % of the tracking time). The tracks are the same.
     """
 
     def __init__(self, model: CostModel, config: TrackerConfig = TrackerConfig(),
@@ -257,8 +257,10 @@ class Tracker:
         if len(detections) and (detections.frame.min() < 0 or detections.frame.max() >= num_frames):
             raise DataError(f"detections span frames {int(detections.frame.min())}.."
                             f"{int(detections.frame.max())}, outside [0, {num_frames})")
-        keep = (np.char.lower(detections.cls) == cfg.cls.lower()) & \
-            (detections.score >= cfg.min_score)
+        # Compare the few distinct names, not every row (np.char.lower is slow per row).
+        names, name_index = np.unique(detections.cls, return_inverse=True)
+        wanted = np.array([name.lower() == cfg.cls.lower() for name in names.tolist()], bool)
+        keep = wanted[name_index].reshape(-1) & (detections.score >= cfg.min_score)
         dets = detections[keep]
         return dets[np.argsort(dets.frame, kind="stable")]
 

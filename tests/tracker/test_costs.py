@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import fields, replace
 
 import numpy as np
 import pytest
@@ -16,6 +16,7 @@ from tracker.costs import (
     SpatialCostModel,
     detection_features,
     link_features,
+    with_exact_iou,
     yaw_difference,
 )
 from tracker.fit import fit_logistic, match_to_ground_truth
@@ -129,3 +130,21 @@ def test_ground_truth_matching_is_one_to_one_by_2d_iou():
     assert sorted(gt_id[:2].tolist()) == [-1, 7]            # two candidates, one label
     assert gt_id[2] == 8 and neutral.tolist() == [False, False, True, False]
     assert gt_id[3] == -1                                     # no overlap in frame 1
+
+
+def test_exact_iou_on_the_bound_features_equals_the_features_to_the_last_bit():
+    rng = np.random.default_rng(0)
+    frames = np.repeat(np.arange(6), 5)
+    dets = cars(frames, rng.uniform(-4, 4, 30), rng.uniform(15, 25, 30),
+                yaw=rng.uniform(-0.3, 0.3, 30))
+    graph = build_graph(dets, GraphConfig(max_gap=3))
+    velocity = np.where(rng.random((30, 1)) < 0.7, rng.normal(0, 0.5, (30, 3)), np.nan)
+    for v in (None, velocity):
+        keep = rng.random(graph.n_link) < 0.6
+        bounds = link_features(graph, v, iou_upper_bound=True).with_links(keep)
+        reduced = graph.with_links(keep)
+        exact = with_exact_iou(bounds, reduced, v)
+        expected = link_features(reduced, v)
+        assert (expected.iou_bev > 0).any()
+        for f in fields(expected):
+            np.testing.assert_array_equal(getattr(exact, f.name), getattr(expected, f.name))

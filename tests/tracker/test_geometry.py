@@ -158,3 +158,38 @@ def test_iou_matrix_shape_and_values_for_many_boxes():
     assert full.shape == (n, m)
     for i, j in [(0, 0), (5, 7), (29, 19)]:
         assert np.isclose(full[i, j], iou_3d(a[i], b[j])[0, 0])
+
+
+def test_bev_corners_are_the_bottom_corners_to_the_last_bit():
+    rng = np.random.default_rng(0)
+    n = 2000
+    boxes = BoxesCam.create(xyz_cam_m=rng.normal(0, 30, (n, 3)), hwl_m=rng.uniform(0.3, 9, (n, 3)),
+                            rotation_y_rad=np.r_[rng.uniform(-7, 7, n - 4), 0, np.pi / 2, -np.pi,
+                                                 np.pi])
+    np.testing.assert_array_equal(bev_corners(boxes), corners_cam(boxes)[:, :4][:, :, [0, 2]])
+
+
+def test_parallel_sides_are_clipped_like_the_others_in_a_mixed_batch():
+    """Pairs with parallel sides (redone separately) give the same area alone and in a batch."""
+    rng = np.random.default_rng(1)
+    n = 300
+    yaw = np.where(rng.random(n) < 0.5, 0.0, rng.uniform(-3, 3, n))
+    a = make_boxes(rng.uniform(-3, 3, n), rng.uniform(-3, 3, n), yaw)
+    b = make_boxes(rng.uniform(-3, 3, n), rng.uniform(-3, 3, n), np.where(yaw == 0, 0.0, -yaw))
+    pa, pb = bev_corners(a), bev_corners(b)
+    batch = convex_intersection_area(pa, pb)
+    alone = np.array([convex_intersection_area(pa[i:i + 1], pb[i:i + 1])[0] for i in range(n)])
+    np.testing.assert_array_equal(batch, alone)
+    # Axis-aligned pairs (all sides parallel): the overlap is a rectangle.
+    aligned = yaw == 0
+    dx, dz = np.abs(a.xyz_cam_m - b.xyz_cam_m)[:, [0, 2]].T
+    rectangle = np.clip(4.0 - dx, 0, None) * np.clip(1.6 - dz, 0, None)
+    assert aligned.sum() > 100 and (rectangle[aligned] > 0).sum() > 20
+    np.testing.assert_allclose(batch[aligned], rectangle[aligned], atol=1e-9)
+    np.testing.assert_allclose(convex_intersection_area(pa, pa), 4.0 * 1.6, rtol=1e-12)
+
+
+def make_boxes(x: np.ndarray, z: np.ndarray, ry: np.ndarray) -> BoxesCam:
+    n = len(x)
+    return BoxesCam.create(xyz_cam_m=np.column_stack([x, np.full(n, 1.5), z]),
+                           hwl_m=np.tile([1.5, 1.6, 4.0], (n, 1)), rotation_y_rad=ry)

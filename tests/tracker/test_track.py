@@ -139,6 +139,19 @@ def test_window_record_keeps_what_the_replay_shows():
     assert np.nanmin(w.velocity_mpf[:, 2]) > 0.1 and np.nanmax(np.abs(w.velocity_mpf[:, 0])) < 0.2
 
 
+@pytest.mark.parametrize("solver", ["lp", "mcf"])
+def test_skipping_reduced_costs_changes_no_track(solver):
+    dets = scene(n_frames=12, seed=3).replace(track_id=np.full(48, -1))
+    config = replace(TrackerConfig(), solver=solver)
+    full = Tracker(SpatialCostModel(), config).track_detections(dets, 12)
+    fast = Tracker(SpatialCostModel(), config, reduced_costs=False).track_detections(dets, 12)
+    for name in ("frame", "track_id", "xyz_cam_m", "score"):
+        np.testing.assert_array_equal(getattr(fast.tracks, name), getattr(full.tracks, name))
+    np.testing.assert_array_equal(fast.windows[0].solution.y, full.windows[0].solution.y)
+    assert not np.isnan(full.windows[0].solution.reduced_cost).any()
+    assert np.isnan(fast.windows[0].solution.reduced_cost).all() == (solver == "mcf")
+
+
 def test_low_scores_and_isolated_false_positives_are_dropped():
     truth = scene(n_frames=15, n_objects=2)
     ghost = BoxesCam.create(xyz_cam_m=[[30.0, 1.6, 40.0]], hwl_m=[[1.5, 1.6, 4.0]],
