@@ -22,11 +22,10 @@ from tracker.boxes import BoxesCam
 from tracker.features import (
     BevGrid,
     appearance_crops,
-    bev_occupancy,
     frontal_view,
     pair_bev_occupancy,
 )
-from tracker.geometry import transform_points
+from tracker.geometry import bev_corners, transform_points
 from workbench.replay import DISTANCE_BINS_M, TRUNCATION_BINS, ReplayData
 from workbench.rerun_log import (
     ERROR_COLOURS,
@@ -92,12 +91,12 @@ def frame_slices(frames: np.ndarray, num_frames: int) -> np.ndarray:
     return np.searchsorted(frames, np.arange(num_frames + 1))
 
 
-def box_brightness(gray: np.ndarray | None, box2d_px: np.ndarray) -> np.ndarray:
-    """(N,) mean grey level inside each image box (integral image), NaN without an image."""
-    if gray is None:
+def box_brightness(integral: np.ndarray | None, box2d_px: np.ndarray) -> np.ndarray:
+    """(N,) mean grey level inside each image box, from the (H + 1, W + 1) integral image of
+    the grey image (``cv2.integral``); NaN without an image."""
+    if integral is None:
         return np.full(len(box2d_px), np.nan)
-    integral = cv2.integral(gray)
-    h, w = gray.shape
+    h, w = integral.shape[0] - 1, integral.shape[1] - 1
     x1 = np.clip(np.floor(box2d_px[:, 0]), 0, w).astype(int)
     y1 = np.clip(np.floor(box2d_px[:, 1]), 0, h).astype(int)
     x2 = np.clip(np.ceil(box2d_px[:, 2]), 0, w).astype(int)
@@ -220,6 +219,11 @@ class ReplayLogger:
                 f"not logged", level=rr.TextLogLevel.WARN), static=True)
         if self.records is not None:
             self._log_histograms()
+        # Several series per entity (one row per frame instead of one per series).
+        self.rec.log("metrics/count", rr.SeriesLines(names=[*ERROR_KINDS, "tracks"]),
+                     static=True)
+        self.rec.log("lp/frame", rr.SeriesLines(
+            names=["candidate links", "chosen links", "new", "end"]), static=True)
 
     def _log_histograms(self) -> None:
         for name, kind, condition in ERROR_HISTOGRAMS:
@@ -236,10 +240,10 @@ class ReplayLogger:
         points, image = self._read_sensors(t)
         if self.T_world_from_velo is not None:
             log_ego_pose(rec, self.T_world_from_velo[t])
-        gray = None
+        integral = None
         if image is not None:
             self._remember_image(t, image)
-            gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+            integral = cv2.integral(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY))
             log_image(rec, image)
 
         gt = self.gt[self.gt_objects[self.gt_start[t]:self.gt_start[t + 1]]]
@@ -250,11 +254,11 @@ class ReplayLogger:
 
         if points is not None:
             self._log_lidar(points, tracks)
-        self._log_boxes(t, gt, dets, tracks, track_rows, records, gray)
+        self._log_boxes(t, gt, dets, tracks, track_rows, records, integral)
         self._log_links(t)
         self._log_bev(points, gt, tracks)
         if records is not None:
-            self._log_errors(t, records, gray)
+            self._log_errors(t, records, integral)
         self._log_frame_scalars(t, tracks)
 
     def _read_sensors(self, t: int) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -294,7 +298,7 @@ class ReplayLogger:
                   else "height", box_ids)
 
     def _log_boxes(self, t: int, gt: BoxesCam, dets: BoxesCam, tracks: BoxesCam,
-                   track_rows: np.ndarray, records, gray: np.ndarray | None) -> None:
+                   track_rows: np.ndarray, records, integral: np.ndarray | None) -> None:
         P2 = self.seq.calib.P2
         iou_to_gt = np.full(len(tracks), np.nan)
         if records is not None:
@@ -303,14 +307,14 @@ class ReplayLogger:
             iou_to_gt = np.array([lookup.get(int(r), 0.0) for r in track_rows])
         gt_white = np.full((len(gt), 3), 235, dtype=np.uint8)
         log_boxes(self.rec, "gt", gt, gt_white, [f"gt {i}" for i in gt.track_id],
-                  brightness=box_brightness(gray, gt.box2d_px))
+                  brightness=box_brightness(integral, gt.box2d_px))
         log_boxes(self.rec, "detections", dets, score_colour(dets.score, 0.0, 10.0),
                   [f"{s:.1f}" for s in dets.score],
-                  brightness=box_brightness(gray, dets.box2d_px),
+                  brightness=box_brightness(integral, dets.box2d_px),
                   gt_id=self.data.detection_gt_id[self.det_start[t]:self.det_start[t + 1]])
         colours = track_colour(tracks.track_id)
         log_boxes(self.rec, "tracks", tracks, colours, [f"id {i}" for i in tracks.track_id],
-                  brightness=box_brightness(gray, tracks.box2d_px), iou_gt=iou_to_gt)
+                  brightness=box_brightness(integral, tracks.box2d_px), iou_gt=iou_to_gt)
         log_wireframes(self.rec, "tracks_wireframe", tracks, P2, colours)
         log_wireframes(self.rec, "gt_wireframe", gt, P2, gt_white)
 
@@ -338,10 +342,8 @@ class ReplayLogger:
         new, end_flag = self.new_end
         log_lp_markers(self.rec, centres[new[in_frame]], centres[end_flag[in_frame]])
         chosen = self.links.lp_value[rows] > 0.5
-        log_scalar(self.rec, "lp/frame/links_candidate", len(rows))
-        log_scalar(self.rec, "lp/frame/links_chosen", int(chosen.sum()))
-        log_scalar(self.rec, "lp/frame/new", int(new[in_frame].sum()))
-        log_scalar(self.rec, "lp/frame/end", int(end_flag[in_frame].sum()))
+        self.rec.log("lp/frame", rr.Scalars(np.array([
+            len(rows), chosen.sum(), new[in_frame].sum(), end_flag[in_frame].sum()], np.float64)))
         for index, w in enumerate(self.data.tracking.windows):
             # A window's stats go out at the first logged frame it output.
             if w.output_frames[0] <= t < w.output_frames[1] and index not in self.windows_logged:
@@ -411,18 +413,22 @@ class ReplayLogger:
             flat = cell[ok, 1] * grid.cols + cell[ok, 0]
             counts = np.bincount(flat, minlength=grid.rows * grid.cols).reshape(image.shape[:2])
             image[:] = np.clip(40 * np.log1p(counts), 0, 160).astype(np.uint8)[..., None]
-        if len(tracks):
-            occupancy = bev_occupancy(tracks, grid).astype(bool)
-            colours = track_colour(tracks.track_id)
-            for i in range(len(tracks)):
-                image[occupancy[i]] = colours[i]
-        if len(gt):
-            outline = bev_occupancy(gt, grid).max(axis=0)
-            edge = outline & ~cv2.erode(outline, np.ones((3, 3), np.uint8)).astype(bool)
-            image[edge.astype(bool)] = 255
+        # Footprints drawn as polygons (a picture for people; the exact cell rasterisation the
+        # networks get is tracker.features.bev_occupancy).
+        shift = 4                                   # cv2 fixed point: 4 fractional bits
+        scale = 1 << shift
+        for boxes, filled in ((tracks, True), (gt, False)):
+            if not len(boxes):
+                continue
+            polygons = np.round(grid.to_pixels(bev_corners(boxes)) * scale).astype(np.int32)
+            if filled:
+                for polygon, colour in zip(polygons, track_colour(boxes.track_id), strict=True):
+                    cv2.fillConvexPoly(image, polygon, colour.tolist(), cv2.LINE_AA, shift)
+            else:
+                cv2.polylines(image, list(polygons), True, (255, 255, 255), 1, cv2.LINE_AA, shift)
         self.rec.log("bev/scene", rr.Image(image))
 
-    def _log_errors(self, t: int, records, gray: np.ndarray | None) -> None:
+    def _log_errors(self, t: int, records, integral: np.ndarray | None) -> None:
         events = records[np.isin(records.kind, ERROR_KINDS)]
         gt_rows = np.maximum(events.gt_index, 0)
         track_rows = np.maximum(events.result_index, 0)
@@ -430,7 +436,7 @@ class ReplayLogger:
         boxes = BoxesCam.concatenate([
             self.gt[gt_rows[i:i + 1]] if use_gt[i] else self.data.tracks[track_rows[i:i + 1]]
             for i in range(len(events))])
-        brightness = box_brightness(gray, boxes.box2d_px) if len(boxes) else np.zeros(0)
+        brightness = box_brightness(integral, boxes.box2d_px) if len(boxes) else np.zeros(0)
         labels = []
         for i in range(len(events)):
             kind = str(events.kind[i])
@@ -461,8 +467,9 @@ class ReplayLogger:
         return counts
 
     def _log_frame_scalars(self, t: int, tracks: BoxesCam) -> None:
-        log_scalar(self.rec, "metrics/count/tracks", len(tracks))
         if self.records is None:
+            self.rec.log("metrics/count", rr.Scalars(np.array(
+                [np.nan] * len(ERROR_KINDS) + [len(tracks)], np.float64)))
             return
         c = self.running
         n_gt = c["TP"][t] + c["FN"][t]
@@ -472,9 +479,8 @@ class ReplayLogger:
         n_matched = c["TP"][t] + c["TP_IGNORED"][t]
         if n_matched:
             log_scalar(self.rec, "metrics/motp", c["iou_sum"][t] / n_matched)
-        for kind in ERROR_KINDS:
-            now = c[kind][t] - (c[kind][t - 1] if t > 0 else 0)
-            log_scalar(self.rec, f"metrics/count/{kind.lower()}", int(now))
+        now = [c[kind][t] - (c[kind][t - 1] if t > 0 else 0) for kind in ERROR_KINDS]
+        self.rec.log("metrics/count", rr.Scalars(np.array([*now, len(tracks)], np.float64)))
 
 
 def _load_sensors(seq, t: int) -> tuple[np.ndarray | None, np.ndarray | None]:

@@ -248,7 +248,8 @@ def default_blueprint() -> rrb.Blueprint:
                     rrb.TimeSeriesView(name="MOTA / MOTP", origin="/metrics",
                                        contents=["$origin/mota", "$origin/motp"]),
                     rrb.TimeSeriesView(name="errors per frame", origin="/metrics/count"),
-                    rrb.TimeSeriesView(name="LP per frame", origin="/lp/frame"),
+                    rrb.TimeSeriesView(name="LP per frame", origin="/lp/frame",
+                                       contents=["$origin"]),
                     rrb.TimeSeriesView(name="LP per window", origin="/lp/window"),
                 ),
                 rrb.Tabs(

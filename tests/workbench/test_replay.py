@@ -64,6 +64,9 @@ def test_links_carry_score_lp_value_and_reduced_cost(kitti_rrd):
 def test_running_metrics_and_errors_are_logged(kitti_rrd):
     frames, mota = scalar_series(kitti_rrd, "/metrics/mota")
     assert frames == list(range(60, 120)) and np.all(mota <= 1.0)
+    counts = column(kitti_rrd, "/metrics/count", "Scalars:scalars")     # FP FN IDS FRAG tracks
+    assert len(counts) == 60 and all(len(v) == 5 for _, v in counts)
+    assert sum(v[0] + v[1] for _, v in counts) > 0
     texts = [v[0] for _, v in column(kitti_rrd, "/errors/log", "TextLog:text")]
     assert texts and all(" | occlusion " in t for t in texts)
     assert any(t.startswith(("FP", "FN", "IDS", "FRAG")) for t in texts)
