@@ -82,7 +82,8 @@ def match_to_gt(boxes: BoxesCam, gt: BoxesCam, classes: tuple[str, ...],
 
 
 def prepare(seq: Sequence, cls: str, results: Path | None, model: Path | None,
-            solver: str, window: int, overlap: int) -> ReplayData:
+            solver: str | None = None, window: int | None = None,
+            overlap: int | None = None) -> ReplayData:
     """Run (or load) the tracker and the evaluation for one sequence."""
     from tracker.metrics import EvalConfig, evaluate
     from tracker.track import DEFAULT_MODELS, Tracker, TrackerConfig, load_model
@@ -99,8 +100,11 @@ def prepare(seq: Sequence, cls: str, results: Path | None, model: Path | None,
         if model is None:
             raise DataError(f"no default cost model for class {cls!r}: pass --model PATH")
         cost_model, fitted = load_model(model)
-        config = replace(fitted if fitted is not None else TrackerConfig(), cls=cls,
-                         solver=solver, window=window, overlap=overlap)
+        config = fitted if fitted is not None else TrackerConfig()
+        # Options left unset keep the model's fitted settings (what tracker.track would run).
+        overrides = {"solver": solver, "window": window, "overlap": overlap}
+        config = replace(config, cls=cls,
+                         **{k: v for k, v in overrides.items() if v is not None})
         tracking = Tracker(cost_model, config).track_sequence(seq)
         tracks, detections = tracking.tracks, tracking.detections
     evaluation = None
@@ -134,10 +138,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="replay saved tracks (folder of 00NN.txt or one file) instead of "
                              "running the tracker")
     parser.add_argument("--model", type=Path, default=None, help="cost model JSON")
-    parser.add_argument("--solver", choices=("lp", "mcf"), default="lp")
-    parser.add_argument("--window", type=int, default=0,
-                        help="frames per window (0 = whole sequence)")
-    parser.add_argument("--overlap", type=int, default=0)
+    parser.add_argument("--solver", choices=("lp", "mcf"), default=None,
+                        help="default: the model's (the same as python -m tracker.track)")
+    parser.add_argument("--window", type=int, default=None,
+                        help="frames per window (0 = whole sequence; default: the model's)")
+    parser.add_argument("--overlap", type=int, default=None)
     parser.add_argument("--frames", default=None, help="A:B, the frames to log (default all)")
     parser.add_argument("--save", type=Path, default=None,
                         help="output .rrd (default recordings/SEQ.rrd)")
