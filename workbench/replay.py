@@ -30,7 +30,6 @@ import numpy as np
 
 from tracker.boxes import BoxesCam
 from tracker.errors import DataError
-from tracker.geometry import iou_2d
 from tracker.kitti import Sequence, load_tracking_file
 
 REPO = Path(__file__).resolve().parents[1]
@@ -50,7 +49,8 @@ class ReplayData:
     tracking: the tracker's output (None when replaying saved ``--results``).
     tracks:   the tracks (frame-sorted BoxesCam with track ids).
     evaluation: metrics against the ground truth (None without labels).
-    detection_gt_id: (N,) GT id each (class-filtered) detection matches by 2D IoU >= 0.5, or -1.
+    detection_gt_id: (N,) GT id each (class-filtered) detection matches by 2D IoU >= 0.5 (the
+                     association tracker.fit uses), or -1.
     """
 
     sequence: Sequence
@@ -62,29 +62,11 @@ class ReplayData:
     detection_gt_id: np.ndarray
 
 
-def match_to_gt(boxes: BoxesCam, gt: BoxesCam, classes: tuple[str, ...],
-                threshold: float = 0.5) -> np.ndarray:
-    """(N,) GT track id matched to each box per frame (Hungarian on 2D IoU), -1 when none."""
-    from scipy.optimize import linear_sum_assignment
-
-    out = np.full(len(boxes), -1, dtype=np.int64)
-    gt = gt[np.isin(gt.cls, classes)]
-    for frame in np.unique(boxes.frame):
-        rows = np.nonzero(boxes.frame == frame)[0]
-        gt_rows = np.nonzero(gt.frame == frame)[0]
-        if len(gt_rows) == 0:
-            continue
-        iou = iou_2d(boxes.box2d_px[rows], gt.box2d_px[gt_rows])
-        r, c = linear_sum_assignment(-iou)
-        ok = iou[r, c] >= threshold
-        out[rows[r[ok]]] = gt.track_id[gt_rows[c[ok]]]
-    return out
-
-
 def prepare(seq: Sequence, cls: str, results: Path | None, model: Path | None,
             solver: str | None = None, window: int | None = None,
             overlap: int | None = None) -> ReplayData:
     """Run (or load) the tracker and the evaluation for one sequence."""
+    from tracker.fit import match_to_ground_truth
     from tracker.metrics import EvalConfig, evaluate
     from tracker.track import DEFAULT_MODELS, Tracker, TrackerConfig, load_model
 
@@ -113,7 +95,7 @@ def prepare(seq: Sequence, cls: str, results: Path | None, model: Path | None,
     if seq.sensors["labels"] and eval_cls in MATCH_CLASSES:
         evaluation = evaluate({seq.name: seq.gt}, {seq.name: tracks}, {seq.name: seq.num_frames},
                               EvalConfig(cls=eval_cls, mode="2d"))
-        gt_ids = match_to_gt(detections, seq.gt, MATCH_CLASSES[eval_cls])
+        gt_ids, _ = match_to_ground_truth(detections, seq.gt, cls)
     return ReplayData(seq, cls, tracks, detections, tracking, evaluation, gt_ids)
 
 
