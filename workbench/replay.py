@@ -30,7 +30,7 @@ import numpy as np
 
 from tracker.boxes import BoxesCam
 from tracker.errors import DataError
-from tracker.kitti import Sequence, load_tracking_file
+from tracker.kitti import Sequence, list_sequences, load_tracking_file
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_RECORDINGS = Path("recordings")
@@ -199,6 +199,10 @@ def run(args: argparse.Namespace) -> int:
 
         root = ensure_sample_data()
     dets = args.dets if args.dets is not None else default_detections(root, args.cls)
+    available = list_sequences(root)
+    if args.seq not in available:
+        raise DataError(f"sequence {args.seq} not found under {root / 'training'} "
+                        f"(available: {', '.join(available) or 'none'})")
     seq = Sequence(root, args.seq, detections=dets)
     if not seq.sensors["detections"] and args.results is None:
         raise DataError(f"no detections for sequence {args.seq}: pass --dets DIR "

@@ -80,10 +80,14 @@ def test_recording_holds_the_blueprint_and_versions(kitti_rrd):
     assert version[0][1] == [rr.__version__]
 
 
-def test_bad_frame_range_is_a_clear_error(kitti_root, tmp_path, capsys):
+def test_bad_input_is_a_clear_error(kitti_root, tmp_path, capsys):
     assert main(["--data", str(kitti_root), "--seq", "0000", "--frames", "50:10",
                  "--save", str(tmp_path / "x.rrd")]) == 2
     assert "--frames" in capsys.readouterr().err
+    assert main(["--data", str(kitti_root), "--seq", "0042",
+                 "--save", str(tmp_path / "y.rrd")]) == 2
+    assert "sequence 0042 not found" in capsys.readouterr().err
+    assert not (tmp_path / "x.rrd").exists() and not (tmp_path / "y.rrd").exists()
 
 
 def free_port() -> int:
