@@ -430,25 +430,24 @@ class ReplayLogger:
 
     def _log_errors(self, t: int, records, integral: np.ndarray | None) -> None:
         events = records[np.isin(records.kind, ERROR_KINDS)]
-        gt_rows = np.maximum(events.gt_index, 0)
-        track_rows = np.maximum(events.result_index, 0)
-        use_gt = events.gt_index >= 0
-        boxes = BoxesCam.concatenate([
-            self.gt[gt_rows[i:i + 1]] if use_gt[i] else self.data.tracks[track_rows[i:i + 1]]
-            for i in range(len(events))])
-        brightness = box_brightness(integral, boxes.box2d_px) if len(boxes) else np.zeros(0)
-        labels = []
+        # Events with a GT box (FN, IDS, FRAG) show it; false positives show the track's box.
+        events = events[np.argsort(events.gt_index < 0, kind="stable")]
+        with_gt = events.gt_index >= 0
+        boxes = BoxesCam.concatenate([self.gt[events.gt_index[with_gt]],
+                                      self.data.tracks[events.result_index[~with_gt]]])
+        brightness = box_brightness(integral, boxes.box2d_px)
+        labels, lines = [], []
         for i in range(len(events)):
-            kind = str(events.kind[i])
-            text = describe_event(kind, int(events.gt_id[i]), int(events.track_id[i]),
-                                  int(events.previous_track_id[i]))
+            text = describe_event(str(events.kind[i]), int(events.gt_id[i]),
+                                  int(events.track_id[i]), int(events.previous_track_id[i]))
             labels.append(text)
-            conditions = describe_conditions(int(events.occlusion[i]),
-                                             float(events.truncation[i]),
-                                             float(events.distance_m[i]), float(brightness[i]),
-                                             float(events.iou[i]))
-            self.rec.log("errors/log", rr.TextLog(f"{text} | {conditions}",
-                                                  level=rr.TextLogLevel.WARN))
+            lines.append(text + " | " + describe_conditions(
+                int(events.occlusion[i]), float(events.truncation[i]),
+                float(events.distance_m[i]), float(brightness[i]), float(events.iou[i])))
+        if lines:       # all of the frame's lines in one call
+            self.rec.send_columns(
+                "errors/log", indexes=[rr.TimeColumn("frame", sequence=np.full(len(lines), t))],
+                columns=rr.TextLog.columns(text=lines, level=["WARN"] * len(lines)))
         colours = np.array([ERROR_COLOURS[str(k)] for k in events.kind], dtype=np.uint8)
         log_boxes(self.rec, "errors", boxes, colours.reshape(-1, 3), labels,
                   kind=events.kind.astype(str), brightness=brightness)

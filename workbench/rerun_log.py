@@ -60,6 +60,9 @@ def pack_rgba(rgb: np.ndarray) -> np.ndarray:
     return (rgb[:, 0] << 24) | (rgb[:, 1] << 16) | (rgb[:, 2] << 8) | np.uint32(255)
 
 
+_RAMP_RGBA = pack_rgba(score_colour(np.linspace(0.0, 1.0, 256), 0.0, 1.0))
+
+
 # ------------------------------------------------------------------------------ static setup
 def log_static_setup(rec: rr.RecordingStream, calib: Calib, info_markdown: str) -> None:
     """Axis convention, class annotation context, camera and rect-camera transforms, notes."""
@@ -98,18 +101,26 @@ def log_lidar(rec: rr.RecordingStream, points_velo: np.ndarray, colour_by: str =
     points inside boxes then take the track colour.
     """
     xyz = points_velo[:, :3]
-    if colour_by == "reflectance":
-        colours = score_colour(points_velo[:, 3], 0.0, 1.0)
-    else:
-        colours = score_colour(xyz[:, 2], -2.0, 2.0)
+    values, lo, hi = (points_velo[:, 3], 0.0, 1.0) if colour_by == "reflectance" \
+        else (xyz[:, 2], -2.0, 2.0)
+    # A 256-entry colour ramp looked up per point (a scan is 120k points: no per-point maths).
+    rgba = _RAMP_RGBA[np.clip((values - lo) * (255 / (hi - lo)), 0, 255).astype(np.uint8)]
     if point_box_ids is not None and (point_box_ids >= 0).any():
         inside = point_box_ids >= 0
-        colours[inside] = track_colour(point_box_ids[inside])
-    rec.log("world/ego/lidar", rr.Points3D(xyz, colors=pack_rgba(colours), radii=0.03))
+        ids, which = np.unique(point_box_ids[inside], return_inverse=True)
+        rgba[inside] = pack_rgba(track_colour(ids))[which]
+    rec.log("world/ego/lidar", rr.Points3D(xyz, colors=rgba, radii=0.03))
 
 
 def log_image(rec: rr.RecordingStream, image_rgb: np.ndarray, jpeg_quality: int = 85) -> None:
-    rec.log("world/ego/camera/image", rr.Image(image_rgb).compress(jpeg_quality=jpeg_quality))
+    """The camera image as JPEG (OpenCV encodes it several times faster than Image.compress)."""
+    import cv2
+
+    ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(image_rgb, cv2.COLOR_RGB2BGR),
+                            [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
+    if not ok:
+        raise RuntimeError("JPEG encoding of the camera image failed")
+    rec.log("world/ego/camera/image", rr.EncodedImage(contents=jpeg, media_type=rr.MediaType.JPEG))
 
 
 # ------------------------------------------------------------------------------------- boxes
@@ -193,10 +204,9 @@ def log_links(rec: rr.RecordingStream, start_cam: np.ndarray, end_cam: np.ndarra
 
 def log_lp_markers(rec: rr.RecordingStream, new_cam: np.ndarray, end_cam: np.ndarray) -> None:
     """Where the LP starts (y_new = 1) and ends (y_end = 1) trajectories in this frame."""
-    rec.log("world/ego/lp/new", rr.Points3D(new_cam, colors=[(0, 255, 120)], radii=0.35,
-                                            labels=["new"] * len(new_cam)))
-    rec.log("world/ego/lp/end", rr.Points3D(end_cam, colors=[(255, 80, 80)], radii=0.35,
-                                            labels=["end"] * len(end_cam)))
+    # Green = a trajectory starts here, red = one ends (the entity name says which).
+    rec.log("world/ego/lp/new", rr.Points3D(new_cam, colors=[(0, 255, 120)], radii=0.35))
+    rec.log("world/ego/lp/end", rr.Points3D(end_cam, colors=[(255, 80, 80)], radii=0.35))
 
 
 def log_scalar(rec: rr.RecordingStream, entity: str, value: float) -> None:
