@@ -32,7 +32,6 @@ from tracker.boxes import BoxesCam
 from tracker.errors import DataError
 from tracker.kitti import Sequence, list_sequences, load_tracking_file
 
-REPO = Path(__file__).resolve().parents[1]
 DEFAULT_RECORDINGS = Path("recordings")
 FLUSH_EVERY_FRAMES = 10
 MATCH_CLASSES = {"car": ("Car", "Van"), "pedestrian": ("Pedestrian", "Person_sitting"),

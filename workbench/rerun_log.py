@@ -213,15 +213,6 @@ def log_scalar(rec: rr.RecordingStream, entity: str, value: float) -> None:
     rec.log(entity, rr.Scalars(float(value)))
 
 
-def log_scalar_columns(rec: rr.RecordingStream, entity: str, frames: np.ndarray,
-                       values: np.ndarray) -> None:
-    """A whole time series at once (one row per frame) through the columnar API."""
-    if len(frames) == 0:
-        return
-    rec.send_columns(entity, indexes=[rr.TimeColumn("frame", sequence=np.asarray(frames))],
-                     columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)))
-
-
 def log_bar_chart(rec: rr.RecordingStream, entity: str, counts: np.ndarray,
                   abscissa: np.ndarray) -> None:
     rec.log(entity, rr.BarChart(np.asarray(counts, dtype=np.float64),
