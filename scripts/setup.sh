@@ -8,9 +8,14 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # Key = the dependency lists only (not the lint or test settings) plus the Python version.
-key=$(python3 -c 'import hashlib, sys, tomllib
-p = tomllib.load(open("pyproject.toml", "rb"))["project"]
-deps = repr((p["dependencies"], p.get("optional-dependencies"), sys.version_info[:2]))
+# (Python 3.10 has no tomllib: there the whole pyproject.toml is hashed.)
+key=$(python3 -c 'import hashlib, sys
+try:
+    import tomllib
+    p = tomllib.load(open("pyproject.toml", "rb"))["project"]
+    deps = repr((p["dependencies"], p.get("optional-dependencies"), sys.version_info[:2]))
+except ImportError:
+    deps = open("pyproject.toml").read() + repr(sys.version_info[:2])
 print(hashlib.sha256(deps.encode()).hexdigest()[:16])')
 venv="${MOT_VENV_CACHE:-$HOME/.cache/mot-workbench}/venv-$key"
 if [ "${1:-}" = "--print-venv" ]; then echo "$venv"; exit 0; fi
