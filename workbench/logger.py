@@ -25,7 +25,7 @@ from tracker.features import (
     frontal_view,
     pair_bev_occupancy,
 )
-from tracker.geometry import bev_corners, transform_points
+from tracker.geometry import bev_corners, iou_2d, transform_points
 from workbench.replay import DISTANCE_BINS_M, TRUNCATION_BINS, ReplayData
 from workbench.rerun_log import (
     ERROR_COLOURS,
@@ -308,9 +308,11 @@ class ReplayLogger:
         gt_white = np.full((len(gt), 3), 235, dtype=np.uint8)
         log_boxes(self.rec, "gt", gt, gt_white, [f"gt {i}" for i in gt.track_id],
                   brightness=box_brightness(integral, gt.box2d_px))
+        # A detection's best 2D IoU with any GT box of the frame (0 with none).
+        det_iou = iou_2d(dets.box2d_px, gt.box2d_px).max(axis=1, initial=0.0)
         log_boxes(self.rec, "detections", dets, score_colour(dets.score, 0.0, 10.0),
                   [f"{s:.1f}" for s in dets.score],
-                  brightness=box_brightness(integral, dets.box2d_px),
+                  brightness=box_brightness(integral, dets.box2d_px), iou_gt=det_iou,
                   gt_id=self.data.detection_gt_id[self.det_start[t]:self.det_start[t + 1]])
         colours = track_colour(tracks.track_id)
         log_boxes(self.rec, "tracks", tracks, colours, [f"id {i}" for i in tracks.track_id],

@@ -47,6 +47,9 @@ def test_detections_only_replay_logs_boxes_links_lp_and_errors(kitti_rrd, capsys
                    "/world/ego/gt", "/bev/scene"):
         counts = rows_per_frame(kitti_rrd, entity)
         assert sorted(counts) == list(range(60, 120)) and set(counts.values()) == {1}, entity
+    for entity in ("/world/ego/tracks", "/world/ego/detections"):
+        ious = np.concatenate([v for _, v in column(kitti_rrd, entity, "iou_gt")])
+        assert ious.min() >= 0.0 and ious.max() <= 1.0 and (ious >= 0.5).mean() > 0.5, entity
     missing = column(kitti_rrd, "/info", "missing_sensors", static=True)
     assert "velodyne" in missing[0][1][0] and "image_02" in missing[0][1][0]
 
