@@ -35,6 +35,7 @@ from workbench.rerun_log import (
     log_ego_pose,
     log_image,
     log_lidar,
+    log_link_errors,
     log_links,
     log_lp_markers,
     log_scalar,
@@ -339,6 +340,9 @@ class ReplayLogger:
         start, end = self._link_endpoints(rows)
         log_links(self.rec, start, end, self.links.score[rows], self.links.lp_value[rows],
                   self.links.reduced_cost[rows], self.score_range)
+        _, wrong, missed = self.link_errors(rows)
+        bad = wrong | missed
+        log_link_errors(self.rec, start[bad], end[bad], wrong[bad], self.links.score[rows][bad])
         in_frame = np.arange(self.det_start[t], self.det_start[t + 1])
         centres = self.data.detections.centre_cam_m[in_frame]
         new, end_flag = self.new_end
@@ -355,21 +359,26 @@ class ReplayLogger:
                 log_scalar(self.rec, "lp/window/solve_ms", 1000 * w.solution.solve_time_s)
         self._log_link_features(rows)
 
+    def link_errors(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Masks over links ``rows``: chosen; wrong (chosen, joining two different GT objects);
+        missed (rejected, within one GT object, and its later end got no chosen link)."""
+        gt_id = self.data.detection_gt_id
+        src, dst = gt_id[self.links.src[rows]], gt_id[self.links.dst[rows]]
+        chosen = self.links.lp_value[rows] > 0.5
+        wrong = chosen & (src >= 0) & (dst >= 0) & (src != dst)
+        missed = ~chosen & (src >= 0) & (src == dst) \
+            & ~np.isin(self.links.dst[rows], self.links.dst[rows[chosen]])
+        return chosen, wrong, missed
+
     def focus_link(self, rows: np.ndarray) -> tuple[int, str] | None:
         """The link of a frame most worth a look, and why: a chosen link joining two different
         GT objects, else a rejected link between detections of one GT object, else the
         weakest chosen link."""
         if len(rows) == 0:
             return None
-        gt_id = self.data.detection_gt_id
-        src, dst = gt_id[self.links.src[rows]], gt_id[self.links.dst[rows]]
-        chosen = self.links.lp_value[rows] > 0.5
-        wrong = chosen & (src >= 0) & (dst >= 0) & (src != dst)
+        chosen, wrong, missed = self.link_errors(rows)
         if wrong.any():
             return int(rows[np.argmax(wrong)]), "chosen link joins two GT objects"
-        missed = ~chosen & (src >= 0) & (src == dst)
-        dst_linked = set(self.links.dst[rows[chosen]].tolist())
-        missed &= ~np.isin(self.links.dst[rows], list(dst_linked))
         if missed.any():
             return int(rows[np.argmax(missed)]), "rejected link within one GT object"
         if chosen.any():

@@ -202,6 +202,21 @@ def log_links(rec: rr.RecordingStream, start_cam: np.ndarray, end_cam: np.ndarra
                     reduced_cost=reduced_cost.astype(np.float64)))
 
 
+def log_link_errors(rec: rr.RecordingStream, start_cam: np.ndarray, end_cam: np.ndarray,
+                    wrong: np.ndarray, score: np.ndarray) -> None:
+    """Links judged against the GT: red = chosen but joins two objects, yellow = rejected but
+    within one object (a likely fragmentation or ID switch)."""
+    if len(wrong) == 0:
+        rec.log("world/ego/links/errors", rr.LineStrips3D.cleared())
+        return
+    kinds = np.where(wrong, "wrong", "missed")
+    rec.log("world/ego/links/errors", rr.LineStrips3D(
+        np.stack([start_cam, end_cam], axis=1),
+        colors=np.where(wrong[:, None], [[255, 30, 30]], [[255, 220, 0]]).astype(np.uint8),
+        radii=np.float32(0.2), labels=[f"{k} {s:.2f}" for k, s in zip(kinds, score, strict=True)],
+    ), rr.AnyValues(kind=kinds, link_score=score.astype(np.float64)))
+
+
 def log_lp_markers(rec: rr.RecordingStream, new_cam: np.ndarray, end_cam: np.ndarray) -> None:
     """Where the LP starts (y_new = 1) and ends (y_end = 1) trajectories in this frame."""
     # Green = a trajectory starts here, red = one ends (the entity name says which).

@@ -62,6 +62,9 @@ def test_links_carry_score_lp_value_and_reduced_cost(kitti_rrd):
     chosen = np.concatenate(lp) > 0.5
     assert chosen.any() and (~chosen).any()
     assert len(np.concatenate(reduced)) == len(chosen)
+    kinds = [k for _, v in column(kitti_rrd, "/world/ego/links/errors", "kind") for k in v]
+    assert kinds and set(kinds) <= {"wrong", "missed"}
+    assert sorted(rows_per_frame(kitti_rrd, "/world/ego/links/errors")) == list(range(60, 120))
 
 
 def test_running_metrics_and_errors_are_logged(kitti_rrd):
