@@ -150,8 +150,6 @@ def load_tracking_file(path: str | Path) -> BoxesCam:
     return _tracking_boxes(path, rows)
 
 
-load_labels = load_tracking_file
-
 
 def _format_line(frame, track_id, cls, trunc, occ, alpha, box2d, hwl, xyz, ry, score) -> str:
     x1, y1, x2, y2 = box2d

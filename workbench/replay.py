@@ -34,8 +34,6 @@ from tracker.kitti import Sequence, list_sequences, load_tracking_file
 
 DEFAULT_RECORDINGS = Path("recordings")
 FLUSH_EVERY_FRAMES = 10
-MATCH_CLASSES = {"car": ("Car", "Van"), "pedestrian": ("Pedestrian", "Person_sitting"),
-                 "cyclist": ("Cyclist",)}
 DISTANCE_BINS_M = np.array([0, 10, 20, 30, 40, 50, 60, 80, 1000], dtype=np.float64)
 TRUNCATION_BINS = np.array([0.0, 0.01, 0.25, 0.5, 0.75, 1.01])
 
@@ -69,13 +67,18 @@ def prepare(seq: Sequence, cls: str, results: Path | None, model: Path | None,
     from tracker.metrics import EvalConfig, evaluate
     from tracker.track import DEFAULT_MODELS, Tracker, TrackerConfig, load_model
 
+    try:    # the devkit's class (car, pedestrian, cyclist) when there is one
+        eval_config = EvalConfig(cls=cls.lower(), mode="2d")
+    except ValueError:
+        eval_config = None
     tracking = None
     if results is not None:
         path = results / f"{seq.name}.txt" if results.is_dir() else results
         tracks = load_tracking_file(path)
-        tracks = tracks[np.isin(tracks.cls, MATCH_CLASSES.get(cls.lower(), (cls,)))]
-        detections = seq.detections[seq.detections.cls == cls] if len(seq.detections) else \
-            seq.detections
+        # The result types the evaluation loads for this class (Car also takes Van).
+        types = eval_config.loaded_types if eval_config is not None else (cls.lower(),)
+        tracks = tracks[np.isin(np.char.lower(tracks.cls), types)]
+        detections = seq.detections[seq.detections.cls == cls]
     else:
         model = model if model is not None else DEFAULT_MODELS.get(cls.lower())
         if model is None:
@@ -90,10 +93,9 @@ def prepare(seq: Sequence, cls: str, results: Path | None, model: Path | None,
         tracks, detections = tracking.tracks, tracking.detections
     evaluation = None
     gt_ids = np.full(len(detections), -1, dtype=np.int64)
-    eval_cls = cls.lower()
-    if seq.sensors["labels"] and eval_cls in MATCH_CLASSES:
+    if seq.sensors["labels"] and eval_config is not None:
         evaluation = evaluate({seq.name: seq.gt}, {seq.name: tracks}, {seq.name: seq.num_frames},
-                              EvalConfig(cls=eval_cls, mode="2d"))
+                              eval_config)
         gt_ids, _ = match_to_ground_truth(detections, seq.gt, cls)
     return ReplayData(seq, cls, tracks, detections, tracking, evaluation, gt_ids)
 
