@@ -331,10 +331,14 @@ def iou_bev(a: BoxesCam, b: BoxesCam) -> np.ndarray:
 def iou_3d(a: BoxesCam, b: BoxesCam) -> np.ndarray:
     """(N, M) 3D IoU: footprint overlap x height overlap / union of volumes (AB3DMOT's IoU3D).
 
-    The matrix form of :func:`pairwise_iou_3d` (same values, identical boxes give exactly 1).
+    The matrix form of :func:`pairwise_iou_3d` (same values, identical boxes give exactly 1),
+    evaluated only on the pairs that pass the footprint prefilter (the others are 0).
     """
-    i, j = np.meshgrid(np.arange(len(a)), np.arange(len(b)), indexing="ij")
-    return pairwise_iou_3d(a, b, i.ravel(), j.ravel()).reshape(len(a), len(b))
+    out = np.zeros((len(a), len(b)))
+    i, j = _candidate_pairs(a, b)
+    if len(i):
+        out[i, j] = pairwise_iou_3d(a, b, i, j)
+    return out
 
 
 def pairwise_iou_2d(a_xyxy: np.ndarray, b_xyxy: np.ndarray) -> np.ndarray:
