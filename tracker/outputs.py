@@ -134,7 +134,7 @@ def check_output_folder(out: str | Path, overwrite: bool, manifest: str,
                             f"pass --overwrite to replace it whole, or choose another folder")
         if entries and not (out / manifest).is_file():
             raise DataError(f"{option} {out}: not empty and not an output of this command (no "
-                            f"{manifest}); --overwrite replaces only this command's outputs")
+                            f"{manifest}), so it is never replaced; choose another folder")
     return out
 
 

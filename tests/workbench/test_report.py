@@ -196,3 +196,34 @@ def test_report_groups_failures_by_tag_with_the_human_auto_split(world_root, rep
     # Without a database the section says how to make tags, and nothing is written anywhere.
     plain = (report_dir / "index.html").read_text()
     assert "workbench.annotate" in plain and "data-tag-" not in plain
+
+
+def test_report_folder_is_whole_or_absent(world_root, tmp_path, monkeypatch, capsys):
+    """A non-empty folder that is not a report is refused untouched; a failing run leaves the
+    previous report as it was and no temporary folder; a second run replaces the first."""
+    from workbench.report import write
+
+    other = tmp_path / "notes"
+    other.mkdir()
+    (other / "mine.txt").write_text("keep")
+    assert main(["--data", str(world_root), "--out", str(other)]) == 2
+    assert "not an output of this command" in capsys.readouterr().err
+    assert [p.name for p in other.iterdir()] == ["mine.txt"]
+
+    out = _report(world_root, tmp_path / "report", "--no-blame")
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+
+    def disk_full(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(write.gallery_module, "render", disk_full)
+    dets = world_root / "detections" / "sim" / "Car"
+    assert main(["--data", str(world_root), "--dets", str(dets), "--out", str(out)]) == 2
+    assert "No space left" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes", "report"]
+
+    monkeypatch.undo()
+    (out / "stale.txt").write_text("from an older report")
+    _report(world_root, out, "--no-blame")
+    assert not (out / "stale.txt").exists() and (out / "index.html").is_file()

@@ -8,7 +8,9 @@ Options: ``--data ROOT`` (default: the bundled sample, rendered on first use), `
 ``detections/{sim,pointrcnn}/CLS``), ``--cls Car``, ``--results DIR`` (report saved tracks
 instead of running the tracker: no blame or margins then), ``--model PATH``, ``--compare DIR2``
 (another report folder, or a folder of result files), ``--mode 2d|3d`` (CLEAR MOT and the
-errors; HOTA is given in both), ``--out DIR`` (default ``report/``), ``--gallery N`` (items per
+errors; HOTA is given in both), ``--out DIR`` (default ``report/``; written whole or not at all:
+beside it, then renamed into place, replacing a previous report there, never another non-empty
+folder), ``--gallery N`` (items per
 failure group), ``--no-blame`` (skip the oracle re-solves), ``--no-images`` (skip reading
 images: no lighting conditions, BEV sketches only), ``--db PATH`` (the annotation database
 whose tags are shown; default: the data root's, :mod:`workbench.annotate`). Exit codes as in
@@ -18,12 +20,15 @@ whose tags are shown; default: the data root's, :mod:`workbench.annotate`). Exit
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
 
 from tracker.cli.common import run_command, split_names
 from tracker.errors import DataError
+
+MANIFEST = "metrics.json"   # what marks a folder as a report (replaced by the next run)
 
 DEFAULT_OUT = Path("report")
 
@@ -45,7 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--mode", choices=("2d", "3d"), default="2d",
                         help="CLEAR MOT and error mode (default 2d; HOTA is given in both)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT,
-                        help=f"output folder (default {DEFAULT_OUT}/)")
+                        help=f"output folder (default {DEFAULT_OUT}/); a previous report there "
+                        "is replaced whole, another non-empty folder refused")
     parser.add_argument("--gallery", type=int, default=8, help="gallery items per group")
     parser.add_argument("--no-blame", action="store_true", help="skip the oracle re-solves")
     parser.add_argument("--no-images", action="store_true",
@@ -112,8 +118,10 @@ def _resolve(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from tracker.outputs import atomic_folder, check_output_folder
     from workbench.report.write import write_report
 
+    check_output_folder(args.out, overwrite=True, manifest=MANIFEST)   # before the long work
     options = _resolve(args)
     start = time.perf_counter()
     bar = tqdm(total=len(options.seqs), desc="report: track + analyse", unit="seq",
@@ -122,15 +130,20 @@ def run(args: argparse.Namespace) -> int:
 
     def step(stage: str, total: int | None = None) -> None:
         if total is not None:             # a new stage with its own count
-            bar.reset(total=total)
+            bar.set_description(f"report: {stage}", refresh=False)
+            bar.set_postfix_str("", refresh=False)
             bar.unit = "item"
-            bar.set_description(f"report: {stage}")
+            bar.reset(total=total)
         else:
             bar.update(1)
             bar.set_postfix_str(stage, refresh=False)
 
-    index, data = write_report(options, args.out, args.gallery, progress=step)
+    # Whole or absent: written beside the target and renamed into place; a previous report
+    # there (it holds metrics.json) is replaced, any other non-empty folder refused.
+    with atomic_folder(args.out, overwrite=True, manifest=MANIFEST) as tmp:
+        index, data = write_report(options, tmp, args.gallery, progress=step)
     bar.close()
+    index = Path(os.path.abspath(args.out)) / index.name
     t = data.timings_s
     print(f"{len(options.seqs)} sequence(s), {len(data.errors)} error events in "
           f"{time.perf_counter() - start:.1f} s (blame re-solves {t.get('blame', 0.0):.1f} s)")
