@@ -43,7 +43,8 @@ from tracker.model_io import default_model_path, load_model
 from tracker.oxts import load_oxts
 from tracker.sequence import Sequence
 from tracker.solve import THETA_LIMIT, solve
-from tracker.track import LONG_SEQUENCE_WINDOW, Tracker, TrackerConfig, effective_window
+from tracker.track import Tracker, TrackerConfig
+from tracker.windows import LONG_SEQUENCE_WINDOW, effective_window
 
 REPO = Path(__file__).resolve().parents[1]
 CAR_DETS = "detections/pointrcnn/Car"

@@ -9,15 +9,18 @@ skip links up to ``graph.max_gap`` gated on the constant-velocity prediction, re
 costs with that prediction and solves again. The second pass's graph, costs and solution are
 the window's result.
 
-Windows: ``window = 0`` solves the whole sequence at once, up to
-:data:`WHOLE_SEQUENCE_MAX_FRAMES` frames; a longer sequence is solved in windows of
-:data:`LONG_SEQUENCE_WINDOW` frames instead (:func:`effective_window`), so the tracker's memory
+Windows (:mod:`tracker.windows`): ``window = 0`` solves the whole sequence at once, up to
+``WHOLE_SEQUENCE_MAX_FRAMES`` frames; a longer sequence is solved in windows of
+``LONG_SEQUENCE_WINDOW`` frames instead (:func:`effective_window`), so the tracker's memory
 is bounded by the window, not by the sequence (at a fixed detection density; with
 ``keep_records=False`` nothing per window is kept). Otherwise windows of ``window``
 frames start every ``window - overlap`` frames; window w outputs the frames up to the middle of
 its overlap with window w + 1 (the last window outputs the rest), and a track of window w + 1
 inherits the id of the window-w track it shares the most overlap detections with (one-to-one,
-by linear assignment). Latency is bounded by the window.
+by linear assignment). Latency is bounded by the window. A window's solve depends on no other
+window (:meth:`Tracker.solve_window` over a :class:`WindowPlan`); only the stitching is
+sequential (:class:`Assembly`), so windows may be solved anywhere, in any order (the batch
+solves the windows of a long sequence in parallel tasks) and give the same tracks.
 
 Output post-processing (:mod:`tracker.postprocess`, settings chosen on the train split, see
 :mod:`tracker.fit`): short or weak tracks are dropped, frames a track skips over by a skip link
@@ -50,13 +53,8 @@ from tracker.costs import (
 )
 from tracker.errors import ConfigError, DataError, check_bool, check_int, check_keys, check_number
 from tracker.graph import DetectionGraph, GraphConfig, build_graph, tracks_from_solution
-from tracker.postprocess import postprocess_tracks
 from tracker.solve import SOLVERS, Solution, solve
-
-#: ``window = 0`` (the whole sequence in one solve) applies up to this many frames (the
-#: longest KITTI sequence has 1059); longer sequences get windows of LONG_SEQUENCE_WINDOW.
-WHOLE_SEQUENCE_MAX_FRAMES = 2000
-LONG_SEQUENCE_WINDOW = 500
+from tracker.windows import Assembly, WindowPlan, effective_window
 
 
 @dataclass(frozen=True)
@@ -201,7 +199,6 @@ class Tracker:
         self.config = config
         self.reduced_costs = reduced_costs
         self.keep_records = keep_records
-        self._next_id = 0
 
     # ----------------------------------------------------------------------------- entry
     def track_sequence(self, seq: Any, progress: Callable[[int], None] | None = None
@@ -232,40 +229,36 @@ class Tracker:
         Raises:
             DataError: NaN / infinite scores, or frames outside [0, num_frames).
         """
-        cfg = self.config
-        self._next_id = 0
-        dets = self._select(detections, num_frames)
-        window, overlap = effective_window(cfg, num_frames)
-        windows = _window_ranges(num_frames, window, overlap)
-        frame_start = np.searchsorted(dets.frame, np.arange(num_frames + 1))
+        plan = self.plan(detections, num_frames)
+        assembly = Assembly(plan, self.config)
         records: list[WindowRecord] = []
-        prev_ids: dict[int, int] = {}           # detection row -> id in the previous window
-        out_rows, out_ids = [], []
-        out_first = 0
-        for w, (first, stop) in enumerate(windows):
-            out_stop = stop if w == len(windows) - 1 else \
-                max(out_first, windows[w + 1][0] + overlap // 2)
-            rows = np.arange(frame_start[first], frame_start[stop])
-            record = self._solve_window(dets[rows], rows, (first, stop), (out_first, out_stop),
-                                        T_world_from_cam, prev_ids, sensors)
+        for w in range(len(plan.windows)):
+            record = self.solve_window(plan, w, T_world_from_cam, sensors)
+            record = replace(record, track_id=assembly.add(w, record.track_id))
             if self.keep_records:
                 records.append(record)
-            selected = record.track_id >= 0
-            prev_ids = dict(zip(rows[selected].tolist(), record.track_id[selected].tolist(),
-                                strict=True))
-            frames = record.graph.detections.frame
-            keep = selected & (frames >= out_first) & (frames < out_stop)
-            out_rows.append(rows[keep])
-            out_ids.append(record.track_id[keep])
             if progress is not None:
-                progress(out_stop - out_first)
-            out_first = out_stop
-        rows = np.concatenate(out_rows) if out_rows else np.zeros(0, np.int64)
-        ids = np.concatenate(out_ids) if out_ids else np.zeros(0, np.int64)
-        tracks = postprocess_tracks(dets[rows].replace(track_id=ids), cfg.min_track_length,
-                                    cfg.interpolate_max_gap, cfg.min_track_score,
-                                    cfg.extend_start_frames, num_frames)
-        return TrackingOutput(tracks=tracks, detections=dets, windows=records)
+                first, stop = plan.output_frames[w]
+                progress(stop - first)
+        return TrackingOutput(tracks=assembly.tracks(), detections=plan.detections,
+                              windows=records)
+
+    def plan(self, detections: BoxesCam, num_frames: int) -> WindowPlan:
+        """The windows of a sequence: its class-filtered, frame-sorted detections and the frame
+        ranges each window solves and outputs (checks the detections: see
+        :meth:`track_detections`)."""
+        window, overlap = effective_window(self.config, num_frames)
+        return WindowPlan.make(self._select(detections, num_frames), num_frames, window,
+                               overlap)
+
+    def solve_window(self, plan: WindowPlan, w: int, T_world_from_cam: np.ndarray | None = None,
+                     sensors: SequenceSensors | None = None) -> WindowRecord:
+        """Solve window ``w`` of ``plan`` on its own (it depends on no other window). The
+        record's ``track_id`` holds the window-local track labels (0, 1, ..., -1 =
+        unselected) until :meth:`Assembly.add` turns them into the sequence's ids."""
+        rows = plan.rows(w)
+        return self._solve_window(plan.detections[rows], rows, plan.windows[w],
+                                  plan.output_frames[w], T_world_from_cam, sensors)
 
     # ------------------------------------------------------------------------- pieces
     def _select(self, detections: BoxesCam, num_frames: int) -> BoxesCam:
@@ -293,8 +286,7 @@ class Tracker:
 
     def _solve_window(self, dets: BoxesCam, rows: np.ndarray, frames: tuple[int, int],
                       output_frames: tuple[int, int], T_world_from_cam: np.ndarray | None,
-                      prev_ids: dict[int, int], sensors: SequenceSensors | None = None
-                      ) -> WindowRecord:
+                      sensors: SequenceSensors | None = None) -> WindowRecord:
         cfg = self.config
         first_config = cfg.graph
         if cfg.two_pass:
@@ -313,12 +305,11 @@ class Tracker:
             graph, costs, features = self._graph_and_costs(
                 build_graph(dets, cfg.graph, T_world_from_cam, velocity), velocity, sensors)
             solution = solve(graph, costs, cfg.solver, reduced_costs=self.reduced_costs)
-        labels = tracks_from_solution(graph, solution.y)
-        track_id = self._stitch(labels, rows, prev_ids)
         return WindowRecord(frames=frames, output_frames=output_frames, detection_index=rows,
                             graph=graph, costs=costs, solution=solution, link_features=features,
                             first_pass=first_pass, first_pass_graph=first_graph,
-                            velocity_mpf=velocity, track_id=track_id)
+                            velocity_mpf=velocity,
+                            track_id=tracks_from_solution(graph, solution.y))
 
     def _graph_and_costs(self, graph: DetectionGraph, velocity: np.ndarray | None,
                          sensors: SequenceSensors | None = None
@@ -340,54 +331,6 @@ class Tracker:
         if keep.all():
             return graph, costs, features
         return graph.with_links(keep), costs.with_links(keep), features.with_links(keep)
-
-    def _stitch(self, labels: np.ndarray, rows: np.ndarray, prev_ids: dict[int, int]
-                ) -> np.ndarray:
-        """Stitched ids (N,) for window-local track labels (N,), -1 = unselected.
-
-        A local track takes the previous window's id it shares the most detections with
-        (one-to-one, maximum total overlap); the others get fresh ids from this tracker.
-        """
-        n_tracks = int(labels.max(initial=-1)) + 1
-        if n_tracks == 0:
-            return np.full(len(labels), -1, np.int64)
-        mapping = np.full(n_tracks, -1, np.int64)
-        if prev_ids and n_tracks:
-            from scipy.optimize import linear_sum_assignment  # 0.15 s to import: windows only
-
-            prev = np.array([prev_ids.get(r, -1) for r in rows.tolist()], np.int64)
-            both = (labels >= 0) & (prev >= 0)
-            if both.any():
-                old_ids, old_index = np.unique(prev[both], return_inverse=True)
-                votes = np.zeros((n_tracks, len(old_ids)))
-                np.add.at(votes, (labels[both], old_index), 1.0)
-                r, c = linear_sum_assignment(votes, maximize=True)
-                good = votes[r, c] > 0
-                mapping[r[good]] = old_ids[c[good]]
-        fresh = mapping < 0
-        mapping[fresh] = self._next_id + np.arange(int(fresh.sum()))
-        self._next_id += int(fresh.sum())
-        return np.where(labels >= 0, mapping[np.maximum(labels, 0)], -1)
-
-
-def effective_window(config: TrackerConfig, num_frames: int) -> tuple[int, int]:
-    """(window, overlap) used for a sequence of ``num_frames``: the config's, except that
-    ``window = 0`` beyond :data:`WHOLE_SEQUENCE_MAX_FRAMES` frames becomes
-    :data:`LONG_SEQUENCE_WINDOW` (with the config's overlap, at most half of it)."""
-    if config.window == 0 and num_frames > WHOLE_SEQUENCE_MAX_FRAMES:
-        return LONG_SEQUENCE_WINDOW, min(config.overlap, LONG_SEQUENCE_WINDOW // 2)
-    return config.window, config.overlap
-
-
-def _window_ranges(num_frames: int, window: int, overlap: int) -> list[tuple[int, int]]:
-    """[(first, stop)] frame ranges of the windows (one range for window = 0)."""
-    if num_frames <= 0:
-        return [(0, 0)]
-    if window == 0 or window >= num_frames:
-        return [(0, num_frames)]
-    step = window - overlap
-    starts = list(range(0, num_frames - overlap, step)) or [0]
-    return [(s, min(s + window, num_frames)) for s in starts]
 
 
 def estimate_velocities(boxes: BoxesCam, labels: np.ndarray, span: int = 2) -> np.ndarray:

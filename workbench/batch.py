@@ -2,9 +2,14 @@
 
     python -m workbench.batch --data ROOT [--seqs all|0000,0002] --do track,evaluate,replay,report
         [--dets DIR] [--model PATH] [--cls Car] --out DIR --executor local|ray
-        [--address ray://HOST:PORT | auto] [--workers N] [--retries N] [--overwrite]
+        [--address ray://HOST:PORT | auto] [--workers N] [--retries N] [--split-frames N]
+        [--overwrite]
 
-One task per sequence and step (:mod:`workbench.batch_tasks`): ``track`` writes
+One task per sequence and step (:mod:`workbench.batch_tasks`), and for a sequence longer
+than ``--split-frames`` (default 2000) that the tracker solves in windows, one ``track`` task
+per run of consecutive windows covering about that many frames: the parts return their
+windows' labels and the batch stitches them (the tracker's own stitching), so the file is the
+same. ``track`` writes
 ``OUT/results/NAME.txt`` byte for byte as ``python -m tracker.track`` would (and, with
 ``evaluate``, returns the devkit counts of that file); ``replay`` writes
 ``OUT/recordings/NAME.rrd`` by running ``python -m workbench.replay`` itself. Then, in this
@@ -86,6 +91,10 @@ SUMMARY = "summary.json"
 REPORT_DIR = "report"
 MANIFEST = "config.json"
 DEFAULT_RETRIES = 3
+#: Sequences longer than this, when the tracker solves them in windows (always beyond
+#: tracker.windows.WHOLE_SEQUENCE_MAX_FRAMES = 2000 frames), run as several tasks of consecutive
+#: windows covering about this many frames each.
+SPLIT_FRAMES = 2000
 #: The report runs in this process over every sequence at once (its analyses stay in memory
 #: until the page is written): above this many sequences the batch says what that costs.
 REPORT_NOTE_SEQUENCES = 100
@@ -120,6 +129,10 @@ def build_parser() -> argparse.ArgumentParser:
                              "CPUs)")
     parser.add_argument("--retries", type=int, default=DEFAULT_RETRIES,
                         help="retries of a task whose worker died")
+    parser.add_argument("--split-frames", type=int, default=SPLIT_FRAMES,
+                        help="a sequence of more frames that the tracker solves in windows "
+                             "runs as tasks of about this many frames each, stitched after "
+                             f"(default {SPLIT_FRAMES}; 0: one task per sequence)")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace an earlier batch's --out folder")
     return parser
@@ -148,22 +161,30 @@ class Plan:
     workers: int | None
     retries: int
     fault: str | None
+    parts: dict[str, list[tuple[int, int]]] = field(default_factory=dict)
+
+    def spec(self, step: str, name: str, windows: tuple[int, int] | None = None) -> TaskSpec:
+        return TaskSpec(step=step, sequence=name, data=str(self.data),
+                        dets=str(self.dets) if self.dets else None,
+                        model=str(self.model) if self.model else None, cls=self.cls,
+                        out=str(self.out), evaluate="evaluate" in self.steps and step == "track",
+                        fault=self.fault, driver_pid=os.getpid(), windows=windows)
 
     def specs(self) -> list[TaskSpec]:
-        """The per-sequence tasks, the longest first (by detection file size; replays before
-        tracks, a replay costs far more): a long task started last would idle the others."""
+        """The tasks: per sequence and step, or per part of a split sequence (``parts``); the
+        longest first (by detection file size over parts; replays before tracks, a replay costs
+        far more): a long task started last would idle the others."""
         specs = []
         for step in ("replay", "track"):
             if step not in self.steps:
                 continue
             for name in self.sequences:
-                specs.append(TaskSpec(
-                    step=step, sequence=name, data=str(self.data),
-                    dets=str(self.dets) if self.dets else None,
-                    model=str(self.model) if self.model else None, cls=self.cls,
-                    out=str(self.out), evaluate="evaluate" in self.steps and step == "track",
-                    fault=self.fault, driver_pid=os.getpid()))
-        size = {name: _size(self.dets / f"{name}.txt") if self.dets else 0
+                if step == "track" and name in self.parts:
+                    specs += [self.spec(step, name, part) for part in self.parts[name]]
+                else:
+                    specs.append(self.spec(step, name))
+        size = {name: (_size(self.dets / f"{name}.txt") if self.dets else 0)
+                / (len(self.parts[name]) if name in self.parts else 1)
                 for name in self.sequences}
         specs.sort(key=lambda s: (s.step != "replay", -size[s.sequence]))
         return specs
@@ -246,10 +267,43 @@ def resolve(args: argparse.Namespace) -> Plan:
             raise DataError(f"--out {out}: inside {option} {inside} (--overwrite would delete "
                             f"the input)")
     labelled = [n for n in names if (data / "training" / "label_02" / f"{n}.txt").is_file()]
+    if args.split_frames < 0:
+        raise DataError(f"--split-frames must be >= 0, got {args.split_frames}")
+    parts = {}
+    if "track" in steps and args.split_frames:
+        parts = split_parts(data, dets, names, cls, model, args.split_frames)
     return Plan(data=data, dets=dets, model=model, cls=cls, out=out, steps=steps,
                 sequences=names, labelled=labelled, executor=args.executor,
                 address=args.address, workers=args.workers, retries=args.retries,
-                fault=os.environ.get(FAULT_ENV) or None)
+                fault=os.environ.get(FAULT_ENV) or None, parts=parts)
+
+
+def split_parts(data: Path, dets: Path | None, names: list[str], cls: str, model: Path | None,
+                split_frames: int) -> dict[str, list[tuple[int, int]]]:
+    """For each sequence of more than ``split_frames`` frames that the tracker solves in
+    several windows: consecutive window ranges [first, stop) covering about ``split_frames``
+    frames each (at least one window). A sequence whose frame count cannot be read here is
+    left whole (its task reports the problem)."""
+    from tracker.cli.track import tracker_settings
+    from tracker.sequence import Sequence
+    from tracker.windows import effective_window, window_ranges
+
+    with contextlib.redirect_stderr(io.StringIO()):     # its notes are printed by the tasks
+        _, config, _ = tracker_settings(cls, model, {})
+    parts = {}
+    for name in names:
+        try:
+            frames = Sequence(data, name, dets).frame_count[0]
+        except (DataError, OSError):
+            continue
+        window, overlap = effective_window(config, frames)
+        windows = window_ranges(frames, window, overlap)
+        if frames <= split_frames or len(windows) < 2:
+            continue
+        per_part = max(1, split_frames // (window - overlap))
+        parts[name] = [(w, min(w + per_part, len(windows)))
+                       for w in range(0, len(windows), per_part)]
+    return parts
 
 
 def _check_extras(steps: tuple[str, ...], executor: str) -> None:
@@ -326,6 +380,7 @@ class Batch:
     timings_s: dict[str, float] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
     status: str = "running"
+    tasks_run: int = 0
     started: str = field(default_factory=lambda: datetime.now(timezone.utc).isoformat())
 
     def run(self) -> int:
@@ -350,6 +405,7 @@ class Batch:
                         progress.retried += 1
                     elif event == "done":
                         progress.running -= 1
+                        self.tasks_run += 1
                         self.results[spec.key] = result
                         if result.ok:
                             progress.done += 1
@@ -361,6 +417,7 @@ class Batch:
                     # refresh=False: the bar redraws at most every mininterval (update).
                     bar.set_postfix_str(progress.postfix(), refresh=False)
                     bar.update(0)
+            self._stitch_parts()
             self.timings_s["tasks"] = time.perf_counter() - start
             self._write_manifest()
             if "report" in plan.steps:
@@ -414,6 +471,31 @@ class Batch:
             yield from run_serial(specs)
 
     # ------------------------------------------------------------------ serial tail
+    def _stitch_parts(self) -> None:
+        """Each split sequence's track task, in this process, from its parts' window labels:
+        the tracker's stitching, the result file and its evaluation (a part that failed fails
+        the sequence with its message). The parts' results give way to the sequence's."""
+        for name, ranges in self.plan.parts.items():
+            keys = [self.plan.spec("track", name, part).key for part in ranges]
+            parts = [self.results.pop(key) for key in keys if key in self.results]
+            if len(parts) < len(keys):
+                continue                                # interrupted before every part ran
+            failed = [r for r in parts if not r.ok]
+            if failed:
+                result = failed[0]
+                result.message = f"{len(failed)} of {len(parts)} parts failed: {result.message}"
+            else:
+                labels = [labels for r in parts for labels in r.extra.pop("labels")]
+                result = run_task(self.plan.spec("track", name), window_labels=labels)
+                result.seconds += sum(r.seconds for r in parts)
+            result.sequence = name
+            result.attempts = max(r.attempts for r in parts)
+            result.extra["parts"] = [
+                {"windows": list(part), "seconds": round(r.seconds, 3), "pid": r.pid,
+                 "host": r.host, "attempts": r.attempts} for part, r in zip(ranges, parts,
+                                                                           strict=True)]
+            self.results[f"track:{name}"] = result
+
     def _track_results(self) -> list[TaskResult]:
         """The track results that wrote a file, in the batch's sequence order."""
         found = [self.results.get(f"track:{name}") for name in self.plan.sequences]
@@ -479,10 +561,13 @@ class Batch:
                   f"{len(seqs) * REPORT_MB_PER_SEQUENCE / 1000:.0f} GB, on this process",
                   file=sys.stderr)
         target = plan.out / REPORT_DIR
+        # The report writes its folder whole (beside its --out, then renamed, under a lock on
+        # the folder holding it): not straight into OUT, which this batch holds locked.
         tmp = temporary_path(target)
         shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir()
         argv = ["--data", str(plan.data), "--seqs", ",".join(seqs), "--cls", plan.cls,
-                "--out", str(tmp)]
+                "--out", str(tmp / REPORT_DIR)]
         if plan.dets is not None:
             argv += ["--dets", str(plan.dets)]
         if plan.model is not None:
@@ -492,7 +577,7 @@ class Batch:
         try:
             with contextlib.redirect_stdout(captured), contextlib.redirect_stderr(captured):
                 run_main(report_main, argv, "python -m workbench.report")
-            os.rename(tmp, target)
+            os.rename(tmp / REPORT_DIR, target)
             self.report.update(status="ok", error=None, output=str(target / "index.html"))
         except Exception as exc:                    # _CommandFailed: the report's own message
             self.report["error"] = getattr(exc, "kind", "internal")
@@ -605,7 +690,7 @@ class Batch:
             else:
                 text.append(f"report failed: {self.report['message']}")
         t = self.timings_s
-        text.append(f"{len(self.results)} tasks in {t.get('tasks', 0):.1f} s"
+        text.append(f"{self.tasks_run} tasks in {t.get('tasks', 0):.1f} s"
                     + (f" (Ray start-up {self.info['ray_startup_s']:.1f} s)"
                        if "ray_startup_s" in self.info else "")
                     + (f", report {t['report']:.1f} s" if "report" in t else ""))
@@ -650,7 +735,8 @@ def _result_dict(r: TaskResult) -> dict[str, Any]:
     return {"status": r.status, "error": r.error, "message": r.message,
             "seconds": round(r.seconds, 3), "output": r.output, "output_bytes": r.output_bytes,
             "attempts": r.attempts, "pid": r.pid, "host": r.host,
-            "peak_rss_mb": round(r.peak_rss_mb, 1)}
+            "peak_rss_mb": round(r.peak_rss_mb, 1),
+            **({"parts": r.extra["parts"]} if "parts" in r.extra else {})}
 
 
 def remove_temporaries(out: Path) -> list[Path]:

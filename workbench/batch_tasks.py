@@ -11,6 +11,12 @@ worker on another machine. No Ray here.
   (:func:`tracker.metrics.evaluate_dirs`) and the devkit counts come back; the batch combines
   them in sequence order, which is how the evaluation combines sequences, so the combined
   metrics equal ``tracker.evaluate`` over the same files.
+- ``track`` of a part (``TaskSpec.windows``): a sequence long enough to be tracked in windows
+  may be split into tasks of consecutive windows (:meth:`tracker.track.Tracker.solve_window`:
+  a window's solve depends on no other window). A part returns its windows' local labels;
+  the batch then runs the sequence's ``track`` task with every window's labels, which stitches
+  them with the tracker's own :class:`tracker.windows.Assembly` and writes and evaluates the file
+  as above: the same bytes as one task (or ``python -m tracker.track``) would write.
 - ``replay``: run ``python -m workbench.replay`` itself (its ``main(argv)``) with ``--save
   OUT/recordings/NAME.rrd``: the recording is the serial command's (it tracks with the debug
   records the recording shows: links, LP values, reduced costs; result files do not hold them).
@@ -71,8 +77,11 @@ class TaskSpec:
     model file (None: the class's shipped model); cls: KITTI class name; out: the batch folder
     (outputs go to ``out/results`` and ``out/recordings``); evaluate: evaluate the result file
     when the sequence has labels; fault: the :data:`FAULT_ENV` value or None; driver_pid: the
-    batch's own process (fault injection never kills it). Paths are strings, absolute: on a
-    cluster they must name the same files on every worker (shared storage).
+    batch's own process (fault injection never kills it); windows: for a part of a long
+    sequence split into per-window tasks, the range [first, stop) of its tracker windows (the
+    task solves them and returns their labels; the batch stitches them), None for the whole
+    sequence. Paths are strings, absolute: on a cluster they must name the same files on every
+    worker (shared storage).
     """
 
     step: str
@@ -86,10 +95,12 @@ class TaskSpec:
     evaluate: bool = False
     fault: str | None = None
     driver_pid: int = 0
+    windows: tuple[int, int] | None = None
 
     @property
     def key(self) -> str:
-        return f"{self.step}:{self.sequence}"
+        part = f":windows {self.windows[0]}-{self.windows[1] - 1}" if self.windows else ""
+        return f"{self.step}:{self.sequence}{part}"
 
     @property
     def target(self) -> Path:
@@ -147,16 +158,19 @@ def failed_result(spec: TaskSpec, error: str, message: str, attempts: int = 1) -
                       attempts=attempts)
 
 
-def run_task(spec: TaskSpec) -> TaskResult:
+def run_task(spec: TaskSpec, window_labels: list | None = None) -> TaskResult:
     """Run one task; never raises for its sequence's input or a bug (see the module
-    docstring); KeyboardInterrupt propagates after the task's temporaries are removed."""
+    docstring); KeyboardInterrupt propagates after the task's temporaries are removed.
+
+    ``window_labels``: for a ``track`` task of a split sequence, every window's labels from
+    its parts, in window order: the task stitches them instead of solving."""
     result = TaskResult(spec.step, spec.sequence, pid=os.getpid(), host=socket.gethostname())
     captured = io.StringIO()
     start = time.perf_counter()
     try:
         with contextlib.redirect_stdout(captured), contextlib.redirect_stderr(captured):
             if spec.step == "track":
-                _track(spec, result)
+                _track(spec, result, window_labels)
             elif spec.step == "replay":
                 _replay(spec, result)
             else:
@@ -191,14 +205,16 @@ class CommandError(Exception):
 
 
 # ----------------------------------------------------------------------------- the steps
-def _track(spec: TaskSpec, result: TaskResult) -> None:
+def _track(spec: TaskSpec, result: TaskResult, window_labels: list | None = None) -> None:
     import numpy as np
 
     from tracker.cli.track import frame_entry, tracker_settings
+    from tracker.costs import SequenceSensors
     from tracker.kitti import write_results
     from tracker.outputs import remove_stale_temporaries, temporary_path
     from tracker.sequence import Sequence
     from tracker.track import Tracker
+    from tracker.windows import Assembly
 
     model, config, _ = tracker_settings(spec.cls, spec.model, {})
     seq = Sequence(spec.data, spec.sequence, spec.dets, split=spec.split)
@@ -209,15 +225,33 @@ def _track(spec: TaskSpec, result: TaskResult) -> None:
     result.frames, result.frames_source = entry["num_frames"], entry["source"]
     result.window, result.overlap = entry["window"], entry["overlap"]
     # The options of python -m tracker.track: no duals, no per-window records.
-    tracking = Tracker(model, config, reduced_costs=False, keep_records=False
-                       ).track_sequence(seq)
-    result.tracks = int(len(np.unique(tracking.tracks.track_id)))
+    tracker = Tracker(model, config, reduced_costs=False, keep_records=False)
+    if spec.windows is not None or window_labels is not None:
+        plan = tracker.plan(seq.detections, seq.num_frames)
+    if spec.windows is not None:        # a part: its windows' labels, stitched by the batch
+        sensors = SequenceSensors.from_sequence(seq, config.use_ego_motion)
+        _maybe_kill(spec, None)
+        result.extra["labels"] = [
+            tracker.solve_window(plan, w, sensors.T_world_from_cam, sensors).track_id
+            for w in range(*spec.windows)]
+        return
+    if window_labels is not None:       # the parts' labels: the tracker's own stitching
+        if len(window_labels) != len(plan.windows):
+            raise DataError(f"sequence {seq.name}: {len(window_labels)} window results for "
+                            f"{len(plan.windows)} windows (did its input change meanwhile?)")
+        assembly = Assembly(plan, config)
+        for w, labels in enumerate(window_labels):
+            assembly.add(w, labels)
+        tracks = assembly.tracks()
+    else:
+        tracks = tracker.track_sequence(seq).tracks
+    result.tracks = int(len(np.unique(tracks.track_id)))
     target = spec.target
     target.parent.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(target)
     tmp = temporary_path(target)
     try:
-        write_results(tmp, tracking.tracks)
+        write_results(tmp, tracks)
         _maybe_kill(spec, tmp)
         os.replace(tmp, target)
     finally:
@@ -300,13 +334,14 @@ def _fault_applies(spec: TaskSpec) -> bool:
         and not Path(marker).exists()
 
 
-def _maybe_kill(spec: TaskSpec, partial: Path) -> None:
-    """The injected fault (module docstring): mark, leave ``partial`` behind, SIGKILL self."""
+def _maybe_kill(spec: TaskSpec, partial: Path | None) -> None:
+    """The injected fault (module docstring): mark, leave ``partial`` behind (a part of a split
+    sequence writes nothing), SIGKILL self."""
     if not _fault_applies(spec):
         return
     marker = Path(spec.fault.split(":", 2)[2])
     marker.write_text(f"{os.getpid()}\n")
-    assert partial.exists()
+    assert partial is None or partial.exists()
     os.kill(os.getpid(), signal.SIGKILL)
 
 

@@ -17,6 +17,7 @@ from tracker.graph import GraphConfig
 from tracker.model_io import load_model
 from tracker.postprocess import postprocess_tracks
 from tracker.track import Tracker, TrackerConfig, estimate_velocities
+from tracker.windows import Assembly
 
 
 def scene(n_frames: int = 30, n_objects: int = 4, seed: int = 0, score: float = 5.0) -> BoxesCam:
@@ -118,6 +119,30 @@ def test_sliding_windows_stitch_ids_across_windows(window, overlap):
         assert w.graph.detections.frame.min() >= w.frames[0]
         assert w.graph.detections.frame.max() < w.frames[1]
         assert w.solution.reduced_cost.shape == (w.graph.n_variables,)
+
+
+def test_windows_solved_in_any_order_then_assembled_give_the_same_tracks():
+    """Each window is solved on its own (here last to first, by a fresh tracker each time);
+    the assembly, in window order, gives the tracks of track_detections; out of order or
+    unfinished it refuses."""
+    dets = scene(n_frames=40, n_objects=4, seed=2).replace(track_id=np.full(160, -1))
+    one = tracker(window=10, overlap=4)
+    expected = one.track_detections(dets, 40).tracks
+    plan = one.plan(dets, 40)
+    assert len(plan.windows) > 3
+    labels = {w: tracker(window=10, overlap=4).solve_window(plan, w).track_id
+              for w in reversed(range(len(plan.windows)))}
+    assembly = Assembly(plan, one.config)
+    with pytest.raises(ValueError, match="in order"):
+        assembly.add(1, labels[1])
+    for w in range(len(plan.windows) - 1):
+        assembly.add(w, labels[w])
+    with pytest.raises(ValueError, match="windows added"):
+        assembly.tracks()
+    assembly.add(len(plan.windows) - 1, labels[len(plan.windows) - 1])
+    tracks = assembly.tracks()
+    for name in ("frame", "track_id", "xyz_cam_m", "hwl_m", "score"):
+        np.testing.assert_array_equal(getattr(tracks, name), getattr(expected, name))
 
 
 def test_window_record_keeps_what_the_replay_shows():

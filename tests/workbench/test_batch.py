@@ -410,3 +410,109 @@ def test_options_are_checked_and_an_earlier_folder_is_never_lost(world_root, tmp
         os.close(fd)
     assert run_batch("--data", world_root, "--out", out, "--seqs", "0001", "--overwrite") == 0
     assert sorted(p.name for p in (out / "results").iterdir()) == ["0001.txt", "config.json"]
+
+
+# ----------------------------------------------------------------- per-window tasks
+def windowed_model(tmp_path: Path, window: int, overlap: int) -> Path:
+    """The shipped spatial Car model with the tracker set to windows of ``window`` frames."""
+    model = json.loads((REPO / "tracker" / "models" / "spatial_car.json").read_text())
+    model["tracker"].update(window=window, overlap=overlap)
+    path = tmp_path / f"spatial_window{window}.json"
+    path.write_text(json.dumps(model))
+    return path
+
+
+@pytest.mark.parametrize("executor", ["ray", "local"])
+def test_a_long_sequence_split_into_window_tasks_gives_the_serial_file(executor, world_root,
+                                                                       tmp_path, request):
+    """Windows of 10 frames (overlap 4) on the 30-frame world and --split-frames 8: each
+    sequence runs as 5 tasks of one window; stitched by the batch, the result files are
+    tracker.track's to the byte, and the evaluation the same; the summary lists the parts."""
+    if executor == "ray":
+        request.getfixturevalue("ray_instance")
+    from tracker.cli.track import main as track_main
+
+    model = windowed_model(tmp_path, 10, 4)
+    dets = world_root / "detections" / "sim" / "Car"
+    assert track_main(["--data", str(world_root), "--dets", str(dets), "--model", str(model),
+                       "--out", str(tmp_path / "serial")]) == 0
+    out = tmp_path / "batch"
+    assert run_batch("--data", world_root, "--model", model, "--out", out, "--executor",
+                     executor, "--workers", 2, "--split-frames", 8) == 0
+    info = summary(out)
+    for row in info["sequences"]:
+        assert (out / "results" / f"{row['sequence']}.txt").read_bytes() == \
+            (tmp_path / "serial" / f"{row['sequence']}.txt").read_bytes()
+        parts = row["steps"]["track"]["parts"]
+        assert [p["windows"] for p in parts] == [[0, 1], [1, 2], [2, 3], [3, 4], [4, 5]]
+        assert row["tracks"] > 0 and row["mota"] is not None
+    whole = tmp_path / "whole"
+    assert run_batch("--data", world_root, "--model", model, "--out", whole,
+                     "--split-frames", 0) == 0
+    assert summary(whole)["combined"] == info["combined"]
+    assert all("parts" not in row["steps"]["track"] for row in summary(whole)["sequences"])
+    assert leftovers(out) == []
+
+
+def test_a_part_killed_once_is_retried_and_a_bad_part_fails_its_sequence(world_root, tmp_path,
+                                                                         monkeypatch, capsys):
+    """The kill lands on a part of 0001 (split into window tasks): retried by the local pool,
+    the file is complete and the serial one. A corrupt detection file fails its sequence once,
+    with the file and line, and the other sequence completes."""
+    from tracker.cli.track import main as track_main
+
+    model = windowed_model(tmp_path, 10, 4)
+    dets = world_root / "detections" / "sim" / "Car"
+    assert track_main(["--data", str(world_root), "--dets", str(dets), "--model", str(model),
+                       "--out", str(tmp_path / "serial")]) == 0
+    marker = tmp_path / "killed-once"
+    monkeypatch.setenv(batch.FAULT_ENV, f"track:0001:{marker}")
+    out = tmp_path / "batch"
+    assert run_batch("--data", world_root, "--model", model, "--out", out, "--workers", 2,
+                     "--split-frames", 16) == 0
+    assert marker.is_file()
+    track = {row["sequence"]: row for row in summary(out)["sequences"]}["0001"]["steps"]["track"]
+    assert track["attempts"] == 2 and max(p["attempts"] for p in track["parts"]) == 2
+    assert (out / "results" / "0001.txt").read_bytes() == \
+        (tmp_path / "serial" / "0001.txt").read_bytes()
+    monkeypatch.delenv(batch.FAULT_ENV)
+
+    bad_dets, bad = corrupt_detections(world_root, tmp_path)
+    out = tmp_path / "bad"
+    assert run_batch("--data", world_root, "--dets", bad_dets, "--model", model, "--out", out,
+                     "--split-frames", 16) == 2
+    rows = {row["sequence"]: row for row in summary(out)["sequences"]}
+    assert rows["0000"]["status"] == "ok"
+    assert rows["0001"]["status"] == "failed" and f"{bad}:3:" in rows["0001"]["message"]
+    assert "parts failed" in rows["0001"]["message"]
+    assert not (out / "results" / "0001.txt").exists() and leftovers(out) == []
+
+
+def test_a_kitti_length_sequence_beyond_the_whole_sequence_limit_splits(kitti_root, tmp_path):
+    """Sequence 0020 three times over (2511 frames, beyond the 2000 frames solved at once: the
+    tracker uses windows of 500), with the default model: the batch's window tasks give the
+    file python -m tracker.track writes."""
+    from tracker.cli.track import main as track_main
+
+    root = tmp_path / "long"
+    training = root / "training"
+    for folder in ("calib", "label_02"):
+        (training / folder).mkdir(parents=True)
+    (training / "calib" / "0100.txt").write_bytes(
+        (kitti_root / "training" / "calib" / "0020.txt").read_bytes())
+    source = kitti_root / "detections" / "pointrcnn" / "Car" / "0020.txt"
+    rows = [line.split(",", 1) for line in source.read_text().splitlines() if line.strip()]
+    dets = root / "dets"
+    dets.mkdir()
+    (dets / "0100.txt").write_text("".join(
+        f"{int(frame) + 837 * k},{rest}\n" for k in range(3) for frame, rest in rows))
+    (training / "seqmap.txt").write_text("0100 empty 000000 2511\n")
+    assert track_main(["--data", str(root), "--dets", str(dets),
+                       "--out", str(tmp_path / "serial")]) == 0
+    out = tmp_path / "batch"
+    assert run_batch("--data", root, "--dets", dets, "--out", out, "--do", "track",
+                     "--workers", 2) == 0
+    (row,) = summary(out)["sequences"]
+    assert len(row["steps"]["track"]["parts"]) == 2 and row["frames"] == 2511
+    assert (out / "results" / "0100.txt").read_bytes() == \
+        (tmp_path / "serial" / "0100.txt").read_bytes()

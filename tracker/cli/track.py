@@ -181,7 +181,7 @@ def build_manifest(written_by: str, config: Any, model: Any, model_path: Path | 
 def frame_entry(seq: Any, config: Any) -> dict[str, Any]:
     """A sequence's entry of the manifest's ``frames``: its frame count, where the count came
     from, and the window and overlap that tracked it."""
-    from tracker.track import effective_window
+    from tracker.windows import effective_window
 
     window, overlap = effective_window(config, seq.num_frames)
     return {"num_frames": seq.num_frames, "source": seq.frame_count[1], "window": window,

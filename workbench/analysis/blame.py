@@ -177,7 +177,8 @@ class _ReplayedTracker(Tracker):
 
     Only :meth:`Tracker._solve_window` is replaced: instead of building and solving the two
     passes it solves the next candidate graph with the given theta. Everything else (windows,
-    output frames, id stitching, post-processing) is the tracker's own code.
+    output frames, id stitching by :class:`tracker.windows.Assembly`, post-processing) is the
+    tracker's own code.
     """
 
     def __init__(self, model: CostModel, run: RunData, plans: list[tuple[CandidateGraph,
@@ -186,7 +187,7 @@ class _ReplayedTracker(Tracker):
         self._plans = plans
         self._next_plan = 0
 
-    def _solve_window(self, dets, rows, frames, output_frames, T_world_from_cam, prev_ids,
+    def _solve_window(self, dets, rows, frames, output_frames, T_world_from_cam,
                       sensors=None) -> WindowRecord:
         candidate, theta = self._plans[self._next_plan]
         self._next_plan += 1
@@ -198,8 +199,7 @@ class _ReplayedTracker(Tracker):
         return WindowRecord(frames=frames, output_frames=output_frames, detection_index=rows,
                             graph=candidate.graph, costs=candidate.costs, solution=solution,
                             link_features=None, first_pass=None, first_pass_graph=None,
-                            velocity_mpf=candidate.velocity_mpf,
-                            track_id=self._stitch(labels, rows, prev_ids))
+                            velocity_mpf=candidate.velocity_mpf, track_id=labels)
 
 
 def replay_tracks(run: RunData, model: CostModel, candidates: list[CandidateGraph],

@@ -72,8 +72,11 @@ def test_kill_9_during_a_burst_keeps_every_acknowledged_tag(tmp_path, world_root
             break
         acked.append(line.strip())
     os.kill(proc.pid, signal.SIGKILL)          # mid-burst: it was writing as fast as it could
-    rest, _ = proc.communicate(timeout=30)
-    acked += rest.split()                      # printed before the kill: committed too
+    proc.wait(timeout=30)
+    # Printed before the kill: committed too. Read through the same buffered reader as above
+    # (communicate() would read the pipe beside it and miss the lines already buffered).
+    acked += proc.stdout.read().split()
+    proc.stderr.close()
     assert proc.returncode == -signal.SIGKILL and len(acked) >= 250
     con = sqlite3.connect(db)
     assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
