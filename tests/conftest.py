@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 
 import pytest
@@ -9,6 +10,15 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 SHARED_KITTI = REPO.parent / "shared" / "kitti"
 TRAIN_SEQS = ("0000", "0002", "0003", "0004", "0005", "0007", "0009", "0011", "0017", "0020")
+
+
+def pytest_configure(config):
+    """Ctrl-C as a terminal delivers it, whatever started the tests. A shell that runs a job in
+    the background (``cmd &``, nohup) starts it with SIGINT ignored, and an ignored signal
+    stays ignored in every child: the commands the interrupt tests start would then never see
+    their SIGINT. A handler (unlike SIG_IGN) is reset to the default in a child."""
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(scope="module")
