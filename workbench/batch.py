@@ -492,8 +492,8 @@ class Batch:
             result.attempts = max(r.attempts for r in parts)
             result.extra["parts"] = [
                 {"windows": list(part), "seconds": round(r.seconds, 3), "pid": r.pid,
-                 "host": r.host, "attempts": r.attempts} for part, r in zip(ranges, parts,
-                                                                           strict=True)]
+                 "host": r.host, "attempts": r.attempts, "peak_rss_mb": round(r.peak_rss_mb, 1)}
+                for part, r in zip(ranges, parts, strict=True)]
             self.results[f"track:{name}"] = result
 
     def _track_results(self) -> list[TaskResult]:
@@ -621,9 +621,11 @@ class Batch:
         evaluation = self.evaluation()
         workers: dict[str, float] = {}
         for r in self.results.values():
-            if r.pid:
-                key = f"{r.host}:{r.pid}"
-                workers[key] = max(workers.get(key, 0.0), round(r.peak_rss_mb, 1))
+            for run in [{"pid": r.pid, "host": r.host, "peak_rss_mb": r.peak_rss_mb},
+                        *r.extra.get("parts", [])]:
+                if run["pid"]:
+                    key = f"{run['host']}:{run['pid']}"
+                    workers[key] = max(workers.get(key, 0.0), round(run["peak_rss_mb"], 1))
         return {
             "written_by": "python -m workbench.batch", "status": self.status,
             "started": self.started, "pid": os.getpid(),
