@@ -66,7 +66,7 @@ import signal
 import sys
 import time
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -417,7 +417,8 @@ class Batch:
                     # refresh=False: the bar redraws at most every mininterval (update).
                     bar.set_postfix_str(progress.postfix(), refresh=False)
                     bar.update(0)
-            self._stitch_parts()
+            self._stitch_parts(lambda name: bar.set_postfix_str(
+                f"{progress.postfix()} stitching={name}"))
             self.timings_s["tasks"] = time.perf_counter() - start
             self._write_manifest()
             if "report" in plan.steps:
@@ -471,7 +472,7 @@ class Batch:
             yield from run_serial(specs)
 
     # ------------------------------------------------------------------ serial tail
-    def _stitch_parts(self) -> None:
+    def _stitch_parts(self, shown: Callable[[str], None] = lambda name: None) -> None:
         """Each split sequence's track task, in this process, from its parts' window labels:
         the tracker's stitching, the result file and its evaluation (a part that failed fails
         the sequence with its message). The parts' results give way to the sequence's."""
@@ -485,6 +486,7 @@ class Batch:
                 result = failed[0]
                 result.message = f"{len(failed)} of {len(parts)} parts failed: {result.message}"
             else:
+                shown(name)
                 labels = [labels for r in parts for labels in r.extra.pop("labels")]
                 result = run_task(self.plan.spec("track", name), window_labels=labels)
                 result.seconds += sum(r.seconds for r in parts)
