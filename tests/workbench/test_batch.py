@@ -516,3 +516,48 @@ def test_a_kitti_length_sequence_beyond_the_whole_sequence_limit_splits(kitti_ro
     assert len(row["steps"]["track"]["parts"]) == 2 and row["frames"] == 2511
     assert (out / "results" / "0100.txt").read_bytes() == \
         (tmp_path / "serial" / "0100.txt").read_bytes()
+
+
+def test_the_batch_joins_a_running_ray_cluster_at_its_address(world_root, serial, tmp_path):
+    """A Ray head started apart (``ray start --head --block``, as on a cluster's head node) and
+    the batch, in its own process, joining it with ``--address HOST:PORT``: the tasks run in
+    that cluster's workers, not in the batch's process, and the files are the serial ones."""
+    pytest.importorskip("ray")
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    ray_bin = Path(sys.executable).with_name("ray")
+    head = subprocess.Popen([str(ray_bin), "start", "--head", "--block", "--port", str(port),
+                             "--num-cpus", "3", "--include-dashboard", "false",
+                             "--disable-usage-stats", "--node-ip-address", "127.0.0.1"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+    try:
+        out = tmp_path / "batch"
+        deadline = time.monotonic() + 90
+        while True:                     # the head takes a few seconds to accept drivers
+            proc = subprocess.run([sys.executable, "-m", "workbench.batch", "--data",
+                                   str(world_root), "--out", str(out), "--executor", "ray",
+                                   "--address", f"127.0.0.1:{port}", "--overwrite"],
+                                  cwd=REPO, capture_output=True, text=True, timeout=300)
+            if proc.returncode == 0 or time.monotonic() > deadline:
+                break
+            assert "cannot connect to Ray" in proc.stderr, proc.stderr[-3000:]
+            time.sleep(2)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        info = summary(out)
+        assert info["status"] == "complete" and info["address"] == f"127.0.0.1:{port}"
+        # The cluster's 3 CPUs set the tasks in flight (a local instance would have 2).
+        assert info["ray_startup_s"] is not None and info["workers"] == 3
+        tracks = [row["steps"]["track"] for row in info["sequences"]]
+        assert all(t["pid"] != info["pid"] for t in tracks)       # in the cluster's workers
+        for name in WORLD_SEQS:
+            assert (out / "results" / f"{name}.txt").read_bytes() == \
+                (serial / "results" / f"{name}.txt").read_bytes()
+    finally:
+        # The head's session holds the whole cluster (raylet, GCS, workers); a graceful stop
+        # takes about 30 s, nothing here needs it.
+        os.killpg(head.pid, signal.SIGKILL)
+        head.communicate(timeout=60)
