@@ -859,7 +859,8 @@ def start_ray(address: str | None, workers: int | None) -> tuple[bool, float, in
     """Connect to Ray: (started here, start-up seconds, workers).
 
     Already initialised in this process (a test's or a notebook's instance): used as it is.
-    No ``address``: a local instance with ``workers`` CPUs (default 2) whose workers import
+    No ``address``: a new local instance with ``workers`` CPUs (default 2; never another
+    cluster of this machine, nor one ``RAY_ADDRESS`` names) whose workers import
     this process's code (PYTHONPATH = :func:`code_root`, so a checkout run in place behaves as
     the installed package); a small object store, the results are tiny. ``address``: join that
     cluster, whose workers must have this package installed (same version) and reach the data
@@ -879,7 +880,9 @@ def start_ray(address: str | None, workers: int | None) -> tuple[bool, float, in
         workers = workers or 2
         path = os.pathsep.join(p for p in (str(code_root()), os.environ.get("PYTHONPATH"))
                                if p)
-        options.update(num_cpus=workers, object_store_memory=128 * 1024 ** 2,
+        # address="local": a new instance even where /tmp/ray/ray_current_cluster names
+        # another (or a dead) one, which a bare ray.init() would try to join.
+        options.update(address="local", num_cpus=workers, object_store_memory=128 * 1024 ** 2,
                        runtime_env={"env_vars": {"PYTHONPATH": path}})
     else:
         options["address"] = address

@@ -561,3 +561,18 @@ def test_the_batch_joins_a_running_ray_cluster_at_its_address(world_root, serial
         # takes about 30 s, nothing here needs it.
         os.killpg(head.pid, signal.SIGKILL)
         head.communicate(timeout=60)
+
+
+def test_without_an_address_the_batch_starts_its_own_ray_instance(world_root, serial, tmp_path):
+    """No --address: a new local instance, even where RAY_ADDRESS (or the file a crashed local
+    instance leaves, /tmp/ray/ray_current_cluster) names a cluster that is gone; a bare
+    ray.init() would try to join it and fail."""
+    pytest.importorskip("ray")
+    out = tmp_path / "batch"
+    env = {**os.environ, "RAY_ADDRESS": "127.0.0.1:9"}       # nothing listens there
+    proc = subprocess.run([sys.executable, "-m", "workbench.batch", "--data", str(world_root),
+                           "--seqs", "0000", "--out", str(out), "--executor", "ray"],
+                          cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (out / "results" / "0000.txt").read_bytes() == \
+        (serial / "results" / "0000.txt").read_bytes()
