@@ -403,14 +403,9 @@ def _list(args: argparse.Namespace) -> int:
     path = db_path(args)
     out = sys.stdout
     with AnnotationStore(path, readonly=True) as store:
-        if args.json:
-            from workbench.annotate.store import COLUMNS
-
-            rows = store.query_columns(COLUMNS, **_filters_of(args))
-            # One object per line, straight from the rows: 5x faster than an indented dump.
-            encode = json.JSONEncoder().encode
-            out.write("[\n" + ",\n".join(encode(dict(zip(COLUMNS, row, strict=True)))
-                                          for row in rows) + "\n]\n")
+        if args.json:           # one object per line, encoded by SQLite
+            rows = store.query_json(**_filters_of(args))
+            out.write("[\n" + ",\n".join(rows) + "\n]\n" if rows else "[]\n")
             return 0
         rows = store.query_columns(_LIST_COLUMNS + TARGET_COLUMNS, **_filters_of(args))
     if not rows:

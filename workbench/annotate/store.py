@@ -529,6 +529,12 @@ class AnnotationStore:
             raise ValueError(f"unknown column(s) {sorted(unknown)}")
         return self._select(columns, **filters).fetchall()
 
+    def query_json(self, **filters) -> list[str]:
+        """Every column of the rows matching :meth:`query`'s filters, in its order, as one JSON
+        object each, encoded by SQLite (``list --json`` over 100,000 rows: no Python objects)."""
+        pairs = ", ".join(f"'{c}', {c}" for c in COLUMNS)
+        return [row[0] for row in self._select([f"json_object({pairs})"], **filters)]
+
     def _select(self, columns: Sequence[str], *, seq=None, tag=None, source=None,
                 data_root=None, frame=None, target=None, event_ids=None,
                 corrections_only=False) -> sqlite3.Cursor:

@@ -3,6 +3,7 @@ of writes, a migration from the previous schema, read-only commands that never w
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import sqlite3
@@ -134,8 +135,8 @@ def test_migration_from_the_previous_schema_version(tmp_path, world_root, refs):
     # Reading an old file works through an in-memory upgrade and leaves the file as it was.
     result = run_cli("--db", str(db), "list", "--json")
     assert result.returncode == 0, result.stderr
-    assert '"note": "first"' in result.stdout and (db.read_bytes(), db.stat().st_mtime_ns) \
-        == before
+    assert "first" in [row["note"] for row in json.loads(result.stdout)]
+    assert (db.read_bytes(), db.stat().st_mtime_ns) == before
     with AnnotationStore(db) as store:               # the first write opening migrates
         assert store.file_version == SCHEMA_VERSION
         assert [v for v, _ in store.schema_history()] == [1, 2]
