@@ -1,7 +1,7 @@
 """Benchmark of the learned cost model: training and inference speed, and the CV table.
 
     python benchmarks/bench_learn.py [--data ../shared/kitti] [--model PATH]
-        [--cv-dirs runs/cv_end2end runs/cv_piecewise] [--run-cv K] [--repeat N]
+        [--cv-dirs DIR ...] [--run-cv K] [--repeat N]
 
 Prints (single torch thread, as the commands run it):
 1. seconds per end2end training step on one 10-frame window of the train split (forward,
@@ -13,7 +13,8 @@ Prints (single torch thread, as the commands run it):
    the spatial model, for comparison;
 4. the paper's first table, end2end vs piecewise, cross-validated on the train split: MOTA,
    MOTP, MT, ML, IDS, FRAG, FP, FN, read from the ``cv.json`` of
-   ``python -m tracker.train --cv K`` runs (``--run-cv K`` runs them here first: slow), plus the
+   ``python -m tracker.train --cv K`` runs (by default the README's, kept in
+   ``benchmarks/cv_runs``; ``--run-cv K`` runs new ones here first: slow), plus the
    spatial model's leave-one-sequence-out figures stored with it by ``tracker.fit``.
 """
 
@@ -91,6 +92,12 @@ def tracking_speed(model, config, sequences: list[Sequence]) -> tuple[float, flo
     return frames / elapsed, 1000 * timed.seconds / frames
 
 
+#: The cross-validation runs behind the README's table (their cv.json and config.json; the fold
+#: models are not kept): end2end as shipped, end2end as in the paper, piecewise.
+SHIPPED_CV_RUNS = [REPO / "benchmarks" / "cv_runs" / name
+                   for name in ("cv_end2end", "cv_end2end_pure", "cv_piecewise")]
+
+
 def print_cv_table(dirs: list[Path], spatial_notes: dict) -> None:
     print("\n4. cross-validated on the train split (held-out sequences; epochs and output "
           "settings chosen without them)")
@@ -122,8 +129,10 @@ def main() -> int:
     parser.add_argument("--data", type=Path, default=REPO.parent / "shared" / "kitti")
     parser.add_argument("--model", type=Path, default=None,
                         help="learned model (default: the shipped one)")
-    parser.add_argument("--cv-dirs", type=Path, nargs="*",
-                        default=[REPO / "runs" / "cv_end2end", REPO / "runs" / "cv_piecewise"])
+    parser.add_argument("--cv-dirs", type=Path, nargs="*", default=None,
+                        help="--cv run folders (default: the runs behind the README's table, "
+                             "benchmarks/cv_runs; with --run-cv: runs/cv_end2end "
+                             "runs/cv_piecewise)")
     parser.add_argument("--run-cv", type=int, default=0, metavar="K")
     parser.add_argument("--repeat", type=int, default=3,
                         help="tracking passes per model (the best is printed)")
@@ -164,6 +173,9 @@ def main() -> int:
               f"({torch_ms:.3f} ms per frame in the cost model)")
     print(f"   the spatial model, same run: {best['spatial'][0]:.0f} frames/s")
 
+    if args.cv_dirs is None:
+        args.cv_dirs = ([REPO / "runs" / "cv_end2end", REPO / "runs" / "cv_piecewise"]
+                        if args.run_cv else SHIPPED_CV_RUNS)
     if args.run_cv:
         from tracker.cli.train import main as train_main
 
