@@ -5,11 +5,11 @@
         [--address ray://HOST:PORT | auto] [--workers N] [--retries N] [--split-frames N]
         [--overwrite]
 
-One task per sequence and step (:mod:`workbench.batch_tasks`), and for a sequence longer
-than ``--split-frames`` (default 2000) that the tracker solves in windows, one ``track`` task
-per run of consecutive windows covering about that many frames: the parts return their
-windows' labels and the batch stitches them (the tracker's own stitching), so the file is the
-same. ``track`` writes
+One task per sequence and step (:mod:`workbench.batch_tasks`), and, when tasks run in
+parallel, for a sequence longer than ``--split-frames`` (default 2000) that the tracker solves
+in windows, one ``track`` task per run of consecutive windows covering about that many frames:
+the parts return their windows' labels and the batch stitches them (the tracker's own
+stitching), so the file is the same. ``track`` writes
 ``OUT/results/NAME.txt`` byte for byte as ``python -m tracker.track`` would (and, with
 ``evaluate``, returns the devkit counts of that file); ``replay`` writes
 ``OUT/recordings/NAME.rrd`` by running ``python -m workbench.replay`` itself. Then, in this
@@ -131,7 +131,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="retries of a task whose worker died")
     parser.add_argument("--split-frames", type=int, default=SPLIT_FRAMES,
                         help="a sequence of more frames that the tracker solves in windows "
-                             "runs as tasks of about this many frames each, stitched after "
+                             "runs as tasks of about this many frames each, stitched after, "
+                             "when tasks run in parallel (Ray, or --workers > 1) "
                              f"(default {SPLIT_FRAMES}; 0: one task per sequence)")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace an earlier batch's --out folder")
@@ -270,7 +271,8 @@ def resolve(args: argparse.Namespace) -> Plan:
     if args.split_frames < 0:
         raise DataError(f"--split-frames must be >= 0, got {args.split_frames}")
     parts = {}
-    if "track" in steps and args.split_frames:
+    parallel = args.executor == "ray" or (args.workers or 1) > 1
+    if "track" in steps and args.split_frames and parallel:     # one at a time: no gain
         parts = split_parts(data, dets, names, cls, model, args.split_frames)
     return Plan(data=data, dets=dets, model=model, cls=cls, out=out, steps=steps,
                 sequences=names, labelled=labelled, executor=args.executor,

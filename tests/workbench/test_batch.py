@@ -447,10 +447,14 @@ def test_a_long_sequence_split_into_window_tasks_gives_the_serial_file(executor,
         assert [p["windows"] for p in parts] == [[0, 1], [1, 2], [2, 3], [3, 4], [4, 5]]
         assert row["tracks"] > 0 and row["mota"] is not None
     whole = tmp_path / "whole"
-    assert run_batch("--data", world_root, "--model", model, "--out", whole,
+    assert run_batch("--data", world_root, "--model", model, "--out", whole, "--workers", 2,
                      "--split-frames", 0) == 0
     assert summary(whole)["combined"] == info["combined"]
     assert all("parts" not in row["steps"]["track"] for row in summary(whole)["sequences"])
+    serial = tmp_path / "serial-batch"     # one task at a time: parts would only cost
+    assert run_batch("--data", world_root, "--model", model, "--out", serial,
+                     "--split-frames", 8) == 0
+    assert all("parts" not in row["steps"]["track"] for row in summary(serial)["sequences"])
     assert leftovers(out) == []
 
 
@@ -480,7 +484,7 @@ def test_a_part_killed_once_is_retried_and_a_bad_part_fails_its_sequence(world_r
     bad_dets, bad = corrupt_detections(world_root, tmp_path)
     out = tmp_path / "bad"
     assert run_batch("--data", world_root, "--dets", bad_dets, "--model", model, "--out", out,
-                     "--split-frames", 16) == 2
+                     "--workers", 2, "--split-frames", 16) == 2
     rows = {row["sequence"]: row for row in summary(out)["sequences"]}
     assert rows["0000"]["status"] == "ok"
     assert rows["0001"]["status"] == "failed" and f"{bad}:3:" in rows["0001"]["message"]
