@@ -540,3 +540,20 @@ def test_histograms_use_the_reports_bins_and_counts(kitti_rrd, kitti_run):
     assert tables["distance_m"].errors["FP"].sum() > 0
     np.testing.assert_allclose(bars("/errors/hist/links_by_occlusion"),
                                np.nan_to_num(tables["occlusion"].link_error_rate[:-1]))
+
+
+def test_the_command_prints_the_headline_and_where_the_errors_are(world_root, tmp_path,
+                                                                  capsys):
+    """The last lines a user reads: the recording's headline metrics (the same numbers as its
+    summary panel), the error kinds and the first error frame, then where the file is."""
+    rrd = tmp_path / "head.rrd"
+    assert main(["--data", str(world_root), "--seq", "0000", "--frames", "0:12", "--save",
+                 str(rrd), "--max-points", "500"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    headline = next(line for line in out if line.startswith("0000 Car: MOTA "))
+    summary = column(rrd, "/summary", "TextDocument:text", static=True)[0][1][0]
+    mota = headline.split("MOTA ")[1].split(" %")[0]
+    assert f"**MOTA {mota} %**" in summary
+    first = summary.split("first error at frame ")[1].split(";")[0]
+    assert f"first error at frame {first};" in headline
+    assert out[-2].startswith(f"saved {rrd}") and out[-1] == f"open it with: rerun {rrd}"

@@ -290,6 +290,9 @@ def run(args: argparse.Namespace) -> int:
     finally:
         rec.disconnect()
         tmp.unlink(missing_ok=True)
+    headline = logger.headline()
+    if headline is not None:
+        print(headline)
     print(f"saved {rrd} ({rrd.stat().st_size / 1e6:.1f} MB, {len(frames)} frames)")
     print(f"open it with: rerun {rrd}")
     return 0

@@ -237,6 +237,21 @@ class ReplayLogger:
         self.rec.log("lp/frame", rr.SeriesLines(
             names=["candidate links", "chosen links", "new", "end"]), static=True)
 
+    def headline(self) -> str | None:
+        """One line for the terminal: the metrics, and where the errors are (None without
+        labels)."""
+        ev, ex = self.data.evaluation, self.explanations
+        if ev is None or ex is None:
+            return None
+        t, counts = ev.total, ex.counts("error")
+        kinds = ", ".join(f"{code} {counts[code]}" for code in ERROR_CODES if counts.get(code))
+        first = f"first error at frame {int(ex.frame.min())}" if len(ex) else "no errors"
+        tracker_errors = ex.frame[np.isin(ex.error, ("DROP", "FN", "IDS", "FRAG"))]
+        return (f"{self.seq.name} {self.data.cls}: MOTA {100 * t.mota:.2f} %, IDS {t.ids}, "
+                f"FRAG {t.frag}, FP {t.fp}, FN {t.fn} ({kinds or 'no errors'}); {first}; "
+                f"tracker errors (DROP, FN, IDS, FRAG) at frames "
+                f"{_frame_summary(tracker_errors)}")
+
     def _summary_markdown(self) -> str:
         """The headline metrics and what the errors come from (the first panel)."""
         ev, ex = self.data.evaluation, self.explanations
