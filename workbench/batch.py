@@ -151,7 +151,8 @@ class Plan:
 
     data: Path
     dets: Path | None
-    model: Path | None
+    model: Path | None           # --model (None: each command's default)
+    track_model: Path | None     # the model the track tasks use (None: untuned defaults)
     cls: str
     out: Path
     steps: tuple[str, ...]
@@ -165,9 +166,10 @@ class Plan:
     parts: dict[str, list[tuple[int, int]]] = field(default_factory=dict)
 
     def spec(self, step: str, name: str, windows: tuple[int, int] | None = None) -> TaskSpec:
+        model = self.track_model if step == "track" else self.model
         return TaskSpec(step=step, sequence=name, data=str(self.data),
                         dets=str(self.dets) if self.dets else None,
-                        model=str(self.model) if self.model else None, cls=self.cls,
+                        model=str(model) if model else None, cls=self.cls,
                         out=str(self.out), evaluate="evaluate" in self.steps and step == "track",
                         fault=self.fault, driver_pid=os.getpid(), windows=windows)
 
@@ -260,8 +262,16 @@ def resolve(args: argparse.Namespace) -> Plan:
     model = Path(os.path.abspath(args.model)) if args.model is not None else None
     if model is not None and not model.is_file():
         raise DataError(f"--model {args.model}: not found")
+    track_model = model
     if {"track", "replay", "report"} & set(steps):
-        tracker_settings(cls, model, {})         # a bad model file fails here, not per task
+        # A bad model file fails here, not per task. The tracking model is chosen once, as
+        # python -m tracker.track chooses it: judged on the first sequence (the learned model
+        # only where the detections have its inputs); the tasks get it by path.
+        from tracker.sequence import Sequence
+
+        first = Sequence(data, names[0], dets) if dets is not None else None
+        _, _, chosen = tracker_settings(cls, model, {}, first)
+        track_model = chosen if model is None else model
     out = check_output_folder(args.out, args.overwrite, SUMMARY)
     for inside, option in ((data, "--data"), (dets, "--dets")):
         if inside is not None and (out == inside or out in inside.parents):
@@ -273,8 +283,9 @@ def resolve(args: argparse.Namespace) -> Plan:
     parts = {}
     parallel = args.executor == "ray" or (args.workers or 1) > 1
     if "track" in steps and args.split_frames and parallel:     # one at a time: no gain
-        parts = split_parts(data, dets, names, cls, model, args.split_frames)
-    return Plan(data=data, dets=dets, model=model, cls=cls, out=out, steps=steps,
+        parts = split_parts(data, dets, names, cls, track_model, args.split_frames)
+    return Plan(data=data, dets=dets, model=model, track_model=track_model, cls=cls, out=out,
+                steps=steps,
                 sequences=names, labelled=labelled, executor=args.executor,
                 address=args.address, workers=args.workers, retries=args.retries,
                 fault=os.environ.get(FAULT_ENV) or None, parts=parts)
@@ -516,7 +527,8 @@ class Batch:
         if not tracked:
             return
         with contextlib.redirect_stderr(io.StringIO()):  # its notes were printed once
-            model, config, model_path = tracker_settings(self.plan.cls, self.plan.model, {})
+            model, config, model_path = tracker_settings(self.plan.cls, self.plan.track_model,
+                                                         {})
         frames = {r.sequence: {"num_frames": r.frames, "source": r.frames_source,
                                "window": r.window, "overlap": r.overlap} for r in tracked}
         payload = build_manifest("python -m workbench.batch", config, model, model_path,

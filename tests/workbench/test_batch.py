@@ -580,3 +580,31 @@ def test_without_an_address_the_batch_starts_its_own_ray_instance(world_root, se
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert (out / "results" / "0000.txt").read_bytes() == \
         (serial / "results" / "0000.txt").read_bytes()
+
+
+def test_the_batch_chooses_the_tracking_model_as_tracker_track_does(world_root, tmp_path,
+                                                                   capsys):
+    """Detections without image boxes: tracker.track falls back to the spatial model (the
+    learned one needs 2D boxes); the batch makes the same choice, once, so its result files
+    and manifest are the command's."""
+    import numpy as np
+
+    from tracker.cli.track import main as track_main
+    from tracker.kitti import load_detections, write_detections
+
+    dets = tmp_path / "dets"
+    for name in WORLD_SEQS:
+        boxes = load_detections(world_root / "detections" / "sim" / "Car" / f"{name}.txt")
+        write_detections(dets / f"{name}.txt", boxes.replace(box2d_px=np.zeros((len(boxes), 4))))
+    assert track_main(["--data", str(world_root), "--dets", str(dets),
+                       "--out", str(tmp_path / "serial")]) == 0
+    assert "using the spatial model" in capsys.readouterr().err
+    out = tmp_path / "batch"
+    assert run_batch("--data", world_root, "--dets", dets, "--out", out, "--workers", 2) == 0
+    assert "using the spatial model" in capsys.readouterr().err
+    for name in WORLD_SEQS:
+        assert (out / "results" / f"{name}.txt").read_bytes() == \
+            (tmp_path / "serial" / f"{name}.txt").read_bytes()
+    ours = json.loads((out / "results" / "config.json").read_text())
+    theirs = json.loads((tmp_path / "serial" / "config.json").read_text())
+    assert ours["model_path"] == theirs["model_path"] and ours["model_path"].endswith(".json")
