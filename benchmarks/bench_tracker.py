@@ -88,7 +88,7 @@ def bench_fps(data: Path, model, config) -> None:
     import tracker.geometry as geometry
 
     # The numpy BEV IoU first (the compiled kernel not loaded yet), then with the kernel.
-    kernel = geometry._kernel is not None and _numba_version()
+    kernel = _numba_version()
     limit, geometry.KERNEL_MIN_PAIRS = geometry.KERNEL_MIN_PAIRS, 1 << 62
     numpy_run = Tracker(model, config, reduced_costs=False)
     seconds = best_of(lambda: [numpy_run.track_sequence(s) for s in seqs], 3)

@@ -78,15 +78,15 @@ class Assembly:
     def __init__(self, plan: WindowPlan, config: TrackerConfig):
         self.plan, self.config = plan, config
         self._next_id = 0
-        self._added = 0
         self._prev_ids: dict[int, int] = {}      # detection row -> id in the previous window
         self._rows: list[np.ndarray] = []
         self._ids: list[np.ndarray] = []
 
     def add(self, w: int, labels: np.ndarray) -> np.ndarray:
         """Stitch window ``w``'s local labels (N,) (-1 = unselected); returns its ids (N,)."""
-        if w != self._added:
-            raise ValueError(f"windows must be added in order: expected {self._added}, got {w}")
+        if w != len(self._rows):
+            raise ValueError(f"windows must be added in order: expected {len(self._rows)}, "
+                             f"got {w}")
         rows = self.plan.rows(w)
         if len(labels) != len(rows):
             raise ValueError(f"window {w}: {len(labels)} labels for {len(rows)} detections")
@@ -99,13 +99,12 @@ class Assembly:
         keep = selected & (frames >= out_first) & (frames < out_stop)
         self._rows.append(rows[keep])
         self._ids.append(track_id[keep])
-        self._added += 1
         return track_id
 
     def tracks(self) -> BoxesCam:
         """The sequence's post-processed tracks (every window added)."""
-        if self._added != len(self.plan.windows):
-            raise ValueError(f"{self._added} of {len(self.plan.windows)} windows added")
+        if len(self._rows) != len(self.plan.windows):
+            raise ValueError(f"{len(self._rows)} of {len(self.plan.windows)} windows added")
         cfg = self.config
         rows = np.concatenate(self._rows) if self._rows else np.zeros(0, np.int64)
         ids = np.concatenate(self._ids) if self._ids else np.zeros(0, np.int64)
@@ -124,7 +123,7 @@ class Assembly:
         if n_tracks == 0:
             return np.full(len(labels), -1, np.int64)
         mapping = np.full(n_tracks, -1, np.int64)
-        if self._prev_ids and n_tracks:
+        if self._prev_ids:
             from scipy.optimize import linear_sum_assignment  # 0.15 s to import: windows only
 
             prev = np.array([self._prev_ids.get(r, -1) for r in rows.tolist()], np.int64)

@@ -72,7 +72,7 @@ RECORDINGS_DIR = "recordings"
 class TaskSpec:
     """One step on one sequence.
 
-    step: ``track`` or ``replay``; sequence: its name; data: dataset root (holding ``split/``);
+    step: ``track`` or ``replay``; sequence: its name; data: dataset root (holding ``training/``);
     dets: detections folder (None: the data's default, as the replay chooses it); model: cost
     model file (None: the class's shipped model); cls: KITTI class name; out: the batch folder
     (outputs go to ``out/results`` and ``out/recordings``); evaluate: evaluate the result file
@@ -91,7 +91,6 @@ class TaskSpec:
     model: str | None
     cls: str
     out: str
-    split: str = "training"
     evaluate: bool = False
     fault: str | None = None
     driver_pid: int = 0
@@ -217,7 +216,7 @@ def _track(spec: TaskSpec, result: TaskResult, window_labels: list | None = None
     from tracker.windows import Assembly
 
     model, config, _ = tracker_settings(spec.cls, spec.model, {})
-    seq = Sequence(spec.data, spec.sequence, spec.dets, split=spec.split)
+    seq = Sequence(spec.data, spec.sequence, spec.dets)
     if seq.detections_path is None or not seq.detections_path.exists():
         raise DataError(f"{seq.detections_path}: detection file not found (sequence "
                         f"{seq.name})")
@@ -287,7 +286,7 @@ def _replay(spec: TaskSpec, result: TaskResult) -> None:
     if not target.is_file():
         raise CommandError("internal", f"the replay exited 0 but wrote no {target}")
     result.output, result.output_bytes = str(target), target.stat().st_size
-    seq = Sequence(spec.data, spec.sequence, spec.dets, split=spec.split)
+    seq = Sequence(spec.data, spec.sequence, spec.dets)
     result.frames, result.frames_source = seq.frame_count
 
 

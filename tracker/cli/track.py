@@ -148,7 +148,6 @@ def tracker_settings(cls: str, model: str | Path | None, overrides: dict[str, An
     choice = choose_model(cls, model, detections, sensors)
     if choice.note:
         print(f"note: {choice.note}", file=sys.stderr)
-    _limit_torch_threads(choice.model)
     config = choice.config or TrackerConfig()
     changes: dict[str, Any] = {"cls": cls}
     changes.update({name: value for name, value in overrides.items() if value is not None})
@@ -157,13 +156,6 @@ def tracker_settings(cls: str, model: str | Path | None, overrides: dict[str, An
     except ValueError as exc:
         raise DataError(str(exc)) from None
     return choice.model, config, choice.path
-
-
-def _limit_torch_threads(model: Any) -> None:
-    """One torch thread for a learned model: its nets are small, and thread start-up costs more
-    than it saves on a 2-core machine (and spares the cores the solver uses)."""
-    if "torch" in sys.modules and hasattr(model, "net"):
-        sys.modules["torch"].set_num_threads(1)
 
 
 def build_manifest(written_by: str, config: Any, model: Any, model_path: Path | None,

@@ -20,7 +20,7 @@ def track_sequences(net: TrackingNet, sequences: Iterable[LabelledSequence],
     """Tracks per sequence, exactly as ``python -m tracker.track`` would produce them (with
     the backend tracking uses: numpy for a net without appearance branches)."""
     model = LearnedCostModel.from_net(net)
-    tracker = Tracker(model, config, reduced_costs=False)
+    tracker = Tracker(model, config, reduced_costs=False, keep_records=False)
     out = {}
     for seq in sequences:
         # The sequence's inputs are those the tracker would compute (same detections).

@@ -365,10 +365,3 @@ class TrackingNet(nn.Module):
         theta_link, link_parts = self.match(dets, links)
         return Theta(theta_det, theta_link, self.theta_new, self.theta_end, det_parts,
                      link_parts)
-
-    def active_branches(self, dets: TorchDetections) -> list[str]:
-        """The branches that run on these inputs (the model's, where their inputs exist)."""
-        present = {"geometry": True, "bev": dets.bev is not None,
-                   "frontal": dets.frontal is not None,
-                   "appearance": dets.crops is not None}
-        return [b for b in self.config.branches if present[b]]

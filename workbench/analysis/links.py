@@ -54,19 +54,6 @@ class LinkTable:
         return np.arange(lo, hi)
 
 
-def new_end_flags(tracking: TrackingOutput | None, n_detections: int
-                  ) -> tuple[np.ndarray, np.ndarray]:
-    """(N,) bool each: the LP starts / ends a trajectory at the detection (its output window)."""
-    new, end = np.zeros(n_detections, bool), np.zeros(n_detections, bool)
-    for w in (tracking.windows if tracking is not None else []):
-        g, y = w.graph, w.solution.y
-        frames = g.detections.frame
-        keep = (frames >= w.output_frames[0]) & (frames < w.output_frames[1])
-        new[w.detection_index[keep]] = y[g.new_slice][keep] > 0
-        end[w.detection_index[keep]] = y[g.end_slice][keep] > 0
-    return new, end
-
-
 def link_errors(links: LinkTable, detection_gt_id: np.ndarray, rows: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Masks over links ``rows``: chosen; wrong (chosen, joining two different GT objects);

@@ -24,7 +24,7 @@ runs. :func:`event_tags` is the pure rule table; :func:`auto_annotations` gather
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -48,9 +48,6 @@ class AutoTagConfig:
     dark_max: float = 50.0
     detection_iou: float = 0.5
     fp_gt_iou_max: float = 0.1
-
-    def as_dict(self) -> dict:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 def event_tags(records: ErrorRecords, brightness: np.ndarray, detection_iou: np.ndarray,

@@ -17,8 +17,6 @@ import functools
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from tracker.boxes import BoxesCam
 from tracker.errors import DataError
 from tracker.kitti import load_detections, load_tracking_file
@@ -164,30 +162,19 @@ class DataIndex:
     def check_frames(self, seq: str, frames: range, dets: str | None = None) -> None:
         n = self.num_frames(seq, dets)
         if frames.start < 0 or frames.stop > n:
-            shown = (f"frame {frames.start}" if len(frames) == 1
-                     else f"frames {frames.start}:{frames.stop}")
-            raise DataError(f"field frame: {shown} outside sequence {seq} (frames 0 to {n - 1})")
+            raise DataError(f"field frame: {_frames_text(frames)} outside sequence {seq} "
+                            f"(frames 0 to {n - 1})")
 
     def check_gt(self, seq: str, gt_id: int, frames: range) -> None:
-        gt = self.gt(seq)
-        in_range = (gt.frame >= frames.start) & (gt.frame < frames.stop)
-        if not (in_range & (gt.track_id == gt_id)).any():
-            where = (f"frame {frames.start}" if len(frames) == 1
-                     else f"frames {frames.start}:{frames.stop}")
-            raise DataError(f"field gt_id: no GT object {gt_id} in sequence {seq} {where} "
-                            f"(objects there: {_ids(gt.track_id[in_range])})")
+        _check_id_in(self.gt(seq), gt_id, frames, "field gt_id: no GT object",
+                     f"in sequence {seq}", "objects")
 
     def check_track(self, seq: str, track_id: int, frames: range, results: str | None) -> None:
         if results is None:
             raise DataError("field results: a track reference needs the run it belongs to "
                             "(--results DIR)")
-        tracks = self.results(seq, results)
-        in_range = (tracks.frame >= frames.start) & (tracks.frame < frames.stop)
-        if not (in_range & (tracks.track_id == track_id)).any():
-            where = (f"frame {frames.start}" if len(frames) == 1
-                     else f"frames {frames.start}:{frames.stop}")
-            raise DataError(f"field track_id: no track {track_id} in {results} sequence {seq} "
-                            f"{where} (tracks there: {_ids(tracks.track_id[in_range])})")
+        _check_id_in(self.results(seq, results), track_id, frames, "field track_id: no track",
+                     f"in {results} sequence {seq}", "tracks")
 
     def check_detection(self, seq: str, frame: int, index: int, dets: str | None,
                         name: str = "det") -> None:
@@ -253,12 +240,20 @@ def check_annotation(index: DataIndex, a: Annotation, require_results: bool = Tr
         index.check_event(a, require_results)
 
 
+def _frames_text(frames: range) -> str:
+    return f"frame {frames.start}" if len(frames) == 1 else f"frames {frames.start}:{frames.stop}"
+
+
+def _check_id_in(boxes: BoxesCam, id_: int, frames: range, missing: str, where: str,
+                 noun: str) -> None:
+    """DataError unless ``boxes`` hold track id ``id_`` in ``frames``, naming the ids there."""
+    in_range = (boxes.frame >= frames.start) & (boxes.frame < frames.stop)
+    if not (in_range & (boxes.track_id == id_)).any():
+        raise DataError(f"{missing} {id_} {where} {_frames_text(frames)} ({noun} there: "
+                        f"{_ids(boxes.track_id[in_range])})")
+
+
 def _need(value: int | None, name: str) -> int:
     if value is None:
         raise DataError(f"field {name}: missing")
     return int(value)
-
-
-def frame_rows(boxes: BoxesCam, frame: int) -> np.ndarray:
-    """Row indices of ``boxes`` in ``frame``."""
-    return np.nonzero(boxes.frame == frame)[0]

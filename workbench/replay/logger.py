@@ -612,7 +612,8 @@ class ReplayLogger:
                   event_id=ex.event_id, kind=ex.kind, error=ex.error, cause=ex.cause,
                   gt_id=ex.gt_id, track_id=ex.track_id, det_id=ex.det,
                   explanation=ex.text, blame=blame.astype(str),
-                  margin=np.round(margin.astype(np.float64), 3), **_brightness(integral, boxes))
+                  margin=np.round(margin.astype(np.float64), 3),
+                  **({} if integral is None else {"brightness": brightness}))
 
     def _log_frame_scalars(self, t: int, tracks: BoxesCam) -> None:
         if self.records is None:

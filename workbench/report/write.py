@@ -28,7 +28,6 @@ def write_report(options: ReportOptions, out: Path, per_group: int = 8,
     timings = data.timings_s
 
     start = time.perf_counter()
-    write_data(data, out)
     figures = {}
     for h in data.histograms:
         figures[f"hist_{h.condition.name}"] = plots.histogram_figure(
@@ -62,6 +61,6 @@ def write_report(options: ReportOptions, out: Path, per_group: int = 8,
     index = out / "index.html"
     index.write_text(page.render_page(data, figures, items))
     timings["page"] = time.perf_counter() - start
-    # metrics.json again, now with the drawing stages' timings.
+    # The data files last: metrics.json carries every stage's timing.
     write_data(data, out)
     return index, data
