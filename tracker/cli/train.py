@@ -224,7 +224,7 @@ def _train(sequences, validation, config, out: Path, resume: bool, effective: di
             bar.set_postfix(loss=f"{loss:.4f}")
             bar.refresh()
 
-        def on_epoch(record, net) -> None:
+        def on_epoch(record, epoch_model) -> None:      # the epoch's model is not needed
             if record.val is not None:
                 v = record.val
                 tqdm.write(f"epoch {record.epoch + 1}: loss {record.mean_loss:.4f}; validation "

@@ -142,8 +142,9 @@ def cross_validate(sequences: list[LabelledSequence], config: TrainConfig,
         # ``model`` is the epoch's complete model (piecewise: new / end and the link scale
         # fitted; output post-processing fitted: both on the fold's training sequences only),
         # so every epoch can be scored.
-        def score_epoch(record: EpochRecord, model: TrainedModel, fold=fold, held=held,
-                        label=label) -> None:
+        def score_epoch(record: EpochRecord, epoch_model: Callable[[], TrainedModel],
+                        fold=fold, held=held, label=label) -> None:
+            model = epoch_model()
             counts = sequence_counts(held, track_sequences(model.net, held, model.tracker),
                                      config.tracker.cls)
             fold.counts.append(counts)

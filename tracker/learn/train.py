@@ -313,11 +313,23 @@ def validation_view(net: TrackingNet, window: TrainingWindow, config: TrainConfi
         wrongly_chosen=y_star[g.link_slice][diff] > 0)
 
 
+def _lazy(build: Callable[[], TrainedModel]) -> Callable[[], TrainedModel]:
+    """``build`` run on the first call only; its result returned by every call."""
+    built: list[TrainedModel] = []
+
+    def get() -> TrainedModel:
+        if not built:
+            built.append(build())
+        return built[0]
+
+    return get
+
+
 # ------------------------------------------------------------------------------ training
 def train(sequences: list[LabelledSequence], config: TrainConfig,
           validation: list[LabelledSequence] | None = None,
           on_step: Callable[[StepRecord], None] | None = None,
-          on_epoch: Callable[[EpochRecord, TrainedModel], None] | None = None,
+          on_epoch: Callable[[EpochRecord, Callable[[], TrainedModel]], None] | None = None,
           checkpoint_dir: str | Path | None = None, resume: bool = False,
           progress: Callable[[int, float], None] | None = None,
           select_best: bool = True) -> TrainResult:
@@ -326,8 +338,10 @@ def train(sequences: list[LabelledSequence], config: TrainConfig,
     validation: sequences scored after every epoch (devkit MOTA) and used for the per-step
         validation records; with ``select_best`` the best epoch's weights are the result's net
         (model selection on these sequences: never pass the sequences you report on).
-    on_step / on_epoch: callbacks receiving each record (and, for on_epoch, the trackable
-        model at that epoch, a :class:`TrainedModel` from :func:`complete_model`).
+    on_step / on_epoch: callbacks receiving each record (and, for on_epoch, a function that
+        returns the trackable model at that epoch, a :class:`TrainedModel` from
+        :func:`complete_model`: built on the first call only, since it tracks every training
+        sequence).
     checkpoint_dir: ``checkpoint.pt`` is written there after every epoch; ``resume`` continues
         from it (same config required).
     progress(n_steps_done, loss): called after every step (a progress bar).
@@ -343,6 +357,7 @@ def train(sequences: list[LabelledSequence], config: TrainConfig,
     order_rng = np.random.default_rng(config.seed)
     steps: list[StepRecord] = []
     epochs: list[EpochRecord] = []
+    epoch_model: Callable[[], TrainedModel] | None = None
     start_epoch, step = 0, 0
     best: tuple[float, int, dict, dict] | None = None
     checkpoint = Path(checkpoint_dir) / "checkpoint.pt" if checkpoint_dir else None
@@ -380,10 +395,9 @@ def train(sequences: list[LabelledSequence], config: TrainConfig,
                 progress(step, loss)
         net.eval()
         val_summary = None
-        complete = None
-        if val is not None or on_epoch is not None:
-            complete = complete_model(net, sequences, config)
+        epoch_model = _lazy(lambda: complete_model(net, sequences, config))
         if val is not None:
+            complete = epoch_model()
             tracks = track_sequences(complete.net, val.sequences, complete.tracker)
             counts = sequence_counts(val.sequences, tracks, config.tracker.cls)
             val_summary = summarise(counts.values())
@@ -402,7 +416,7 @@ def train(sequences: list[LabelledSequence], config: TrainConfig,
                                    time.perf_counter() - started)
         epochs.append(epoch_record)
         if on_epoch is not None:
-            on_epoch(epoch_record, complete)
+            on_epoch(epoch_record, epoch_model)
         if checkpoint is not None:
             save_checkpoint(checkpoint, net, optimiser, order_rng, epoch + 1, step, steps, epochs,
                             config, best)
@@ -411,8 +425,9 @@ def train(sequences: list[LabelledSequence], config: TrainConfig,
         net.load_state_dict(best[2])
         best_epoch = best[1]
         tracker = TrackerConfig.from_dict(best[3])
-    else:
-        final = complete_model(net, sequences, config)
+    else:   # the last epoch's model when one was built (the net has not changed since)
+        final = epoch_model() if epoch_model is not None else complete_model(net, sequences,
+                                                                              config)
         net, tracker = final.net, final.tracker
     net.eval()
     return TrainResult(net, tracker, steps, epochs, best_epoch)
