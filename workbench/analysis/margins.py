@@ -115,9 +115,10 @@ class DecisionTable:
 
 
 def decision_table(sequence: str, candidates: list[CandidateGraph],
-                   detection_frame: np.ndarray, limit: float = DECISION_LIMIT
-                   ) -> DecisionTable:
-    """The decisions of every window (rows of its output frames), with their margins."""
+                   detection_frame: np.ndarray, limit: float = DECISION_LIMIT,
+                   with_margins: bool = True) -> DecisionTable:
+    """The decisions of every window (rows of its output frames), with their margins (NaN
+    without ``with_margins``: the flip margins are a shortest-path search per decision)."""
     parts = []
     for c in candidates:
         g, sol = c.graph, c.baseline
@@ -136,7 +137,8 @@ def decision_table(sequence: str, candidates: list[CandidateGraph],
             kind=np.where(is_link, "link", "det"), frame=detection_frame[dst], src=src,
             dst=dst, chosen=sol.y[variables] > 0, truth=truth,
             reduced_cost=sol.reduced_cost[variables],
-            margin=flip_margins(g, sol.y, sol.reduced_cost, variables, limit)))
+            margin=(flip_margins(g, sol.y, sol.reduced_cost, variables, limit)
+                    if with_margins else np.full(len(variables), np.nan))))
     if not parts:
         z = np.zeros(0, np.int64)
         return DecisionTable(sequence, z, z, np.zeros(0, "<U4"), z, z, z, z.astype(bool),

@@ -98,8 +98,8 @@ class SequenceAnalysis:
 
 
 def analyse_sequence(run: RunData, config: EvalConfig | None, model: CostModel | None = None,
-                     blame: bool = True, margins: bool = True, images: bool = True
-                     ) -> SequenceAnalysis:
+                     blame: bool = True, margins: bool = True, images: bool = True,
+                     decision_margins: bool = True) -> SequenceAnalysis:
     """Analyse one prepared run.
 
     Args:
@@ -107,6 +107,8 @@ def analyse_sequence(run: RunData, config: EvalConfig | None, model: CostModel |
         config: the evaluation (class, mode, IoU); None: no labels of the class, no errors.
         model: the cost model the run tracked with (needed for blame and margins).
         blame, margins: compute them (they need the window records and ``model``).
+        decision_margins: with ``margins``, also the margin of every decision (the report's
+            ranking), not only of the errors' decisions (the replay needs those alone).
         images: read the sequence's images for the lighting conditions (when it has them).
     """
     seq = run.sequence
@@ -165,7 +167,8 @@ def analyse_sequence(run: RunData, config: EvalConfig | None, model: CostModel |
     decisions = None
     if margins and candidates:
         start = time.perf_counter()
-        decisions = decision_table(seq.name, candidates, run.detections.frame)
+        decisions = decision_table(seq.name, candidates, run.detections.frame,
+                                   with_margins=decision_margins)
         table = with_analysis(table, margins=error_margins(candidates, events.kind, detection))
         timings["margins"] = time.perf_counter() - start
 

@@ -172,7 +172,8 @@ class ReplayLogger:
         # the histograms' bins, and each error's blame (oracle re-solves) and margin.
         self.analysis = analyse_sequence(data, data.evaluation.config, data.model,
                                          blame=data.model is not None,
-                                         margins=data.model is not None, images=False)
+                                         margins=data.model is not None, images=False,
+                                         decision_margins=False)
         table = self.analysis.errors
         self.blame_margin = dict(zip(table.event_id.tolist(),
                                      zip(table.blame.tolist(), table.margin.tolist(),
