@@ -57,7 +57,6 @@ import contextlib
 import fcntl
 import io
 import json
-import math
 import multiprocessing
 import os
 import re
@@ -561,6 +560,7 @@ class Batch:
         return labelled or done
 
     def _run_report(self) -> None:
+        from tracker.metrics import finite_or_none
         from tracker.outputs import temporary_path
         from workbench.report.cli import main as report_main
 
@@ -605,11 +605,13 @@ class Batch:
             self.report["mota"] = _report_mota(target)
             evaluation = self.evaluation()
             if evaluation is not None and set(evaluation.per_sequence) == set(seqs):
-                self.report["agrees_with_batch"] = self.report["mota"] == _finite(
+                self.report["agrees_with_batch"] = self.report["mota"] == finite_or_none(
                     evaluation.total.mota)
 
     # ------------------------------------------------------------------ summary
     def sequence_rows(self) -> list[dict[str, Any]]:
+        from tracker.metrics import finite_or_none
+
         rows = []
         evaluation = self.evaluation()
         for name in self.plan.sequences:
@@ -626,13 +628,15 @@ class Batch:
             rows.append({
                 "sequence": name, "status": status, "frames": frames,
                 "tracks": track.tracks if track is not None else None,
-                "mota": _finite(metrics.mota) if metrics is not None else None,
+                "mota": finite_or_none(metrics.mota) if metrics is not None else None,
                 "message": "; ".join(f"{r.step}: {r.message}" for r in failed),
                 "steps": {step: _result_dict(r) for step, r in steps.items() if r is not None},
             })
         return rows
 
     def summary(self) -> dict[str, Any]:
+        from tracker.metrics import finite_values
+
         plan = self.plan
         evaluation = self.evaluation()
         workers: dict[str, float] = {}
@@ -656,7 +660,7 @@ class Batch:
             "combined": (None if evaluation is None else
                          {"config": evaluation.config.as_dict(),
                           "sequences": list(evaluation.per_sequence),
-                          "total": _finite_dict(evaluation.total.as_dict())}),
+                          "total": finite_values(evaluation.total.as_dict())}),
             "report": self.report,
             "peak_rss_mb_per_worker": workers,
             "timings_s": {k: round(v, 3) for k, v in self.timings_s.items()},
@@ -739,14 +743,6 @@ def _report_mota(folder: Path) -> float | None:
 
 def _text(value: Any) -> str:
     return "-" if value is None else str(value)
-
-
-def _finite(value: float) -> float | None:
-    return value if isinstance(value, int | float) and math.isfinite(value) else None
-
-
-def _finite_dict(values: dict) -> dict:
-    return {k: (_finite(v) if isinstance(v, float) else v) for k, v in values.items()}
 
 
 def _result_dict(r: TaskResult) -> dict[str, Any]:

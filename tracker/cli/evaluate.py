@@ -78,17 +78,14 @@ def format_table(evaluation: Evaluation) -> str:
     return "\n".join(lines)
 
 
-def _finite_or_none(metrics: dict) -> dict:
-    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-            for k, v in metrics.items()}
-
-
 def to_json(evaluation: Evaluation) -> str:
     """Totals and per-sequence metrics as strict JSON (non-finite ratios as null)."""
+    from tracker.metrics import finite_values
+
     payload = {
         "config": evaluation.config.as_dict(),
-        "total": _finite_or_none(evaluation.total.as_dict()),
-        "per_sequence": {name: _finite_or_none(m.as_dict())
+        "total": finite_values(evaluation.total.as_dict()),
+        "per_sequence": {name: finite_values(m.as_dict())
                          for name, m in evaluation.per_sequence.items()},
     }
     return json.dumps(payload, indent=2, allow_nan=False)

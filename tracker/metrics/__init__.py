@@ -10,10 +10,13 @@ from tracker.metrics.clear import (
     MotCounts,
     clear_mot,
     evaluate,
+    finite_or_none,
+    finite_values,
     mota,
 )
 from tracker.metrics.io import evaluate_dirs
 from tracker.metrics.records import KINDS, ErrorRecords
 
 __all__ = ["DEFAULT_CONFIG", "KINDS", "MODES", "ClearMot", "ErrorRecords", "EvalConfig",
-           "Evaluation", "MotCounts", "clear_mot", "evaluate", "evaluate_dirs", "mota"]
+           "Evaluation", "MotCounts", "clear_mot", "evaluate", "evaluate_dirs", "finite_or_none",
+           "finite_values", "mota"]

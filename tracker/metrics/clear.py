@@ -202,6 +202,17 @@ class ClearMot:
         return asdict(self)
 
 
+def finite_or_none(value):
+    """``value``, or None for a non-finite float (JSON has no inf / NaN: e.g. the MOTA of a
+    sequence without ground truth)."""
+    return None if isinstance(value, float) and not math.isfinite(value) else value
+
+
+def finite_values(metrics: dict) -> dict:
+    """:func:`finite_or_none` of every value of a metrics dict (``ClearMot.as_dict()``)."""
+    return {k: finite_or_none(v) for k, v in metrics.items()}
+
+
 def mota(fn: int, fp: int, ids: int, n_gt: int) -> float:
     """MOTA = 1 - (FN + FP + IDS) / n_gt, the project's one formula; -inf without GT (the
     devkit's value: a sequence without labelled objects of the class has no MOTA)."""

@@ -8,7 +8,6 @@ draws: :mod:`.plots`, :mod:`.gallery` and :mod:`.page` do.
 from __future__ import annotations
 
 import json
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -16,7 +15,15 @@ from pathlib import Path
 
 import numpy as np
 
-from tracker.metrics import ClearMot, EvalConfig, MotCounts, clear_mot, evaluate
+from tracker.metrics import (
+    ClearMot,
+    EvalConfig,
+    MotCounts,
+    clear_mot,
+    evaluate,
+    finite_or_none,
+    finite_values,
+)
 from tracker.metrics.hota import HotaEvaluation, evaluate_hota
 from tracker.sequence import Sequence
 from workbench.analysis.blame import FAILURE_MODES, ORACLE_RUNS, oracle_mota
@@ -259,16 +266,6 @@ def compare_runs(data: ReportData, other: Path) -> Comparison:
 
 
 # ------------------------------------------------------------------------------ data files
-def _finite(value):
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
-def _clean(d: dict) -> dict:
-    return {k: _finite(v) for k, v in d.items()}
-
-
 def blame_counts(errors: ErrorTable) -> dict[str, dict[str, int]]:
     """failure mode -> kind -> number of events (only modes that occur)."""
     out = {}
@@ -288,15 +285,15 @@ def metrics_payload(data: ReportData) -> dict:
         "mode": o.mode, "detections": str(Path(o.dets).resolve()) if o.dets else None,
         "results": str(Path(o.results).resolve()) if o.results else None,
         "config": data.config.as_dict() if data.config else None,
-        "total": _clean(data.total.as_dict()) if data.total else None,
-        "per_sequence": {k: _clean(v.as_dict()) for k, v in data.per_sequence.items()},
-        "hota": {mode: {"total": _clean(h.total.as_dict()),
-                        "per_sequence": {k: _clean(v.as_dict())
+        "total": finite_values(data.total.as_dict()) if data.total else None,
+        "per_sequence": {k: finite_values(v.as_dict()) for k, v in data.per_sequence.items()},
+        "hota": {mode: {"total": finite_values(h.total.as_dict()),
+                        "per_sequence": {k: finite_values(v.as_dict())
                                          for k, v in h.per_sequence.items()}}
                  for mode, h in data.hota.items()},
         "errors": {k: int((data.errors.records.kind == k).sum()) for k in ERROR_KINDS},
         "histograms": [h.as_dict() for h in data.histograms],
-        "oracle_mota": {k: _finite(v) for k, v in data.oracle_mota.items()},
+        "oracle_mota": {k: finite_or_none(v) for k, v in data.oracle_mota.items()},
         "oracle_runs": {k: list(v) for k, v in ORACLE_RUNS.items()},
         "baseline_reproduced": data.baseline_reproduced,
         "blame": blame_counts(data.errors) if data.has_blame else None,
@@ -306,8 +303,8 @@ def metrics_payload(data: ReportData) -> dict:
     if data.comparison is not None:
         c = data.comparison
         payload["compare"] = {"other": c.other, "changed": c.changed,
-                              "deltas": {k: {"this": _finite(a), "other": _finite(b),
-                                             "delta": _finite(a - b)}
+                              "deltas": {k: {"this": finite_or_none(a), "other": finite_or_none(b),
+                                             "delta": finite_or_none(a - b)}
                                          for k, (a, b) in c.deltas.items()},
                               "fixed": len(c.fixed), "introduced": int(len(c.introduced))}
     return payload
