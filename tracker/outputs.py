@@ -202,9 +202,10 @@ def atomic_folder(out: str | Path, overwrite: bool = False, manifest: str = "con
 
 
 def write_manifest(folder: str | Path, name: str, payload: dict[str, Any]) -> Path:
-    """Write ``payload`` as indented JSON to ``folder/name``; returns the path."""
+    """Write ``payload`` as indented JSON to ``folder/name`` (whole or absent); returns the
+    path."""
     path = Path(folder) / name
-    path.write_text(json.dumps(payload, indent=2) + "\n")
+    write_file_atomically(path, json.dumps(payload, indent=2) + "\n")
     return path
 
 

@@ -88,7 +88,6 @@ from workbench.batch_tasks import (
 DO_STEPS = ("track", "evaluate", "replay", "report")
 SUMMARY = "summary.json"
 REPORT_DIR = "report"
-MANIFEST = "config.json"
 DEFAULT_RETRIES = 3
 #: Sequences longer than this, when the tracker solves them in windows (always beyond
 #: tracker.windows.WHOLE_SEQUENCE_MAX_FRAMES = 2000 frames), run as several tasks of consecutive
@@ -519,8 +518,8 @@ class Batch:
         """OUT/results/config.json: tracker.track's manifest over the sequences tracked."""
         if "track" not in self.plan.steps:
             return
-        from tracker.cli.track import build_manifest, tracker_settings
-        from tracker.outputs import write_file_atomically
+        from tracker.cli.track import MANIFEST, build_manifest, tracker_settings
+        from tracker.outputs import write_manifest
 
         tracked = self._track_results()
         if not tracked:
@@ -533,8 +532,7 @@ class Batch:
         payload = build_manifest("python -m workbench.batch", config, model, model_path,
                                  self.plan.data, self.plan.dets, [r.sequence for r in tracked],
                                  frames)
-        write_file_atomically(self.plan.out / RESULTS_DIR / MANIFEST,
-                              json.dumps(payload, indent=2) + "\n")
+        write_manifest(self.plan.out / RESULTS_DIR, MANIFEST, payload)
 
     def evaluation(self):
         """The combined evaluation (a :class:`tracker.metrics.Evaluation` without event rows)

@@ -244,7 +244,7 @@ def link_inputs(graph: DetectionGraph, features: LinkFeatures,
     """Inputs of the graph's links (module docstring); ``features`` the graph's link features;
     ``bev`` False: no BEV pair cells (a model without the BEV branch)."""
     src, dst = graph.link_src, graph.link_dst
-    matrix = features.matrix().astype(np.float32)
+    matrix = np.ascontiguousarray(features.columns().T, np.float32)     # (L, F), one copy
     if T_world_from_cam is None or len(src) == 0 or not bev:
         return LinkInputs(src, dst, matrix, None, None)
     dets = graph.detections
