@@ -137,7 +137,8 @@ def auto_annotations(data_root: Path, results: Path, config: AutoTagConfig = Aut
     from tracker.metrics import EvalConfig, evaluate_dirs
     from tracker.sequence import Sequence
     from workbench.analysis.conditions import describe_conditions
-    from workbench.analysis.events import ERROR_KINDS, event_ids
+    from workbench.analysis.errors import error_events, event_boxes
+    from workbench.analysis.events import event_ids
 
     root = Path(data_root).expanduser().resolve()
     results = Path(results).expanduser()
@@ -155,7 +156,7 @@ def auto_annotations(data_root: Path, results: Path, config: AutoTagConfig = Aut
     except ValueError as exc:
         raise DataError(f"class {run.cls!r}: {exc}") from None
     evaluation = evaluate_dirs(root, results, seqs, eval_config)
-    records = evaluation.records.of_kind(*ERROR_KINDS)
+    records = error_events(evaluation.records)
     ids = event_ids(records)
     brightness = np.full(len(records), np.nan)
     detection_iou = np.full(len(records), np.nan)
@@ -165,11 +166,7 @@ def auto_annotations(data_root: Path, results: Path, config: AutoTagConfig = Aut
             continue
         sequence = Sequence(root, seq)
         tracks = load_tracking_file(results / f"{seq}.txt")
-        with_gt = records.gt_index[rows] >= 0
-        box2d = np.where(with_gt[:, None],
-                         sequence.gt.box2d_px[np.maximum(records.gt_index[rows], 0)],
-                         tracks.box2d_px[np.maximum(records.result_index[rows], 0)]
-                         if len(tracks) else 0.0)
+        box2d = event_boxes(records[rows], sequence.gt, tracks).box2d_px
         _brightness(sequence, records.frame[rows], box2d, brightness, rows)
         if run.dets is not None:
             det_file = run.dets / f"{seq}.txt" if run.dets.is_dir() else run.dets
