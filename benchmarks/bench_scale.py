@@ -37,7 +37,6 @@ import os
 import pickle
 import resource
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -47,11 +46,6 @@ REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO.parent / "shared" / "kitti"
 SAMPLE = REPO / "sample_data" / "rendered"
 sys.path.insert(0, str(REPO))
-
-_REPORT_CHILD = ("import resource, sys; from workbench.report.cli import main; "
-                 "code = main(sys.argv[1:]); print('maxrss_kb', "
-                 "resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); sys.exit(code)")
-
 
 def file_bytes(*paths: Path) -> int:
     return sum(p.stat().st_size for p in paths if p.is_file())
@@ -85,7 +79,7 @@ def measure_tasks(data: Path, tmp: Path, replay: bool) -> dict:
     for name in names:
         result = run_task(spec("track", name, tmp / "out"))
         assert result.ok, result.message
-        read = file_bytes(dets / name, real / f"{name}.txt",
+        read = file_bytes(real / f"{name}.txt",
                           data / "training" / "calib" / f"{name}.txt",
                           data / "training" / "label_02" / f"{name}.txt")
         rows.append({"name": name, "frames": KITTI_TRAIN_FRAMES[name],
@@ -133,17 +127,12 @@ def measure_combine(rows: list[dict]) -> float:
 
 def measure_report(data: Path, tmp: Path) -> tuple[float, float, int]:
     """(wall s, peak RSS MB, frames) of the report over the 10 train sequences."""
+    from bench_report import run_report  # benchmarks/ is this script's folder
+
     from tracker.sequence import KITTI_TRAIN_FRAMES
 
     labelled = sorted(p.stem for p in (data / "training" / "label_02").glob("*.txt"))
-    start = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-c", _REPORT_CHILD, "--data", str(data), "--out",
-                           str(tmp / "report")], cwd=REPO, capture_output=True, text=True,
-                          check=False)
-    wall = time.perf_counter() - start
-    if proc.returncode != 0:
-        raise SystemExit(f"report failed: {proc.stderr[-2000:]}")
-    rss_mb = float(proc.stdout.strip().splitlines()[-1].split()[1]) / 1024
+    wall, rss_mb, _ = run_report(["--data", str(data)], tmp / "report")
     return wall, rss_mb, sum(KITTI_TRAIN_FRAMES[n] for n in labelled)
 
 
