@@ -153,6 +153,10 @@ def main() -> None:
                            ["--data", data, "--do", "track,evaluate"], args.workers,
                            tmp / "train")
         if not args.skip_long:
+            w = str(args.workers)
+            runs = [("batch local, 1 task", ["--split-frames", "0"]),
+                    (f"batch local, {w} processes, parts", ["--workers", w]),
+                    (f"batch ray, {w} workers, parts", ["--executor", "ray", "--workers", w])]
             if not (args.data / "training" / "calib").is_dir():
                 print(f"no KITTI data at {args.data}: long-sequence case skipped")
             else:
@@ -160,17 +164,10 @@ def main() -> None:
                 data, dets = str(root), str(root / "dets")
                 serial = [python("tracker.track", "--data", data, "--dets", dets, "--out",
                                  str(tmp / "serial-long"))]
-                w = str(args.workers)
                 bench_case("one long sequence (KITTI 0020 x 12, 10,044 frames: windows of 500), "
                            "track", serial, ["--data", data, "--dets", dets, "--do", "track"],
-                           args.workers, tmp / "long-runs",
-                           runs=[("batch local, 1 task", ["--split-frames", "0"]),
-                                 (f"batch local, {w} processes, parts",
-                                  ["--workers", w]),
-                                 (f"batch ray, {w} workers, parts",
-                                  ["--executor", "ray", "--workers", w])],
+                           args.workers, tmp / "long-runs", runs=runs,
                            same_as=(tmp / "serial-long", "0100.txt"))
-        if not args.skip_long:
             sys.path.insert(0, str(REPO / "benchmarks"))
             from bench_memory import write_dataset
 
@@ -178,16 +175,10 @@ def main() -> None:
             dets = str(write_dataset(dense, 4000, 50))
             serial = [python("tracker.track", "--data", str(dense), "--dets", dets, "--out",
                              str(tmp / "serial-dense"))]
-            w = str(args.workers)
             bench_case("one dense long sequence (synthetic, 4,000 frames x 50 detections: "
                        "windows of 500), track", serial,
                        ["--data", str(dense), "--dets", dets, "--do", "track"], args.workers,
-                       tmp / "dense-runs",
-                       runs=[("batch local, 1 task", ["--split-frames", "0"]),
-                             (f"batch local, {w} processes, parts", ["--workers", w]),
-                             (f"batch ray, {w} workers, parts",
-                              ["--executor", "ray", "--workers", w])],
-                       same_as=(tmp / "serial-dense", "0000.txt"))
+                       tmp / "dense-runs", runs=runs, same_as=(tmp / "serial-dense", "0000.txt"))
         if not args.skip_sample:
             if not SAMPLE.is_dir():
                 subprocess.run(python("workbench.replay", "--seq", "0000", "--save",

@@ -748,7 +748,8 @@ def _result_dict(r: TaskResult) -> dict[str, Any]:
             "seconds": round(r.seconds, 3), "output": r.output, "output_bytes": r.output_bytes,
             "attempts": r.attempts, "pid": r.pid, "host": r.host,
             "peak_rss_mb": round(r.peak_rss_mb, 1),
-            **({"parts": r.extra["parts"]} if "parts" in r.extra else {})}
+            **({"parts": r.extra["parts"]} if "parts" in r.extra else {}),
+            **({"log": r.log} if not r.ok and r.log else {})}     # e.g. a bug's traceback
 
 
 def remove_temporaries(out: Path) -> list[Path]:

@@ -54,9 +54,9 @@ class ReportOptions:
     root: dataset root; seqs: sequence names; dets: detections folder (None: none); cls: KITTI
     class; results: saved result folder (None: run the tracker); model: cost model file (None:
     the class's shipped model); mode: CLEAR MOT / error mode (``2d`` or ``3d``); compare: a
-    second run (report folder or result folder), or None; blame, margins, images: compute
-    blame and margins, read images for lighting and crops; db: the annotation database whose
-    tags the report shows (None: no tags).
+    second run (report folder or result folder), or None; blame: compute the blame (the
+    margins are always computed); images: read images for lighting and crops; db: the
+    annotation database whose tags the report shows (None: no tags).
     """
 
     root: Path
@@ -68,7 +68,6 @@ class ReportOptions:
     mode: str = "2d"
     compare: Path | None = None
     blame: bool = True
-    margins: bool = True
     images: bool = True
     root_is_default: bool = False
     db: Path | None = None
@@ -135,7 +134,7 @@ def collect(options: ReportOptions, progress: Callable[[str], None] | None = Non
         run = prepare_run(seq, options.cls, options.results, options.model)
         timings["tracking"] += time.perf_counter() - start
         analysis = analyse_sequence(run, config, run.model, blame=options.blame,
-                                    margins=options.margins, images=options.images)
+                                    margins=True, images=options.images)
         for key, value in analysis.timings_s.items():
             timings[key] = timings.get(key, 0.0) + value
         analyses.append(analysis)

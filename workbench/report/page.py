@@ -187,17 +187,6 @@ def _hota_tables(data: ReportData, figures: dict[str, str]) -> str:
 
 
 def _matching_section() -> str:
-    import importlib.util
-
-    found = False
-    for name in ("tracker.evaluate_matching", "tracker.cli.evaluate_matching"):
-        try:
-            found = found or importlib.util.find_spec(name) is not None
-        except ModuleNotFoundError:
-            pass
-    if not found:
-        return ('<p class="note">tracker.evaluate_matching is not part of this checkout: the '
-                "matching-error table by affinity method appears here once it is.</p>")
     return ('<p class="note">tracker.evaluate_matching exists: run <code>python -m '
             "tracker.evaluate_matching</code> for its table (not yet embedded here).</p>")
 
