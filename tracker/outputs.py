@@ -209,6 +209,23 @@ def write_manifest(folder: str | Path, name: str, payload: dict[str, Any]) -> Pa
     return path
 
 
+def load_manifest(folder: str | Path, name: str = "config.json") -> dict[str, Any]:
+    """The manifest of an output folder ({} when it has none); DataError naming the file when
+    it is not a JSON object (for commands that rely on it, unlike :func:`read_manifest`)."""
+    path = Path(folder) / name
+    if not path.is_file():
+        return {}
+    try:
+        data = json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise DataError(f"{path}: not JSON ({exc})") from None
+    except OSError as exc:
+        raise DataError(f"{path}: cannot read ({exc.strerror})") from None
+    if not isinstance(data, dict):
+        raise DataError(f"{path}: not a JSON object")
+    return data
+
+
 def read_manifest(folder: str | Path, name: str = "config.json") -> dict[str, Any] | None:
     """The manifest of an output folder, or None when it has none (or it is not JSON)."""
     path = Path(folder) / name

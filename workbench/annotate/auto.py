@@ -23,7 +23,6 @@ runs. :func:`event_tags` is the pure rule table; :func:`auto_annotations` gather
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -106,13 +105,9 @@ class RunInfo:
 
     @classmethod
     def read(cls, results: Path, cls_name: str | None, dets: Path | None) -> RunInfo:
-        config_path = results / "config.json"
-        config = {}
-        if config_path.is_file():
-            try:
-                config = json.loads(config_path.read_text())
-            except json.JSONDecodeError as exc:
-                raise DataError(f"{config_path}: not JSON ({exc})") from None
+        from tracker.outputs import load_manifest
+
+        config = load_manifest(results)
         tracker_config = config.get("tracker") or {}
         name = cls_name or tracker_config.get("cls") or "Car"
         if dets is None and config.get("dets"):

@@ -219,11 +219,9 @@ def _run_config(results: Path | None) -> dict:
         return {}
     if not results.is_dir():
         raise DataError(f"--results {results}: not a folder of result files")
-    path = results / "config.json"
-    try:
-        return json.loads(path.read_text()) if path.is_file() else {}
-    except json.JSONDecodeError as exc:
-        raise DataError(f"{path}: not JSON ({exc})") from None
+    from tracker.outputs import load_manifest
+
+    return load_manifest(results)
 
 
 def _default_dets(root: Path, args: argparse.Namespace, run: dict) -> Path | None:

@@ -112,8 +112,10 @@ class ReviewApp:
                 raise DataError(f"{metrics_path}: its results folder {str(results)!r} is not a "
                                 f"folder seen from here: pass --results DIR")
         model = metrics.get("model")
-        if results is not None and model is None and (Path(results) / "config.json").is_file():
-            model = json.loads((Path(results) / "config.json").read_text()).get("model_path")
+        if results is not None and model is None:
+            from tracker.outputs import load_manifest
+
+            model = load_manifest(results).get("model_path")
         db = db if db is not None else default_db_path(data_root)
         return cls(report, db, data_root, results, model)
 
