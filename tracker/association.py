@@ -21,19 +21,23 @@ import numpy as np
 from tracker.boxes import BoxesCam
 from tracker.classes import tracked_class
 from tracker.errors import DataError
-from tracker.geometry import iou_2d
+from tracker.geometry import iou_2d, iou_3d
 
 IOU_MIN = 0.5
 
 
 def match_to_ground_truth(dets: BoxesCam, gt: BoxesCam, cls: str = "Car",
-                          iou_min: float = IOU_MIN) -> tuple[np.ndarray, np.ndarray]:
-    """Per-frame one-to-one 2D IoU matching of frame-sorted detections to labels.
+                          iou_min: float = IOU_MIN, mode: str = "2d"
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame one-to-one IoU matching of frame-sorted detections to labels.
 
     Args:
         dets: (N,) detections, sorted by frame.
         gt: label rows of the sequence (any order, DontCare and other classes included).
         cls: the tracked class (any case).
+        iou_min: the least IoU of a match.
+        mode: ``"2d"`` image-box IoU (the devkit's, and everything learnt uses it) or ``"3d"``
+            box IoU (the workbench's analysis of a ``--mode 3d`` evaluation).
 
     Returns:
         (N,) int64 matched label track id (-1 unmatched) and (N,) bool "matched to a
@@ -41,6 +45,8 @@ def match_to_ground_truth(dets: BoxesCam, gt: BoxesCam, cls: str = "Car",
     """
     from scipy.optimize import linear_sum_assignment
 
+    if mode not in ("2d", "3d"):
+        raise ValueError(f"mode must be '2d' or '3d', got {mode!r}")
     neutral_names = tracked_class(cls).neutral
     keep = np.isin(gt.cls, (tracked_class(cls).name, *neutral_names))
     gt = gt[keep]
@@ -53,7 +59,8 @@ def match_to_ground_truth(dets: BoxesCam, gt: BoxesCam, cls: str = "Car",
         g0, g1 = np.searchsorted(gt.frame, [f, f + 1])
         if g1 == g0:
             continue
-        iou = iou_2d(dets.box2d_px[d0:d1], gt.box2d_px[g0:g1])
+        iou = (iou_2d(dets.box2d_px[d0:d1], gt.box2d_px[g0:g1]) if mode == "2d"
+               else iou_3d(dets[d0:d1], gt[g0:g1]))
         r, c = linear_sum_assignment(np.where(iou >= iou_min, iou, 0.0), maximize=True)
         ok = iou[r, c] >= iou_min
         gt_id[d0 + r[ok]] = gt.track_id[g0 + c[ok]]

@@ -186,6 +186,19 @@ class BoxesCam:
     def in_frame(self, frame: int) -> BoxesCam:
         return self[self.frame == frame]
 
+    def is_class(self, name: str) -> np.ndarray:
+        """(N,) bool: the rows of class ``name``, compared case-insensitively (the few
+        distinct names are compared, not every row: ``np.char.lower`` is slow per row)."""
+        if len(self) == 0:
+            return np.zeros(0, bool)
+        names, index = np.unique(self.cls.astype(str), return_inverse=True)
+        wanted = np.array([n.lower() == name.lower() for n in names.tolist()], bool)
+        return wanted[index.reshape(-1)]
+
+    def of_class(self, name: str) -> BoxesCam:
+        """The rows of class ``name`` (case-insensitive, :meth:`is_class`)."""
+        return self[self.is_class(name)]
+
     @property
     def is_dontcare(self) -> np.ndarray:
         return self.cls == DONTCARE

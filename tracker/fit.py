@@ -16,7 +16,7 @@ Method (all on the train split; nothing is picked on evaluation data):
    detection is real is the detection model's job), and only links of gap <= 3.
 4. A few scalars (detection offset, new/end cost, link scale, gap penalty) and the output
    settings (minimum track length, interpolation across skip links, backward extension of
-   track starts) are chosen by grid search
+   track starts, smoothing) are chosen by grid search
    on the devkit's 2D MOTA (tracker.metrics) over the train sequences; leave-one-sequence-out
    cross-validation reports how well that choice generalises: for each held-out sequence, the
    candidate with the best MOTA on the other nine is scored on it, and the held-out counts are
@@ -45,7 +45,7 @@ from tracker.costs import SpatialCostModel, detection_features, link_features
 from tracker.errors import DataError
 from tracker.graph import GraphConfig, build_graph
 from tracker.metrics.clear import mota
-from tracker.postprocess import postprocess_tracks
+from tracker.postprocess import postprocess_with
 from tracker.track import Tracker, TrackerConfig, estimate_velocities
 
 
@@ -106,7 +106,7 @@ def load_train(root: str | Path, dets_dir: str | Path, names: Iterable[str] | No
         require_supervision(sequences, cls)
     out = []
     for seq in sequences:
-        dets = seq.detections[np.char.lower(seq.detections.cls) == cls.lower()]
+        dets = seq.detections.of_class(cls)
         dets = dets[np.argsort(dets.frame, kind="stable")]
         gt_id, neutral = match_to_ground_truth(dets, seq.gt, cls)
         out.append(TrainSequence(seq.name, dets, seq.gt, seq.num_frames, gt_id, neutral))
@@ -159,9 +159,7 @@ def fit_cost_model(train: list[TrainSequence], graph_config: GraphConfig,
 def track_all(train: list[TrainSequence], model: SpatialCostModel, config: TrackerConfig
               ) -> dict[str, BoxesCam]:
     """Raw tracks (no post-processing) per sequence."""
-    raw = replace(config, min_track_length=1, interpolate_max_gap=0, min_track_score=-1e9,
-                  extend_start_frames=0)
-    tracker = Tracker(model, raw)
+    tracker = Tracker(model, config.without_postprocessing())
     return {t.name: tracker.track_detections(t.detections, t.num_frames).tracks for t in train}
 
 
@@ -208,10 +206,7 @@ def search(train: list[TrainSequence], model: SpatialCostModel, config: TrackerC
         for post in itertools.product(*post_grid.values()):
             pchange = dict(zip(post_grid, post, strict=True))
             pc = replace(c, **pchange)
-            tracks = {n: postprocess_tracks(b, pc.min_track_length, pc.interpolate_max_gap,
-                                            pc.min_track_score, pc.extend_start_frames,
-                                            frames[n])
-                      for n, b in raw.items()}
+            tracks = {n: postprocess_with(b, pc, frames[n]) for n, b in raw.items()}
             cand = Candidate(m, pc, evaluate_counts(train, tracks, config.cls))
             candidates.append(cand)
             mota, ids, fp, fn, _ = mota_of(cand.counts.values())
@@ -246,7 +241,7 @@ GRID: dict[str, list[Any]] = {
 }
 POST_GRID: dict[str, list[Any]] = {
     "min_track_length": [1, 3], "interpolate_max_gap": [DEFAULT_MAX_GAP],
-    "min_track_score": [-1e9], "extend_start_frames": [0, 1, 2],
+    "min_track_score": [-1e9], "extend_start_frames": [0, 1, 2], "smooth_frames": [0, 1],
 }
 QUICK_GRID: dict[str, list[Any]] = {"link_scale": [0.5], "gap_penalty": [0.5]}
 QUICK_POST_GRID: dict[str, list[Any]] = {"min_track_length": [1], "interpolate_max_gap": [0, 8],

@@ -1,22 +1,40 @@
-"""Output post-processing of tracks: drop short or weak tracks, fill gaps, extend starts.
+"""Output post-processing of tracks: drop short or weak tracks, fill gaps, extend starts, smooth.
 
 Applied to a sequence's stitched tracks after the last window (settings chosen on the train
-split, :mod:`tracker.fit`). Every function takes and returns a frame-sorted :class:`BoxesCam`
-with ``track_id`` set and never changes the rows it keeps.
+split, :mod:`tracker.fit` and :mod:`tracker.learn.train`). Every function takes and returns a
+frame-sorted :class:`BoxesCam` with ``track_id`` set. Only smoothing changes kept rows (their
+2D box and 3D location); the other steps drop rows or add new ones.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 
 from tracker.boxes import BoxesCam
 
+#: The post-processing settings (fields of :class:`tracker.track.TrackerConfig` too) and their
+#: values that leave the tracks as they are.
+NO_POSTPROCESSING: dict[str, Any] = {"min_track_length": 1, "interpolate_max_gap": 0,
+                                     "min_track_score": -1e9, "extend_start_frames": 0,
+                                     "smooth_frames": 0}
+
+
+def postprocess_with(tracks: BoxesCam, settings: Any, num_frames: int | None = None
+                     ) -> BoxesCam:
+    """:func:`postprocess_tracks` with the settings of ``settings`` (an object with the
+    :data:`NO_POSTPROCESSING` attributes, e.g. a :class:`~tracker.track.TrackerConfig`)."""
+    return postprocess_tracks(tracks, num_frames=num_frames,
+                              **{k: getattr(settings, k) for k in NO_POSTPROCESSING})
+
 
 def postprocess_tracks(tracks: BoxesCam, min_track_length: int = 1,
                        interpolate_max_gap: int = 0, min_track_score: float = -np.inf,
-                       extend_start_frames: int = 0, num_frames: int | None = None
-                       ) -> BoxesCam:
-    """Drop short or weak tracks, fill short gaps, optionally extend track starts backwards.
+                       extend_start_frames: int = 0, num_frames: int | None = None,
+                       smooth_frames: int = 0) -> BoxesCam:
+    """Drop short or weak tracks, fill short gaps, optionally extend track starts backwards,
+    then optionally smooth.
 
     Args:
         tracks: boxes with ``track_id`` (at most one row per frame and id).
@@ -32,6 +50,12 @@ def postprocess_tracks(tracks: BoxesCam, min_track_length: int = 1,
             tends to pick a car up (or score it high enough) a frame after it appears; on the
             train split one frame back was worth +0.25 MOTA, while extending track ends hurt.
         num_frames: frames in the sequence (needed for ``extend_start_frames``).
+        smooth_frames: k > 0 replaces every row's 2D box and 3D location by a straight line
+            fitted (least squares over the frame) to the rows of its track within k frames,
+            evaluated at its frame (:func:`_smooth`; rows with fewer than three such rows are
+            kept). The detector's boxes of a car jitter from frame to frame while the car moves
+            smoothly; in 5-fold cross-validation on the train split k = 1 gave +0.26 MOTA and
+            +0.8 points of MOTP (2D).
 
     Returns:
         Frame-sorted boxes.
@@ -50,7 +74,51 @@ def postprocess_tracks(tracks: BoxesCam, min_track_length: int = 1,
             raise ValueError("extend_start_frames needs num_frames")
         parts.append(_extend_starts(tracks, extend_start_frames, num_frames))
     tracks = BoxesCam.concatenate(parts)
+    if smooth_frames > 0 and len(tracks):
+        tracks = _smooth(tracks, smooth_frames)
     return tracks[np.lexsort((tracks.track_id, tracks.frame))]
+
+
+def _smooth(tracks: BoxesCam, k: int) -> BoxesCam:
+    """Local straight-line fit of each row's 2D box and 3D location over its track's rows within
+    ``k`` frames (a track has at most one row per frame, so they are within ``k`` places of it
+    in track-then-frame order). The fit's value at the row's own frame is a weighted sum of
+    those rows, with weights (s2 - s1 x) / (s0 s2 - s1^2) from the sums s0, s1, s2 of 1, x, x^2
+    over them (x: frame offset), so only two (N,) sums and the outputs are held at once: this
+    runs on a whole sequence's tracks."""
+    order = np.lexsort((tracks.frame, tracks.track_id))
+    frame = tracks.frame[order].astype(np.float64)
+    track = tracks.track_id[order]
+    n = len(order)
+    here = np.arange(n)
+
+    def neighbours(d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        j = np.clip(here + d, 0, n - 1)
+        x = frame[j] - frame
+        w = (here + d >= 0) & (here + d < n) & (track[j] == track) & (np.abs(x) <= k)
+        return j, np.where(w, x, 0.0), w
+
+    s0, s1, s2 = np.zeros(n), np.zeros(n), np.zeros(n)
+    for d in range(-k, k + 1):
+        _, x, w = neighbours(d)
+        s0 += w
+        s1 += x
+        s2 += x * x
+    det = s0 * s2 - s1 * s1
+    fit = (s0 >= 3) & (det > 0)
+    det[~fit] = 1.0
+    box, xyz = tracks.box2d_px[order], tracks.xyz_cam_m[order]
+    box_out, xyz_out = np.zeros_like(box), np.zeros_like(xyz)
+    for d in range(-k, k + 1):
+        j, x, w = neighbours(d)
+        c = np.where(w & fit, (s2 - s1 * x) / det, 0.0)[:, None]
+        box_out += c * box[j]
+        xyz_out += c * xyz[j]
+    # Rows without a fit, and any the fit turned inside out, keep their values.
+    keep = ~fit | (box_out[:, 2] <= box_out[:, 0]) | (box_out[:, 3] <= box_out[:, 1])
+    box_out[keep], xyz_out[keep] = box[keep], xyz[keep]
+    box[order], xyz[order] = box_out, xyz_out           # back to the input's row order
+    return tracks.replace(box2d_px=box, xyz_cam_m=xyz)
 
 
 #: Tracks need this many rows before their start is extended (the velocity uses rows 1 and 3).

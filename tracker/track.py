@@ -53,6 +53,7 @@ from tracker.costs import (
 )
 from tracker.errors import ConfigError, DataError, check_bool, check_int, check_keys, check_number
 from tracker.graph import DetectionGraph, GraphConfig, build_graph, tracks_from_solution
+from tracker.postprocess import NO_POSTPROCESSING
 from tracker.solve import SOLVERS, Solution, solve
 from tracker.windows import Assembly, WindowPlan, effective_window
 
@@ -76,6 +77,8 @@ class TrackerConfig:
     interpolate_max_gap: fill the frames skipped by links of gap <= this (0 = never).
     min_track_score:     output tracks need a mean detector score of at least this.
     extend_start_frames: extrapolate long tracks this many frames before their first box.
+    smooth_frames:       smooth each output box over its track's boxes within this many
+                         frames (0 = never; :func:`tracker.postprocess.postprocess_tracks`).
     """
 
     cls: str = "Car"
@@ -92,6 +95,7 @@ class TrackerConfig:
     interpolate_max_gap: int = 0
     min_track_score: float = -1e9
     extend_start_frames: int = 0
+    smooth_frames: int = 0
 
     def __post_init__(self) -> None:
         """ConfigError (a DataError) naming the setting for a wrong type or range."""
@@ -115,9 +119,14 @@ class TrackerConfig:
         check_int("interpolate_max_gap", self.interpolate_max_gap, 0)
         check_number("min_track_score", self.min_track_score)
         check_int("extend_start_frames", self.extend_start_frames, 0)
+        check_int("smooth_frames", self.smooth_frames, 0)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+    def without_postprocessing(self) -> TrackerConfig:
+        """These settings with the output post-processing off (raw tracks)."""
+        return replace(self, **NO_POSTPROCESSING)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrackerConfig:
@@ -273,10 +282,7 @@ class Tracker:
         if len(detections) and (detections.frame.min() < 0 or detections.frame.max() >= num_frames):
             raise DataError(f"detections span frames {int(detections.frame.min())}.."
                             f"{int(detections.frame.max())}, outside [0, {num_frames})")
-        # Compare the few distinct names, not every row (np.char.lower is slow per row).
-        names, name_index = np.unique(detections.cls, return_inverse=True)
-        wanted = np.array([name.lower() == cfg.cls.lower() for name in names.tolist()], bool)
-        keep = wanted[name_index].reshape(-1) & (detections.score >= cfg.min_score)
+        keep = detections.is_class(cfg.cls) & (detections.score >= cfg.min_score)
         # Copy only when something changes: on a long sequence each copy of the input is
         # a few hundred MB (0.2 kB per detection).
         dets = detections if keep.all() else detections[keep]

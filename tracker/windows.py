@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from tracker.boxes import BoxesCam
-from tracker.postprocess import postprocess_tracks
+from tracker.postprocess import postprocess_with
 
 if TYPE_CHECKING:
     from tracker.track import TrackerConfig
@@ -108,10 +108,8 @@ class Assembly:
         cfg = self.config
         rows = np.concatenate(self._rows) if self._rows else np.zeros(0, np.int64)
         ids = np.concatenate(self._ids) if self._ids else np.zeros(0, np.int64)
-        return postprocess_tracks(self.plan.detections[rows].replace(track_id=ids),
-                                  cfg.min_track_length, cfg.interpolate_max_gap,
-                                  cfg.min_track_score, cfg.extend_start_frames,
-                                  self.plan.num_frames)
+        return postprocess_with(self.plan.detections[rows].replace(track_id=ids), cfg,
+                                self.plan.num_frames)
 
     def _stitch(self, labels: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """Stitched ids (N,) for window-local track labels (N,), -1 = unselected.

@@ -49,6 +49,18 @@ def test_detections_of_all_classes_parse(kitti_root, cls):
     assert total > 100
 
 
+def test_class_selection_ignores_case_and_keeps_order(kitti_root):
+    labels = load_tracking_file(kitti_root / "training/label_02" / "0000.txt")
+    labels = labels[~labels.is_dontcare]
+    mixed = labels.replace(cls=np.where(np.arange(len(labels)) % 2 == 0,
+                                        np.char.lower(labels.cls.astype(str)), labels.cls))
+    cars = mixed.of_class("CAR")
+    assert len(cars) == int((labels.cls == "Car").sum()) > 0
+    assert np.array_equal(cars.frame, labels.frame[labels.cls == "Car"])
+    assert not labels.of_class("Bus").is_class("Bus").size
+    assert BoxesCam.empty().is_class("Car").shape == (0,)
+
+
 def test_calib_accepts_both_key_spellings(kitti_root, tmp_path):
     reference = load_calib(kitti_root / "training/calib/0000.txt")     # R0_rect: spelling
     tracking_style = tmp_path / "calib.txt"

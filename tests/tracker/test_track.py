@@ -336,3 +336,44 @@ def test_track_starts_extend_backwards_at_the_track_velocity():
     assert len(short) == len(late[late.frame >= 9])
     with pytest.raises(ValueError, match="num_frames"):
         postprocess_tracks(late, extend_start_frames=1)
+
+
+def test_smoothing_fits_a_line_per_track_within_k_frames():
+    truth = scene(n_frames=12, n_objects=2)
+    rng = np.random.default_rng(3)
+    jitter = rng.normal(0.0, 2.0, (len(truth), 4))
+    noisy = truth.replace(box2d_px=truth.box2d_px + jitter,
+                          xyz_cam_m=truth.xyz_cam_m + np.c_[jitter[:, :1] / 20, 0 * jitter[:, :2]])
+    out = postprocess_tracks(noisy, smooth_frames=2)
+    assert np.array_equal(out.frame, noisy.frame) and np.array_equal(out.track_id, noisy.track_id)
+    # The scene moves linearly: a local line brings the boxes closer to the truth ...
+    before = np.abs(noisy.box2d_px - truth.box2d_px).mean()
+    after = np.abs(out.box2d_px - truth.box2d_px).mean()
+    assert after < 0.8 * before
+    assert np.abs(out.xyz_cam_m[:, 0] - truth.xyz_cam_m[:, 0]).mean() \
+        < 0.8 * np.abs(noisy.xyz_cam_m[:, 0] - truth.xyz_cam_m[:, 0]).mean()
+    # ... and keeps an exact line as it is (nothing else changes).
+    np.testing.assert_allclose(postprocess_tracks(truth, smooth_frames=1).box2d_px,
+                               truth.box2d_px, atol=1e-9)
+    np.testing.assert_array_equal(out.score, noisy.score)
+    # Each row is the mean of itself and its neighbours (k = 1, three equally spaced rows) of the
+    # same track only; a row with fewer than three rows in reach is left alone.
+    one = postprocess_tracks(noisy, smooth_frames=1)
+    obj0 = noisy[noisy.track_id == 0]
+    np.testing.assert_allclose(one[one.track_id == 0].box2d_px[5], obj0.box2d_px[4:7].mean(0))
+    np.testing.assert_array_equal(one[one.track_id == 0].box2d_px[0], obj0.box2d_px[0])
+    apart = noisy[(noisy.track_id == 1) & np.isin(noisy.frame, [0, 2, 4])]
+    np.testing.assert_array_equal(postprocess_tracks(apart, smooth_frames=1).box2d_px,
+                                  apart.box2d_px)
+
+
+def test_post_processing_settings_round_trip_and_old_files_load():
+    config = TrackerConfig(smooth_frames=2, extend_start_frames=1)
+    assert TrackerConfig.from_dict(config.to_dict()) == config
+    old = config.to_dict()
+    del old["smooth_frames"]                     # a model file written before smoothing existed
+    assert TrackerConfig.from_dict(old).smooth_frames == 0
+    raw = config.without_postprocessing()
+    assert (raw.smooth_frames, raw.extend_start_frames, raw.graph) == (0, 0, config.graph)
+    with pytest.raises(DataError, match="smooth_frames"):
+        TrackerConfig(smooth_frames=-1)

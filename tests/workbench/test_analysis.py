@@ -38,3 +38,50 @@ def test_event_ids_of_saved_results_are_stable(kitti_root, tmp_path):
     b = evaluate({"0017": seq.gt}, {"0017": load_tracking_file(path)},
                  {"0017": seq.num_frames}).records
     assert np.array_equal(event_ids(a), event_ids(b))
+
+
+def test_same_events_matches_gt_events_by_id_and_false_positives_by_overlap():
+    from workbench.analysis.errors import same_events
+
+    box = np.array([[100.0, 100, 200, 200]])
+    a = dict(a_sequence=np.array(["0001", "0001", "0002", "0001", "0001"]),
+             a_frame=np.array([3, 3, 3, 4, 5]), a_kind=np.array(["FP", "FP", "FP", "FN", "IDS"]),
+             a_gt_id=np.array([-1, -1, -1, 7, 7]),
+             a_box=np.concatenate([box, box + 150, box, box, box]))
+    b = dict(b_sequence=np.array(["0001", "0002", "0001", "0001"]),
+             b_frame=np.array([3, 4, 4, 5]), b_kind=np.array(["FP", "FP", "FN", "FN"]),
+             b_gt_id=np.array([-1, -1, 7, 7]), b_box=np.concatenate([box + 10, box, box, box]))
+    # FP 0 overlaps b's FP of that frame; FP 1 is elsewhere in the image; FP 2 is in another
+    # sequence (b's 0002 FP is in frame 4); the FN has its twin; the IDS does not (b has an FN).
+    assert same_events(**a, **b).tolist() == [True, False, False, True, False]
+    assert not same_events(**a, **{k: v[:0] for k, v in b.items()}).any()
+
+
+def test_every_smoothed_track_box_is_traced_back_to_its_detection(kitti_root, tmp_path):
+    """The shipped model smooths its output boxes, so a box is no longer its detection's box:
+    the analysis takes the detection behind each box from the tracker's records, and for saved
+    results from the best-overlapping detection of the frame."""
+    from tracker.kitti import write_results
+    from workbench.analysis.errors import track_detection_rows
+    from workbench.analysis.explain import DetectionDecisions
+    from workbench.analysis.run import prepare_run
+
+    seq = Sequence(kitti_root, "0005", kitti_root / "detections" / "pointrcnn" / "Car")
+    run = prepare_run(seq, "Car")
+    assert run.config.smooth_frames >= 1
+    exact = DetectionDecisions.from_run(run).detection_of_track_rows(len(run.tracks))
+    has = exact >= 0
+    moved = has & (np.abs(run.tracks.box2d_px - run.detections.box2d_px[exact]).max(1) > 1e-6)
+    assert has.mean() > 0.8 and moved.sum() > 0.5 * has.sum()
+    saved = tmp_path / "0005.txt"
+    write_results(saved, run.tracks)
+    guessed = track_detection_rows(load_tracking_file(saved), run.detections)
+    assert (guessed == exact).mean() > 0.98
+    # The analysis of the tracker run itself: every FP on a tracked detection's box names it.
+    from workbench.analysis.pipeline import analyse_sequence
+
+    table = analyse_sequence(run, run.evaluation.config if run.evaluation else None,
+                             blame=False, margins=False, images=False).errors
+    fp = table.records.kind == "FP"
+    np.testing.assert_array_equal(table.detection[fp], exact[table.records.result_index[fp]])
+    assert (table.detection[fp] >= 0).mean() > 0.5

@@ -31,7 +31,7 @@ from workbench.replay.cli import main
 from workbench.replay.rerun_log import GT_COLOUR, PALETTE, pack_rgba
 
 REPO = Path(__file__).resolve().parents[2]
-KITTI_FRAMES = range(0, 60)
+KITTI_FRAMES = range(20, 80)     # holds every error kind of 0020 (MISS, DROP, FN, FP, FRAG)
 SAMPLE_FRAMES = range(0, 30)
 
 
@@ -42,7 +42,7 @@ def rerun_enabled(monkeypatch):
 
 @pytest.fixture(scope="module")
 def kitti_rrd(tmp_path_factory, kitti_root) -> Path:
-    """Detections-only data: sequence 0020 (the issue's example), frames 0-59."""
+    """Detections-only data: sequence 0020 (the issue's example), frames 20-79."""
     rrd = tmp_path_factory.mktemp("replay") / "kitti.rrd"
     assert main(["--data", str(kitti_root), "--seq", "0020", "--frames",
                  f"{KITTI_FRAMES.start}:{KITTI_FRAMES.stop}", "--save", str(rrd)]) == 0
@@ -494,7 +494,8 @@ def test_the_web_viewer_shows_the_error_log_of_a_detections_only_recording(kitti
     assert rows > 40, f"the error log view shows {rows} rows of text pixels"
     # The 0.41 blueprint cannot place the cursor; the viewer opens at the first frame or (seen
     # with this recording) at the first error frame, never past it.
-    first_error = int(kitti_run[1].frame.min())
+    errors = kitti_run[1].frame
+    first_error = int(errors[errors >= KITTI_FRAMES.start].min())
     assert start is None or KITTI_FRAMES.start <= start <= first_error
 
 

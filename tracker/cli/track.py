@@ -143,7 +143,7 @@ def tracker_settings(cls: str, model: str | Path | None, overrides: dict[str, An
 
     detections = sensors = None
     if first is not None:
-        detections = first.detections[first.detections.cls == cls]
+        detections = first.detections.of_class(cls)
         sensors = SequenceSensors.from_sequence(first)
     choice = choose_model(cls, model, detections, sensors)
     if choice.note:

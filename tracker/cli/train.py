@@ -204,23 +204,19 @@ def _run(args: argparse.Namespace) -> int:
 def _train(sequences, validation, config, out: Path, resume: bool, effective: dict,
            observer, tqdm) -> int:
     from tracker.costs.learned import save_learned_model
-    from tracker.learn.data import make_windows
     from tracker.learn.train import train
 
-    n_windows = len(make_windows(sequences, config.window, config.effective_stride,
-                                 config.tracker, config.velocity_modes))
-    total = config.epochs * -(-n_windows // config.batch_windows)
     started = time.perf_counter()
     steps_path = out / "steps.jsonl"
-    with tqdm(total=total, unit="step", desc=f"train {config.mode}") as bar, \
+    with tqdm(unit="step", desc=f"train {config.mode}") as bar, \
             steps_path.open("a" if resume else "w") as steps_file:
         def on_step(record) -> None:
             steps_file.write(json.dumps(record.to_json()) + "\n")
             if observer is not None:
                 observer.on_step(record)
 
-        def on_progress(step: int, loss: float) -> None:
-            bar.n = step
+        def on_progress(step: int, total: int, loss: float) -> None:
+            bar.total, bar.n = total, step
             bar.set_postfix(loss=f"{loss:.4f}")
             bar.refresh()
 

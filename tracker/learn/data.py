@@ -79,7 +79,7 @@ def load_sequences(root: str | Path, dets_dir: str | Path, names: Iterable[str] 
             raise DataError(f"{seq.label_path}: labels not found (training needs labels)")
         if not seq.sensors["detections"]:
             raise DataError(f"{seq.detections_path}: detections not found")
-        dets = seq.detections[np.char.lower(seq.detections.cls) == cls.lower()]
+        dets = seq.detections.of_class(cls)
         dets = dets[np.argsort(dets.frame, kind="stable")]
         gt_id, neutral = match_to_ground_truth(dets, seq.gt, cls)
         ignored = devkit_ignored(dets, seq.gt, gt_id, neutral, seq.num_frames)

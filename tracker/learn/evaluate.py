@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import replace
 from typing import Any
 
 from tracker.boxes import BoxesCam
@@ -47,9 +46,3 @@ def summarise(counts: Iterable[MotCounts]) -> dict[str, Any]:
     total = clear_mot(MotCounts.combine(list(counts)))
     return {"mota": total.mota, "motp": total.motp, "mt": total.mt, "ml": total.ml,
             "ids": total.ids, "frag": total.frag, "fp": total.fp, "fn": total.fn}
-
-
-def raw_config(config: TrackerConfig) -> TrackerConfig:
-    """``config`` without output post-processing (for quick comparisons)."""
-    return replace(config, min_track_length=1, interpolate_max_gap=0, min_track_score=-1e9,
-                   extend_start_frames=0)

@@ -66,10 +66,14 @@ from tracker.track import TrackerConfig
 
 MODES = ("end2end", "piecewise")
 #: Output post-processing settings (:mod:`tracker.postprocess`) tried after training, chosen by
-#: the devkit MOTA of the training sequences (:func:`fit_output_settings`).
+#: the devkit MOTA of the training sequences (:func:`fit_output_settings`): every combination of
+#: OUTPUT_GRID, then each OUTPUT_REFINE value on the best of them (smoothing barely interacts
+#: with the others, and the product would triple the search, which runs after every epoch).
+#: Gaps are always filled up to the graph's longest link (every fold chose that).
 OUTPUT_GRID: dict[str, tuple] = {"min_track_length": (1, 3),
-                                 "interpolate_max_gap": (0, 4, 8),
-                                 "extend_start_frames": (0, 1)}
+                                 "interpolate_max_gap": (8,),
+                                 "extend_start_frames": (0, 1, 2)}
+OUTPUT_REFINE: dict[str, tuple] = {"smooth_frames": (0, 1, 2)}
 NEW_END_GRID = (1.0, 2.0, 3.0, 4.0, 6.0)
 LINK_SCALE_GRID = (0.5, 1.0)
 CHECKPOINT_FORMAT = "mot-workbench/training-checkpoint"
@@ -331,7 +335,7 @@ def train(sequences: list[LabelledSequence], config: TrainConfig,
           on_step: Callable[[StepRecord], None] | None = None,
           on_epoch: Callable[[EpochRecord, Callable[[], TrainedModel]], None] | None = None,
           checkpoint_dir: str | Path | None = None, resume: bool = False,
-          progress: Callable[[int, float], None] | None = None,
+          progress: Callable[[int, int, float], None] | None = None,
           select_best: bool = True) -> TrainResult:
     """Train on ``sequences`` (module docstring).
 
@@ -344,7 +348,7 @@ def train(sequences: list[LabelledSequence], config: TrainConfig,
         sequence).
     checkpoint_dir: ``checkpoint.pt`` is written there after every epoch; ``resume`` continues
         from it (same config required).
-    progress(n_steps_done, loss): called after every step (a progress bar).
+    progress(n_steps_done, n_steps_total, loss): called after every step (a progress bar).
     """
     windows = make_windows(sequences, config.window, config.effective_stride, config.tracker,
                            config.velocity_modes)
@@ -359,6 +363,7 @@ def train(sequences: list[LabelledSequence], config: TrainConfig,
     epochs: list[EpochRecord] = []
     epoch_model: Callable[[], TrainedModel] | None = None
     start_epoch, step = 0, 0
+    total_steps = config.epochs * -(-len(windows) // config.batch_windows)
     best: tuple[float, int, dict, dict] | None = None
     checkpoint = Path(checkpoint_dir) / "checkpoint.pt" if checkpoint_dir else None
     if resume and checkpoint is not None and checkpoint.is_file():
@@ -392,7 +397,7 @@ def train(sequences: list[LabelledSequence], config: TrainConfig,
             if on_step is not None:
                 on_step(record)
             if progress is not None:
-                progress(step, loss)
+                progress(step, total_steps, loss)
         net.eval()
         val_summary = None
         epoch_model = _lazy(lambda: complete_model(net, sequences, config))
@@ -451,27 +456,26 @@ def complete_model(net: TrackingNet, sequences: list[LabelledSequence], config: 
 
 def fit_output_settings(net: TrackingNet, sequences: list[LabelledSequence],
                         tracker: TrackerConfig) -> TrackerConfig:
-    """``tracker`` with the :data:`OUTPUT_GRID` combination that gives the best devkit MOTA on
-    ``sequences`` (tracked once without post-processing, then post-processed per candidate)."""
+    """``tracker`` with the output post-processing that gives the best devkit MOTA on
+    ``sequences`` (:data:`OUTPUT_GRID`, then :data:`OUTPUT_REFINE`; tracked once without
+    post-processing, then post-processed per candidate)."""
     import itertools
 
-    from tracker.learn.evaluate import raw_config
-    from tracker.postprocess import postprocess_tracks
+    from tracker.postprocess import postprocess_with
 
-    raw = track_sequences(net, sequences, raw_config(tracker))
+    raw = track_sequences(net, sequences, tracker.without_postprocessing())
     frames = {s.name: s.num_frames for s in sequences}
-    best, best_mota = tracker, -np.inf
+
+    def mota(candidate: TrackerConfig) -> float:
+        tracks = {n: postprocess_with(b, candidate, frames[n]) for n, b in raw.items()}
+        return summarise(sequence_counts(sequences, tracks, tracker.cls).values())["mota"]
+
     keys = list(OUTPUT_GRID)
-    for values in itertools.product(*(OUTPUT_GRID[k] for k in keys)):
-        candidate = replace(tracker, **dict(zip(keys, values, strict=True)))
-        tracks = {n: postprocess_tracks(b, candidate.min_track_length,
-                                        candidate.interpolate_max_gap,
-                                        candidate.min_track_score,
-                                        candidate.extend_start_frames, frames[n])
-                  for n, b in raw.items()}
-        score = summarise(sequence_counts(sequences, tracks, tracker.cls).values())["mota"]
-        if score > best_mota:
-            best, best_mota = candidate, score
+    candidates = [replace(tracker, **dict(zip(keys, values, strict=True)))
+                  for values in itertools.product(*(OUTPUT_GRID[k] for k in keys))]
+    best = max(candidates, key=mota)        # the first of equals, as the grid lists them
+    for key, values in OUTPUT_REFINE.items():
+        best = max((replace(best, **{key: v}) for v in values), key=mota)
     return best
 
 

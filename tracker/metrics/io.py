@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from tracker.boxes import BoxesCam
 from tracker.errors import DataError
 from tracker.kitti import load_tracking_file
 from tracker.metrics.clear import DEFAULT_CONFIG, EvalConfig, Evaluation, evaluate
@@ -12,14 +13,22 @@ from tracker.sequence import Sequence
 
 def evaluate_dirs(data_root: str | Path, results_dir: str | Path, seqs: list[str] | None = None,
                   config: EvalConfig = DEFAULT_CONFIG) -> Evaluation:
-    """Evaluate the result files ``results_dir/00NN.txt`` against ``data_root/training``.
+    """Evaluate the result files ``results_dir/00NN.txt`` against ``data_root/training``
+    (the files as :func:`load_result_dirs` reads them)."""
+    return evaluate(*load_result_dirs(data_root, results_dir, seqs), config)
+
+
+def load_result_dirs(data_root: str | Path, results_dir: str | Path, seqs: list[str] | None = None
+                     ) -> tuple[dict[str, BoxesCam], dict[str, BoxesCam], dict[str, int]]:
+    """(labels, results, frame counts) per sequence, the inputs of :func:`evaluate`.
 
     ``seqs`` None means every sequence with a label file. N comes from
     ``Sequence(data_root, name).frame_count`` (a seqmap, the oxts, the devkit's frame table for
-    KITTI train sequences ...; never the labels' largest frame); record ``gt_index`` values
-    index ``Sequence(...).gt``. A missing label or result file raises :class:`DataError`
-    naming it, and so does a label or result row outside frames 0..N-1 (file and line: the
-    devkit would silently skip result frames beyond N); an empty result file means no tracks.
+    KITTI train sequences ...; never the labels' largest frame); the labels are
+    ``Sequence(...).gt``, so record ``gt_index`` values index it. A missing label or result file
+    raises :class:`DataError` naming it, and so does a label or result row outside frames
+    0..N-1 (file and line: the devkit would silently skip result frames beyond N); an empty
+    result file means no tracks.
     """
     root, results_dir = Path(data_root), Path(results_dir)
     label_dir = root / "training" / "label_02"
@@ -42,7 +51,7 @@ def evaluate_dirs(data_root: str | Path, results_dir: str | Path, seqs: list[str
         gt[name] = sequence.gt
         num_frames[name] = n
         results[name] = load_tracking_file(result_path, max_frame=n - 1, frames_source=source)
-    return evaluate(gt, results, num_frames, config)
+    return gt, results, num_frames
 
 
 def unlisted_result_files(results_dir: str | Path) -> list[Path] | None:

@@ -22,6 +22,7 @@ import numpy as np
 from tracker.boxes import BoxesCam
 from tracker.geometry import pairwise_iou_2d
 from tracker.metrics import ErrorRecords
+from tracker.metrics.matching import frame_pairs
 from workbench.analysis.events import ERROR_KINDS, event_ids
 from workbench.analysis.histograms import CONDITIONS, ConditionValues
 
@@ -92,15 +93,31 @@ def event_boxes(events: ErrorRecords, gt: BoxesCam, tracks: BoxesCam) -> BoxesCa
     return boxes[np.argsort(order)]
 
 
+#: Saved results: a track box comes from the same-frame detection it overlaps most when their
+#: 2D IoU is at least this (the output smoothing moves a box by a few pixels, a large part of a
+#: far car's box: IoU 0.6-0.8 is common below 25 px).
+SAME_BOX_IOU = 0.5
+
+
 def track_detection_rows(tracks: BoxesCam, detections: BoxesCam) -> np.ndarray:
-    """(T,) the detection row each track box was output from, -1 for boxes the post-processing
-    made (interpolated, extended): the tracker outputs detections' boxes unchanged."""
-    lookup = {(int(f), *xyz): i for i, (f, xyz) in
-              enumerate(zip(detections.frame.tolist(), detections.xyz_cam_m.tolist(),
-                            strict=True))}
-    return np.array([lookup.get((int(f), *xyz), -1) for f, xyz in
-                     zip(tracks.frame.tolist(), tracks.xyz_cam_m.tolist(), strict=True)],
-                    np.int64)
+    """(T,) the detection row each box of saved results was output from, -1 for boxes the
+    post-processing made (interpolated, extended): the same-frame row of the frame-sorted
+    ``detections`` it overlaps most, by 2D IoU >= :data:`SAME_BOX_IOU`. (A tracker run knows
+    the answer exactly: :meth:`workbench.analysis.explain.DetectionDecisions.
+    detection_of_track_rows`.)
+    """
+    out = np.full(len(tracks), -1, np.int64)
+    if len(tracks) == 0 or len(detections) == 0:
+        return out
+    n_frames = int(max(tracks.frame.max(), detections.frame.max())) + 1
+    pair_t, pair_d = frame_pairs(tracks.frame, detections.frame, n_frames)
+    iou = pairwise_iou_2d(tracks.box2d_px[pair_t], detections.box2d_px[pair_d])
+    good = iou >= SAME_BOX_IOU
+    pair_t, pair_d, iou = pair_t[good], pair_d[good], iou[good]
+    best = np.lexsort((-iou, pair_t))                   # per track row, its best pair first
+    first = np.r_[True, pair_t[best][1:] != pair_t[best][:-1]]
+    out[pair_t[best][first]] = pair_d[best][first]
+    return out
 
 
 def event_detection_rows(events: ErrorRecords, track_rows: np.ndarray,
@@ -144,17 +161,16 @@ def same_events(a_sequence: np.ndarray, a_frame: np.ndarray, a_kind: np.ndarray,
                          keys(b_sequence, b_frame, b_kind, b_gt_id)[~b_fp])
     a_rows, b_rows = np.flatnonzero(a_fp), np.flatnonzero(b_fp)
     if len(a_rows) and len(b_rows):
-        a_frame_key = keys(np.asarray(a_sequence)[a_rows], np.asarray(a_frame)[a_rows], "FP", "")
-        b_frame_key = keys(np.asarray(b_sequence)[b_rows], np.asarray(b_frame)[b_rows], "FP", "")
-        b_order = np.argsort(b_frame_key, kind="stable")
-        b_sorted = b_frame_key[b_order]
-        lo = np.searchsorted(b_sorted, a_frame_key, side="left")
-        hi = np.searchsorted(b_sorted, a_frame_key, side="right")
-        count = hi - lo
-        pair_a = np.repeat(np.arange(len(a_rows)), count)
-        pair_b = b_order[np.repeat(lo, count) + np.arange(count.sum())
-                         - np.repeat(np.cumsum(count) - count, count)]
-        iou = pairwise_iou_2d(np.asarray(a_box)[a_rows[pair_a]], np.asarray(b_box)[b_rows[pair_b]])
+        # One integer per (sequence, frame), then every FP pair of a and b in the same frame.
+        frame_keys = np.concatenate([
+            keys(np.asarray(a_sequence)[a_rows], np.asarray(a_frame)[a_rows], "FP", ""),
+            keys(np.asarray(b_sequence)[b_rows], np.asarray(b_frame)[b_rows], "FP", "")])
+        groups, code = np.unique(frame_keys, return_inverse=True)
+        a_code, b_code = code[:len(a_rows)], code[len(a_rows):]
+        b_order = np.argsort(b_code, kind="stable")
+        pair_a, pair_b = frame_pairs(a_code, b_code[b_order], len(groups))
+        iou = pairwise_iou_2d(np.asarray(a_box)[a_rows[pair_a]],
+                              np.asarray(b_box)[b_rows[b_order[pair_b]]])
         best = np.zeros(len(a_rows))
         np.maximum.at(best, pair_a, iou)
         out[a_rows] = best >= SAME_FP_IOU

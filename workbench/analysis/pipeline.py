@@ -36,6 +36,7 @@ from workbench.analysis.errors import (
     track_detection_rows,
     with_analysis,
 )
+from workbench.analysis.explain import DetectionDecisions
 from workbench.analysis.histograms import (
     ConditionValues,
     box_lighting,
@@ -49,28 +50,13 @@ from workbench.analysis.run import RunData
 
 def association_3d(detections: BoxesCam, gt: BoxesCam, cls: str, iou_min: float
                    ) -> np.ndarray:
-    """(N,) GT track id each frame-sorted detection shows by 3D IoU >= ``iou_min`` (one-to-one
-    per frame, maximum total IoU), -1 for none: :func:`tracker.association.match_to_ground_truth`
-    with the 3D evaluation's criterion, so that blame and the link truth of ``--mode 3d``
-    judge detections as that evaluation does."""
-    from scipy.optimize import linear_sum_assignment
+    """(N,) GT track id each frame-sorted detection shows by 3D IoU >= ``iou_min``, -1 for
+    none: :func:`tracker.association.match_to_ground_truth` with the 3D evaluation's criterion,
+    so that blame and the link truth of ``--mode 3d`` judge detections as that evaluation
+    does."""
+    from tracker.association import match_to_ground_truth
 
-    from tracker.classes import tracked_class
-    from tracker.geometry import iou_3d
-
-    names = (tracked_class(cls).name, *tracked_class(cls).neutral)
-    objects = gt[np.isin(gt.cls, names)]
-    out = np.full(len(detections), -1, np.int64)
-    for f in np.unique(detections.frame).tolist():
-        d_rows = np.flatnonzero(detections.frame == f)
-        g_rows = np.flatnonzero(objects.frame == f)
-        if len(g_rows) == 0:
-            continue
-        iou = iou_3d(detections[d_rows], objects[g_rows])
-        r, c = linear_sum_assignment(np.where(iou >= iou_min, iou, 0.0), maximize=True)
-        ok = iou[r, c] >= iou_min
-        out[d_rows[r[ok]]] = objects.track_id[g_rows[c[ok]]]
-    return out
+    return match_to_ground_truth(detections, gt, cls, iou_min, mode="3d")[0]
 
 
 @dataclass(frozen=True, eq=False)
@@ -139,7 +125,9 @@ def analyse_sequence(run: RunData, config: EvalConfig | None, model: CostModel |
     det_conditions = detection_conditions(run.detections, seq.gt, run.detection_gt_id,
                                           run.cls, det_lighting)
     conditions = event_conditions(events, event_lighting)
-    track_rows = track_detection_rows(run.tracks, run.detections)
+    track_rows = (DetectionDecisions.from_run(run).detection_of_track_rows(len(run.tracks))
+                  if run.tracking is not None
+                  else track_detection_rows(run.tracks, run.detections))
     detection = event_detection_rows(events, track_rows, run.detection_gt_id,
                                      run.detections.frame)
     table = build_error_table(events, seq.gt, run.tracks, detection, conditions)

@@ -92,11 +92,11 @@ def prepare_run(seq: Sequence, cls: str, results: Path | None = None, model: Pat
         # The result types the evaluation loads for this class (Car also takes Van).
         types = eval_config.loaded_types if eval_config is not None else (name.lower(),)
         tracks = tracks[np.isin(np.char.lower(tracks.cls), types)]
-        detections = seq.detections[seq.detections.cls == name]
+        detections = seq.detections.of_class(name)
     else:
         if model is None and default_model_path(name) is None:
             raise DataError(f"no default cost model for class {name!r}: pass --model PATH")
-        choice = choose_model(name, model, seq.detections[seq.detections.cls == name],
+        choice = choose_model(name, model, seq.detections.of_class(name),
                               SequenceSensors.from_sequence(seq))
         cost_model, fitted, note = choice.model, choice.config, choice.note
         config = fitted if fitted is not None else TrackerConfig()

@@ -128,8 +128,8 @@ def auto_annotations(data_root: Path, results: Path, config: AutoTagConfig = Aut
     import numpy as np
 
     from tracker.geometry import iou_2d
-    from tracker.kitti import load_detections, load_tracking_file
-    from tracker.metrics import EvalConfig, evaluate_dirs
+    from tracker.kitti import load_detections
+    from tracker.metrics import EvalConfig, evaluate, load_result_dirs
     from tracker.sequence import Sequence
     from workbench.analysis.conditions import describe_conditions
     from workbench.analysis.errors import error_events, event_boxes
@@ -150,7 +150,8 @@ def auto_annotations(data_root: Path, results: Path, config: AutoTagConfig = Aut
         eval_config = EvalConfig(cls=run.cls)
     except ValueError as exc:
         raise DataError(f"class {run.cls!r}: {exc}") from None
-    evaluation = evaluate_dirs(root, results, seqs, eval_config)
+    gt, tracks, num_frames = load_result_dirs(root, results, seqs)
+    evaluation = evaluate(gt, tracks, num_frames, eval_config)
     records = error_events(evaluation.records)
     ids = event_ids(records)
     brightness = np.full(len(records), np.nan)
@@ -159,16 +160,13 @@ def auto_annotations(data_root: Path, results: Path, config: AutoTagConfig = Aut
         rows = np.nonzero(records.sequence == seq)[0]
         if not len(rows):
             continue
-        sequence = Sequence(root, seq)
-        tracks = load_tracking_file(results / f"{seq}.txt")
-        box2d = event_boxes(records[rows], sequence.gt, tracks).box2d_px
-        _brightness(sequence, records.frame[rows], box2d, brightness, rows)
+        box2d = event_boxes(records[rows], gt[seq], tracks[seq]).box2d_px
+        _brightness(Sequence(root, seq), records.frame[rows], box2d, brightness, rows)
         if run.dets is not None:
             det_file = run.dets / f"{seq}.txt" if run.dets.is_dir() else run.dets
             if det_file.is_file():
                 detections = load_detections(det_file)
-                keep = (np.char.lower(detections.cls.astype(str)) == run.cls.lower()) \
-                    & (detections.score >= run.min_score)
+                keep = detections.is_class(run.cls) & (detections.score >= run.min_score)
                 detections = detections[keep]
                 for r, box in zip(rows, box2d, strict=True):
                     if records.kind[r] == "FN":

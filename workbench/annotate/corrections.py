@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,6 +40,7 @@ from tracker.classes import DONTCARE, KITTI_CLASSES, kitti_class
 from tracker.errors import DataError
 from tracker.geometry import project_boxes_to_image
 from tracker.kitti import TRACKING_FIELDS, load_tracking_file
+from tracker.outputs import atomic_folder
 from workbench.annotate.store import Annotation, utc_now
 
 #: Fields a correction may set, in label_02 column order.
@@ -303,11 +303,9 @@ def export_label_02(data_root: str | Path, corrections: list[Annotation], out: s
     if unknown:
         raise DataError(f"corrections for sequence(s) without a label file: {', '.join(unknown)}")
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
     applied, warnings, record = 0, [], []
-    try:
+    # Replaced whole (temporary sibling, then rename) only when a previous export (checked above).
+    with atomic_folder(out, overwrite=True, manifest=MARKER) as tmp:
         labels_out = tmp / "training" / "label_02"
         labels_out.mkdir(parents=True)
         for path in sorted(label_dir.glob("*.txt")):
@@ -333,13 +331,4 @@ def export_label_02(data_root: str | Path, corrections: list[Annotation], out: s
         (tmp / MARKER).write_text(json.dumps({
             "data_root": str(root), "database": str(database) if database else None,
             "made_utc": utc_now(), "applied": record, "warnings": warnings}, indent=2) + "\n")
-        if out.exists():
-            old = out.parent / f".{out.name}.old-{os.getpid()}"
-            out.rename(old)
-            tmp.rename(out)
-            shutil.rmtree(old)
-        else:
-            tmp.rename(out)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     return ExportSummary(out, sorted(by_seq), applied, warnings)
