@@ -146,3 +146,32 @@ def test_train_command_writes_a_model_the_tracker_uses(world, tmp_path, capsys):
                        "--val-seqs", "0001", "--out", str(run), "--epochs", "3",
                        "--window", "6", "--resume", "--branches", "geometry"]) == 2
     assert "--resume needs the same configuration" in capsys.readouterr().err
+
+
+def test_output_settings_are_the_best_of_the_grid_on_the_training_sequences(sequences):
+    """fit_output_settings: every OUTPUT_GRID combination, then each OUTPUT_REFINE value on the
+    best; gaps filled up to the graph's longest link; nothing scores better than its choice."""
+    import itertools
+
+    from tracker.learn.evaluate import sequence_counts, summarise, track_sequences
+    from tracker.learn.train import OUTPUT_GRID, OUTPUT_REFINE, fit_output_settings
+
+    result = train(sequences, small_config(("geometry",), epochs=1))
+    chosen = fit_output_settings(result.net, sequences, TRACKER)
+    assert chosen.interpolate_max_gap == TRACKER.graph.max_gap
+    assert chosen.graph == TRACKER.graph and chosen.two_pass == TRACKER.two_pass
+
+    def mota(config):
+        tracks = track_sequences(result.net, sequences, config)
+        return summarise(sequence_counts(sequences, tracks).values())["mota"]
+
+    best = mota(chosen)
+    keys = list(OUTPUT_GRID) + list(OUTPUT_REFINE)
+    grid = [dict(zip(keys, values, strict=True)) for values in
+            itertools.product(*(dict(OUTPUT_GRID, **OUTPUT_REFINE)[k] for k in keys))]
+    picked = {k: getattr(chosen, k) for k in keys}
+    assert picked in grid
+    # Every setting that differs from the choice in one refined value only scores no better.
+    for key, values in OUTPUT_REFINE.items():
+        for v in values:
+            assert mota(replace(chosen, **{key: v})) <= best

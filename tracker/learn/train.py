@@ -69,9 +69,9 @@ MODES = ("end2end", "piecewise")
 #: the devkit MOTA of the training sequences (:func:`fit_output_settings`): every combination of
 #: OUTPUT_GRID, then each OUTPUT_REFINE value on the best of them (smoothing barely interacts
 #: with the others, and the product would triple the search, which runs after every epoch).
-#: Gaps are always filled up to the graph's longest link (every fold chose that).
+#: Gaps are always filled up to the graph's longest link (every fold chose that when 0 and 4
+#: were on offer too).
 OUTPUT_GRID: dict[str, tuple] = {"min_track_length": (1, 3),
-                                 "interpolate_max_gap": (8,),
                                  "extend_start_frames": (0, 1, 2)}
 OUTPUT_REFINE: dict[str, tuple] = {"smooth_frames": (0, 1, 2)}
 NEW_END_GRID = (1.0, 2.0, 3.0, 4.0, 6.0)
@@ -471,7 +471,8 @@ def fit_output_settings(net: TrackingNet, sequences: list[LabelledSequence],
         return summarise(sequence_counts(sequences, tracks, tracker.cls).values())["mota"]
 
     keys = list(OUTPUT_GRID)
-    candidates = [replace(tracker, **dict(zip(keys, values, strict=True)))
+    filled = replace(tracker, interpolate_max_gap=tracker.graph.max_gap)
+    candidates = [replace(filled, **dict(zip(keys, values, strict=True)))
                   for values in itertools.product(*(OUTPUT_GRID[k] for k in keys))]
     best = max(candidates, key=mota)        # the first of equals, as the grid lists them
     for key, values in OUTPUT_REFINE.items():
