@@ -14,7 +14,7 @@ Prints (single torch thread, as the commands run it):
 4. the paper's first table, end2end vs piecewise, cross-validated on the train split: MOTA,
    MOTP, MT, ML, IDS, FRAG, FP, FN, read from the ``cv.json`` of
    ``python -m tracker.train --cv K`` runs (by default the README's, kept in
-   ``benchmarks/cv_runs``; ``--run-cv K`` runs new ones here first: slow), plus the
+   ``benchmarks/cv_runs``; ``--run-cv K`` first runs their commands again here: slow), plus the
    spatial model's leave-one-sequence-out figures stored with it by ``tracker.fit``.
 """
 
@@ -93,9 +93,11 @@ def tracking_speed(model, config, sequences: list[Sequence]) -> tuple[float, flo
 
 
 #: The cross-validation runs behind the README's table (their cv.json and config.json; the fold
-#: models are not kept): end2end as shipped, end2end as in the paper, piecewise.
+#: models are not kept): end2end as shipped (detection-weighted task loss), end2end with the
+#: plain Hamming loss, end2end as in the paper, piecewise.
 SHIPPED_CV_RUNS = [REPO / "benchmarks" / "cv_runs" / name
-                   for name in ("cv_end2end", "cv_end2end_pure", "cv_piecewise")]
+                   for name in ("cv_end2end_task_weights_2_1_1", "cv_end2end", "cv_end2end_pure",
+                                "cv_piecewise")]
 
 
 def print_cv_table(dirs: list[Path], spatial_notes: dict) -> None:
@@ -131,9 +133,10 @@ def main() -> int:
                         help="learned model (default: the shipped one)")
     parser.add_argument("--cv-dirs", type=Path, nargs="*", default=None,
                         help="--cv run folders (default: the runs behind the README's table, "
-                             "benchmarks/cv_runs; with --run-cv: runs/cv_end2end "
-                             "runs/cv_piecewise)")
-    parser.add_argument("--run-cv", type=int, default=0, metavar="K")
+                             "benchmarks/cv_runs; with --run-cv: the new runs)")
+    parser.add_argument("--run-cv", type=int, default=0, metavar="K",
+                        help="first run the table's runs again with K folds (their commands, "
+                             "out under runs/; about 5 minutes each)")
     parser.add_argument("--repeat", type=int, default=3,
                         help="tracking passes per model (the best is printed)")
     args = parser.parse_args()
@@ -173,15 +176,25 @@ def main() -> int:
               f"({torch_ms:.3f} ms per frame in the cost model)")
     print(f"   the spatial model, same run: {best['spatial'][0]:.0f} frames/s")
 
-    if args.cv_dirs is None:
-        args.cv_dirs = ([REPO / "runs" / "cv_end2end", REPO / "runs" / "cv_piecewise"]
-                        if args.run_cv else SHIPPED_CV_RUNS)
     if args.run_cv:
+        # The table's runs again, each with the command in its config.json (K folds, out under
+        # runs/), then the table of the new runs.
+        import shlex
+
         from tracker.cli.train import main as train_main
 
-        for d, mode in zip(args.cv_dirs, ("end2end", "piecewise"), strict=False):
-            train_main(["--data", str(args.data), "--dets", str(dets), "--out", str(d),
-                        "--mode", mode, "--cv", str(args.run_cv)])
+        dirs = []
+        for shipped in SHIPPED_CV_RUNS:
+            argv = shlex.split(json.loads((shipped / "config.json").read_text())["command"])[3:]
+            out = REPO / "runs" / shipped.name
+            for option, value in (("--out", str(out)), ("--cv", str(args.run_cv)),
+                                  ("--data", str(args.data)), ("--dets", str(dets))):
+                i = argv.index(option)
+                argv[i + 1] = value
+            train_main(argv)
+            dirs.append(out)
+        args.cv_dirs = args.cv_dirs or dirs
+    args.cv_dirs = args.cv_dirs or SHIPPED_CV_RUNS
     notes = json.loads(cls.spatial_model_path.read_text()).get("notes", {})
     print_cv_table(args.cv_dirs, notes)
     return 0

@@ -808,7 +808,7 @@ def test_cls_is_case_insensitive_in_the_replay(call, kitti_root, tmp_path):
     saves = {}
     for cls in ("car", "CAR", "Car"):
         saves[cls] = tmp_path / f"{cls}.rrd"
-        out = call("workbench.replay", "--data", kitti_root, "--seq", "0017", "--frames",
+        out = call("workbench.replay", "--data", kitti_root, "--seq", "0003", "--frames",
                       "0:20", "--cls", cls, "--save", saves[cls])
         assert out.returncode == 0, out.stderr
     ids = {cls: [list(v) for _, v in column(path, "/world/ego/tracks", "track_id")]

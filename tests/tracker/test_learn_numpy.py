@@ -170,7 +170,7 @@ class RecordingModel(CostModel):
 
 
 def test_the_shipped_model_gives_the_torch_theta_and_tracks_on_kitti(kitti_root):
-    """Sequence 0017 with the shipped model: every window's theta within float32 rounding of
+    """Sequence 0003 with the shipped model: every window's theta within float32 rounding of
     the torch forward, and the tracks of the two backends identical."""
     from tracker.sequence import Sequence
     from tracker.track import Tracker
@@ -185,7 +185,7 @@ def test_the_shipped_model_gives_the_torch_theta_and_tracks_on_kitti(kitti_root)
     for name, m in (("numpy", model), ("torch", on_torch)):
         recording = RecordingModel(m)
         result = Tracker(recording, config, reduced_costs=False, keep_records=False
-                         ).track_sequence(Sequence(kitti_root, "0017", dets))
+                         ).track_sequence(Sequence(kitti_root, "0003", dets))
         tracks[name] = result.tracks
     assert len(recording.calls) >= 2 and sum(g.n_link for g, _ in recording.calls) > 1000
     for graph, context in recording.calls:

@@ -76,6 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--base-model", default=None,
                         help="model file whose tracker settings the learned model uses "
                              "(default: the class's shipped spatial model)")
+    parser.add_argument("--max-gap", type=int, default=None, metavar="K",
+                        help="longest link in frames (both passes; gaps filled up to it), "
+                             "instead of the base model's")
     parser.add_argument("--resume", action="store_true", help="continue from checkpoint.pt")
     parser.add_argument("--rrd", default=None, help="also log the training to this .rrd")
     parser.add_argument("--cv", type=int, default=0, metavar="K",
@@ -119,6 +122,11 @@ def training_config(args: argparse.Namespace, cls: str):
     base = args.base_model or tracked_class(cls).spatial_model_path
     _, tracker = load_model(base)
     tracker = replace(tracker or TrackerConfig(), cls=cls)
+    if args.max_gap is not None:
+        if args.max_gap < 1:
+            raise DataError(f"--max-gap {args.max_gap}: must be at least 1")
+        tracker = replace(tracker, graph=replace(tracker.graph, max_gap=args.max_gap),
+                          first_pass_max_gap=args.max_gap, interpolate_max_gap=args.max_gap)
     changes: dict[str, Any] = {"mode": args.mode, "tracker": tracker}
     for option, name in (("epochs", "epochs"), ("window", "window"), ("stride", "stride"),
                          ("batch", "batch_windows"), ("lr", "lr"),
