@@ -216,14 +216,13 @@ def replay_tracks(run: RunData, model: CostModel, candidates: list[CandidateGrap
 class SequenceBlame:
     """The oracle runs of one sequence.
 
-    candidates: the rebuilt windows (:func:`candidate_graphs`). evaluations: oracle run name
-    (:data:`ORACLE_RUNS` and ``none``) -> its evaluation; tracks: name -> its tracks.
+    evaluations: oracle run name (:data:`ORACLE_RUNS` and ``none``) -> its evaluation; tracks:
+    name -> its tracks.
     baseline_reproduced: the ``none`` run gave exactly the run's tracks. time_s: wall time of
     all of it (graphs, costs, solves, evaluations).
     """
 
     sequence: str
-    candidates: list[CandidateGraph]
     evaluations: dict[str, Evaluation]
     tracks: dict[str, BoxesCam]
     baseline_reproduced: bool
@@ -245,7 +244,7 @@ def blame_sequence(run: RunData, model: CostModel, config: EvalConfig,
         evaluations[name] = evaluate({seq.name: seq.gt}, {seq.name: out.tracks},
                                      {seq.name: seq.num_frames}, config)
     reproduced = _same_boxes(tracks["none"], run.tracks)
-    return SequenceBlame(seq.name, candidates, evaluations, tracks, reproduced,
+    return SequenceBlame(seq.name, evaluations, tracks, reproduced,
                          time.perf_counter() - start)
 
 

@@ -66,9 +66,10 @@ class SequenceAnalysis:
     evaluation: in the requested mode (None without labels of the class). errors: the error
     table. detections: conditions of the run's detections. link_dst, link_wrong: (L,) the later
     end of every candidate link and whether its decision is wrong (for the link error rate).
-    candidates: the rebuilt windows ([] for saved results). blame: the oracle runs (or None).
-    decisions: every detection and link decision with its margin (or None). timings_s: wall
-    time per step (``conditions``, ``candidates``, ``blame``, ``margins``).
+    blame: the oracle runs (or None). decisions: every detection and link decision with its
+    margin (or None). timings_s: wall time per step (``conditions``, ``candidates``, ``blame``,
+    ``margins``). The rebuilt windows the blame and the margins were computed on are not kept
+    (they are the largest part of an analysis, and a report holds every sequence's).
     """
 
     run: RunData
@@ -77,7 +78,6 @@ class SequenceAnalysis:
     detections: ConditionValues
     link_dst: np.ndarray
     link_wrong: np.ndarray
-    candidates: list[CandidateGraph]
     blame: SequenceBlame | None
     decisions: DecisionTable | None
     timings_s: dict[str, float] = field(default_factory=dict)
@@ -168,4 +168,4 @@ def analyse_sequence(run: RunData, config: EvalConfig | None, model: CostModel |
         truth = link_truth(links.src, links.dst, run.detection_gt_id, run.detections.frame)
         link_dst, link_wrong = links.dst, (links.lp_value > 0.5) != truth
     return SequenceAnalysis(run, evaluation, table, det_conditions, link_dst, link_wrong,
-                            candidates, sequence_blame, decisions, timings)
+                            sequence_blame, decisions, timings)
