@@ -103,26 +103,26 @@ SHIPPED_CV_RUNS = [REPO / "benchmarks" / "cv_runs" / name
 def print_cv_table(dirs: list[Path], spatial_notes: dict) -> None:
     print("\n4. cross-validated on the train split (held-out sequences; epochs and output "
           "settings chosen without them)")
-    header = f"   {'model':28s}" + "".join(f"{c.upper():>8s}" for c in COLUMNS)
-    print(header)
+    w = max([28] + [len(d.name) + 11 for d in dirs])     # "piecewise (NAME)" fits
+    print(f"   {'model':{w}s}" + "".join(f"{c.upper():>8s}" for c in COLUMNS))
     for d in dirs:
         path = d / "cv.json"
         if not path.is_file():
-            print(f"   {d.name:28s} (no {path}; run python -m tracker.train --cv 5 --out {d})")
+            print(f"   {d.name:{w}s} (no {path}; run python -m tracker.train --cv 5 --out {d})")
             continue
         report = json.loads(path.read_text())
         mode = json.loads((d / "config.json").read_text())["train"]["mode"]
         row = report["nested"]
         cells = "".join(f"{100 * row[c]:8.2f}" if c in ("mota", "motp", "mt", "ml")
                         else f"{int(row[c]):8d}" for c in COLUMNS)
-        print(f"   {mode + ' (' + d.name + ')':28s}{cells}")
+        print(f"   {mode + ' (' + d.name + ')':{w}s}{cells}")
         match = report["matching"]
         best_classic = min((v["error"], k) for k, v in match.items() if k != "match_net")
-        print(f"   {'':28s}matching error {100 * match['match_net']['error']:.2f} % "
+        print(f"   {'':{w}s}matching error {100 * match['match_net']['error']:.2f} % "
               f"(best classic: {best_classic[1]} {100 * best_classic[0]:.2f} %, ratio "
               f"{match['match_net']['error'] / best_classic[0]:.2f})")
     if spatial_notes:
-        print(f"   {'spatial (LOSO, tracker.fit)':28s}{100 * spatial_notes['loso_cv_mota']:8.2f}"
+        print(f"   {'spatial (LOSO, tracker.fit)':{w}s}{100 * spatial_notes['loso_cv_mota']:8.2f}"
               f"{'':24s}{spatial_notes['loso_cv_ids']:8d}   (other fields not stored)")
 
 
