@@ -179,3 +179,22 @@ def test_output_settings_are_the_best_of_the_grid_on_the_training_sequences(sequ
     for key, values in OUTPUT_REFINE.items():
         for v in values:
             assert mota(replace(chosen, **{key: v})) <= best
+
+
+def test_cv_command_writes_fold_models_with_their_held_out_sequences(world, tmp_path, capsys):
+    from tracker.cli.train import main as train_main
+    from tracker.costs.learned import read_learned_file
+
+    run = tmp_path / "cv"
+    dets = world / "detections" / "sim" / "Car"
+    assert train_main(["--data", str(world), "--dets", str(dets), "--out", str(run),
+                       "--cv", "2", "--epochs", "1", "--window", "8",
+                       "--branches", "geometry"]) == 0
+    report = json.loads((run / "cv.json").read_text())
+    assert sorted(n for fold in report["folds"] for n in fold) == ["0000", "0001"]
+    assert len(report["by_epoch"]) == 1 and report["nested"]["epochs"] == [1, 1]
+    for k, fold in enumerate(report["folds"], start=1):
+        notes = read_learned_file(run / f"fold_{k}" / "model.npz").notes
+        assert notes["held_out"] == fold and not set(fold) & set(notes["trained_on"])
+    out = capsys.readouterr().out
+    assert f"--model {run / 'fold_1' / 'model.npz'} --seqs {','.join(report['folds'][0])}" in out

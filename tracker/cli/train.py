@@ -301,6 +301,9 @@ def _cross_validate(sequences, config, out: Path, k: int, effective: dict, obser
     for method, row in report["matching"].items():
         print(f"  matching {method:22s} {100 * row['error']:6.2f} %")
     print(f"wrote {out / 'cv.json'} and {len(folds)} fold models")
+    print(f"errors on unseen sequences, e.g. fold 1: python -m workbench.report --data "
+          f"{effective['data']} --dets {effective['dets']} --model {out / 'fold_1' / 'model.npz'} "
+          f"--seqs {','.join(folds[0])} --out report/fold_1")
     return 0
 
 

@@ -68,7 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--results", type=Path, default=None,
                         help="replay saved tracks (folder of 00NN.txt or one file) instead of "
                              "running the tracker")
-    parser.add_argument("--model", type=Path, default=None, help="cost model JSON")
+    parser.add_argument("--model", type=Path, default=None,
+                        help="model file: a fitted .json or a learned .npz (default: the "
+                             "class's shipped model)")
     parser.add_argument("--solver", choices=("lp", "mcf"), default=None,
                         help="default: the model's (the same as python -m tracker.track)")
     parser.add_argument("--window", type=int, default=None,
