@@ -53,9 +53,11 @@ def postprocess_tracks(tracks: BoxesCam, min_track_length: int = 1,
         smooth_frames: k > 0 replaces every row's 2D box and 3D location by a straight line
             fitted (least squares over the frame) to the rows of its track within k frames,
             evaluated at its frame (:func:`_smooth`; rows with fewer than three such rows are
-            kept). The detector's boxes of a car jitter from frame to frame while the car moves
-            smoothly; in 5-fold cross-validation on the train split k = 1 gave +0.26 MOTA and
-            +0.8 points of MOTP (2D).
+            kept), and gives every row its track's median 3D size (:func:`_track_sizes`). The
+            detector's boxes of a car jitter from frame to frame while the car moves smoothly
+            and keeps its size; in 5-fold cross-validation on the train split k = 1 gave +0.26
+            MOTA and +0.8 points of MOTP (2D), and the median size +0.7 points of 3D MOTP (the
+            2D evaluation does not see sizes).
 
     Returns:
         Frame-sorted boxes.
@@ -75,7 +77,7 @@ def postprocess_tracks(tracks: BoxesCam, min_track_length: int = 1,
         parts.append(_extend_starts(tracks, extend_start_frames, num_frames))
     tracks = BoxesCam.concatenate(parts)
     if smooth_frames > 0 and len(tracks):
-        tracks = _smooth(tracks, smooth_frames)
+        tracks = _track_sizes(_smooth(tracks, smooth_frames))
     return tracks[np.lexsort((tracks.track_id, tracks.frame))]
 
 
@@ -119,6 +121,22 @@ def _smooth(tracks: BoxesCam, k: int) -> BoxesCam:
     box_out[keep], xyz_out[keep] = box[keep], xyz[keep]
     box[order], xyz[order] = box_out, xyz_out           # back to the input's row order
     return tracks.replace(box2d_px=box, xyz_cam_m=xyz)
+
+
+def _track_sizes(tracks: BoxesCam) -> BoxesCam:
+    """Every row's height, width and length replaced by its track's median (each dimension on
+    its own: rows sorted by track then value, the middle one or the mean of the two middle)."""
+    hwl = np.empty_like(tracks.hwl_m)
+    for d in range(3):
+        values = tracks.hwl_m[:, d]
+        order = np.lexsort((values, tracks.track_id))
+        ids = tracks.track_id[order]
+        start = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
+        count = np.diff(np.r_[start, len(ids)])
+        lo, hi = start + (count - 1) // 2, start + count // 2
+        median = (values[order][lo] + values[order][hi]) / 2
+        hwl[order, d] = np.repeat(median, count)
+    return tracks.replace(hwl_m=hwl)
 
 
 #: Tracks need this many rows before their start is extended (the velocity uses rows 1 and 3).

@@ -356,6 +356,15 @@ def test_smoothing_fits_a_line_per_track_within_k_frames():
     np.testing.assert_allclose(postprocess_tracks(truth, smooth_frames=1).box2d_px,
                                truth.box2d_px, atol=1e-9)
     np.testing.assert_array_equal(out.score, noisy.score)
+    # Sizes: each track's median, per dimension (a car keeps its size); no smoothing, no change.
+    sized = noisy.replace(hwl_m=noisy.hwl_m * rng.uniform(0.8, 1.2, noisy.hwl_m.shape))
+    for tid in (0, 1):
+        rows = sized.track_id == tid
+        got = postprocess_tracks(sized, smooth_frames=1)
+        np.testing.assert_allclose(got.hwl_m[got.track_id == tid],
+                                   np.broadcast_to(np.median(sized.hwl_m[rows], 0),
+                                                   (rows.sum(), 3)))
+    np.testing.assert_array_equal(postprocess_tracks(sized).hwl_m, sized.hwl_m)
     # Each row is the mean of itself and its neighbours (k = 1, three equally spaced rows) of the
     # same track only; a row with fewer than three rows in reach is left alone.
     one = postprocess_tracks(noisy, smooth_frames=1)
