@@ -3,7 +3,7 @@
 Applied to a sequence's stitched tracks after the last window (settings chosen on the train
 split, :mod:`tracker.fit` and :mod:`tracker.learn.train`). Every function takes and returns a
 frame-sorted :class:`BoxesCam` with ``track_id`` set. Only smoothing changes kept rows (their
-2D box and 3D location); the other steps drop rows or add new ones.
+2D box, 3D location and size); the other steps drop rows or add new ones.
 """
 
 from __future__ import annotations
