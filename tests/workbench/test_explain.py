@@ -88,6 +88,29 @@ def test_false_positives_name_their_track_its_length_and_mean_score(shipped):
         assert (fp.cause[i] == "filled_box") == (not has_det)
 
 
+def test_a_true_detection_whose_output_box_moved_off_its_object_is_a_smoothed_box(shipped, seq):
+    """Move one matched track box (as the output smoothing might) until it misses its object:
+    the FP it becomes names the detection's IoU and the box's, cause ``smoothed_box``."""
+    from dataclasses import replace
+
+    run, _ = shipped
+    tp = run.evaluation.records[run.evaluation.records.kind == "TP"]
+    decisions = DetectionDecisions.from_run(run)
+    behind = decisions.detection_of_track_rows(len(run.tracks))
+    i = next(i for i in range(len(tp)) if behind[tp.result_index[i]] >= 0)
+    row, g = int(tp.result_index[i]), int(tp.gt_id[i])
+    box = run.tracks.box2d_px.copy()
+    box[row] += 0.45 * (box[row, 2] - box[row, 0]) * np.array([1.0, 0.0, 1.0, 0.0])
+    tracks = run.tracks.replace(box2d_px=box)
+    evaluation = evaluate({seq.name: seq.gt}, {seq.name: tracks}, {seq.name: seq.num_frames},
+                          run.evaluation.config)
+    ex = explain_errors(replace(run, tracks=tracks, evaluation=evaluation))
+    moved = ex[(ex.kind == "FP") & (ex.frame == tp.frame[i]) & (ex.track_id == tp.track_id[i])]
+    assert len(moved) == 1 and moved.cause[0] == "smoothed_box" and moved.other_gt_id[0] == g
+    assert moved.det_iou[0] >= 0.5 and f"shows gt {g}" in moved.text[0]
+    assert "smoothing moved the track's box to IoU 0." in moved.text[0]
+
+
 class SwapCostModel(CostModel):
     """Oracle costs (from the GT association), except at one frame, where links between two
     cars are rewarded and their own links penalised (but kept as candidates): the LP swaps the

@@ -52,7 +52,9 @@ The causal chain, per kind:
 - FP of track T at frame t: its length (boxes) and mean score, and its box's detection: none
   (``filled_box``: interpolated or extrapolated by post-processing), of no GT object
   (``false_detection``, or ``loose_box`` when it overlaps one below the IoU threshold), or of a GT
-  object that another track is matched to (``duplicate_track``).
+  object that another track is matched to (``duplicate_track``), or of a GT object whose box
+  the output smoothing moved below the IoU threshold (``smoothed_box``: the detection matches
+  it, the track's box does not).
 
 With saved results (``--results``: no tracker run) the tracker's side is unknown:
 ``no_tracker_record``.
@@ -64,6 +66,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from tracker.association import IOU_MIN as ASSOCIATION_IOU
 from tracker.geometry import iou_2d
 from workbench.analysis.events import event_ids, frame_slices
 from workbench.analysis.links import LinkTable
@@ -97,6 +100,8 @@ CAUSES = {
     "duplicate_track": "the track's detection shows an object another track is matched to",
     "filled_box": "the box was interpolated or extrapolated by post-processing",
     "unmatched_box": "the track's box matched no object for the evaluator",
+    "smoothed_box": "the track's detection shows an object; smoothing moved its box below the "
+                    "IoU threshold",
     "no_tracker_record": "saved results: no tracker decisions to inspect",
 }
 ERROR_KINDS = ("FP", "FN", "IDS", "FRAG")
@@ -420,6 +425,12 @@ class _Explainer:
                 return {"error": "FP", "cause": "duplicate_track",
                         "text": f"{head}: {seen} shows gt {g}, which the evaluator matched to "
                                 f"track {owner}: a duplicate track"}
+            box_iou = self._box_iou_with_gt(int(self.records.result_index[r]), t, g)
+            if box_iou < ASSOCIATION_IOU <= out["det_iou"]:
+                return {"error": "FP", "cause": "smoothed_box",
+                        "text": f"{head}: {seen} shows gt {g} (IoU {_iou(out['det_iou'])}), but "
+                                f"the output smoothing moved the track's box to IoU "
+                                f"{_iou(box_iou)}"}
             return {"error": "FP", "cause": "unmatched_box",
                     "text": f"{head}: {seen} shows gt {g} but the evaluator did not match it"}
         best, which_gt = self._best_object(d, t)
@@ -611,6 +622,13 @@ class _Explainer:
         iou = iou_2d(self.dets.box2d_px[d], self.gt.box2d_px[rows])[0]
         best = int(np.argmax(iou))
         return float(iou[best]), int(self.gt.track_id[rows[best]])
+
+    def _box_iou_with_gt(self, row: int, t: int, g: int) -> float:
+        """2D IoU of track box ``row`` with GT object g at frame t (NaN if g is not there)."""
+        rows = self.objects[self.object_start[t]:self.object_start[t + 1]]
+        rows = rows[self.gt.track_id[rows] == g]
+        return float(iou_2d(self.run.tracks.box2d_px[row], self.gt.box2d_px[rows[:1]])[0, 0]) \
+            if len(rows) else np.nan
 
     def _iou_with_gt(self, d: int, t: int, g: int) -> float:
         rows = self.objects[self.object_start[t]:self.object_start[t + 1]]
