@@ -15,8 +15,9 @@ counted):
   one dense one (synthetic, ``bench_memory.py``'s generator: 4,000 frames, 50 detections a
   frame), track: serial = ``python -m tracker.track``; the batch as one task
   (``--split-frames 0``), and split into per-window parts on a local pool and on Ray (each
-  result file checked equal to the serial one). Every part reads the whole detection file, so
-  parts pay off where solving costs more than reading: dense sequences, many workers.
+  result file checked equal to the serial one). Every worker reads and plans the whole
+  detection file once (its later parts of the sequence reuse that plan), so parts pay off where
+  solving costs more than reading: dense sequences, many workers.
 
 Printed per run: wall time, speed-up over serial (and net of Ray's start-up, which the batch
 measures around ``ray.init`` and reports in summary.json), the peak resident memory of the

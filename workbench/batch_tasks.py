@@ -226,7 +226,7 @@ def _track(spec: TaskSpec, result: TaskResult, window_labels: list | None = None
     # The options of python -m tracker.track: no duals, no per-window records.
     tracker = Tracker(model, config, reduced_costs=False, keep_records=False)
     if spec.windows is not None or window_labels is not None:
-        plan = tracker.plan(seq.detections, seq.num_frames)
+        plan = _sequence_plan(tracker, seq)
     if spec.windows is not None:        # a part: its windows' labels, stitched by the batch
         sensors = SequenceSensors.from_sequence(seq, config.use_ego_motion)
         _maybe_kill(spec, None)
@@ -264,6 +264,23 @@ def _track(spec: TaskSpec, result: TaskResult, window_labels: list | None = None
             evaluation = evaluate_dirs(spec.data, target.parent, [seq.name],
                                        EvalConfig(cls=spec.cls))
             result.counts = evaluation.counts[seq.name]
+
+
+#: The last window plan this process made: (key, plan). A worker given several parts of one
+#: long sequence (they are queued one after another) reads and checks its detection file once,
+#: not once per part; one entry only, so memory stays one sequence's detections.
+_LAST_PLAN: list = []
+
+
+def _sequence_plan(tracker, seq):
+    """``tracker.plan`` of the sequence, from :data:`_LAST_PLAN` when the same detection file
+    (path, size, modification time) was planned with the same settings."""
+    stat = seq.detections_path.stat()
+    key = (str(seq.detections_path.resolve()), stat.st_size, stat.st_mtime_ns, seq.num_frames,
+           tracker.config)
+    if not _LAST_PLAN or _LAST_PLAN[0] != key:
+        _LAST_PLAN[:] = [key, tracker.plan(seq.detections, seq.num_frames)]
+    return _LAST_PLAN[1]
 
 
 def _replay(spec: TaskSpec, result: TaskResult) -> None:

@@ -608,3 +608,31 @@ def test_the_batch_chooses_the_tracking_model_as_tracker_track_does(world_root, 
     ours = json.loads((out / "results" / "config.json").read_text())
     theirs = json.loads((tmp_path / "serial" / "config.json").read_text())
     assert ours["model_path"] == theirs["model_path"] and ours["model_path"].endswith(".json")
+
+
+def test_a_worker_plans_a_sequence_once_for_all_its_parts(world_root, tmp_path):
+    """The parts of one long sequence reuse the process's last plan; a changed detection file
+    (size or modification time) or other settings plan again."""
+    import shutil
+    from dataclasses import replace
+
+    from tracker.model_io import load_model
+    from tracker.sequence import Sequence
+    from tracker.track import Tracker
+    from workbench.batch_tasks import _sequence_plan
+
+    root = tmp_path / "data"
+    shutil.copytree(world_root, root)
+    dets = root / "detections" / "sim" / "Car"
+    model, config = load_model(Path(__file__).resolve().parents[2] / "tracker" / "models"
+                               / "spatial_car.json")
+    tracker = Tracker(model, config)
+    first = _sequence_plan(tracker, Sequence(root, "0000", dets))
+    assert _sequence_plan(tracker, Sequence(root, "0000", dets)) is first
+    other = Tracker(model, replace(config, min_score=0.5))
+    assert _sequence_plan(other, Sequence(root, "0000", dets)) is not first
+    path = dets / "0000.txt"
+    lines = path.read_text().splitlines(keepends=True)
+    path.write_text("".join(lines[: len(lines) // 2]))
+    again = _sequence_plan(tracker, Sequence(root, "0000", dets))
+    assert again is not first and len(again.detections) < len(first.detections)
