@@ -129,11 +129,12 @@ def test_train_command_writes_a_model_the_tracker_uses(world, tmp_path, capsys):
     dets = world / "detections" / "sim" / "Car"
     assert train_main(["--data", str(world), "--dets", str(dets), "--seqs", "0000",
                        "--val-seqs", "0001", "--out", str(run), "--epochs", "2",
-                       "--window", "8", "--branches", "geometry", "--max-gap", "5"]) == 0
+                       "--window", "8", "--branches", "geometry", "--max-gap", "12"]) == 0
     config = json.loads((run / "config.json").read_text())
     assert config["train"]["mode"] == "end2end" and config["validation"] == ["0001"]
     tracker = config["train"]["tracker"]            # --max-gap: both passes, and the gap filling
-    assert (tracker["graph"]["max_gap"], tracker["first_pass_max_gap"]) == (5, 5)
+    assert (tracker["graph"]["max_gap"], tracker["first_pass_max_gap"]) == (12, 12)
+    assert tracker["overlap"] == 12                 # was 10: windows overlap by a link's length
     assert config["command"].startswith("python -m tracker.train ")
     assert (run / "checkpoint.pt").is_file() and (run / "steps.jsonl").read_text().count("\n")
     results = tmp_path / "results"
@@ -141,8 +142,8 @@ def test_train_command_writes_a_model_the_tracker_uses(world, tmp_path, capsys):
                        "--model", str(run / "model.npz")]) == 0
     written = json.loads((results / "config.json").read_text())
     assert written["cost_model"]["kind"] == "learned"
-    assert written["tracker"]["graph"]["max_gap"] == 5
-    assert written["tracker"]["interpolate_max_gap"] == 5
+    assert written["tracker"]["graph"]["max_gap"] == 12
+    assert written["tracker"]["interpolate_max_gap"] == 12
     assert written["cost_model"]["notes"]["trained_on"] == ["0000"]
     assert (results / "0000.txt").read_text().strip()
     # Resuming with other settings (a different window) is refused, naming the reason.

@@ -77,8 +77,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="model file whose tracker settings the learned model uses "
                              "(default: the class's shipped spatial model)")
     parser.add_argument("--max-gap", type=int, default=None, metavar="K",
-                        help="longest link in frames (both passes; gaps filled up to it), "
-                             "instead of the base model's")
+                        help="longest link in frames (both passes; gaps filled up to it; "
+                             "windows overlap at least this much), instead of the base model's")
     parser.add_argument("--resume", action="store_true", help="continue from checkpoint.pt")
     parser.add_argument("--rrd", default=None, help="also log the training to this .rrd")
     parser.add_argument("--cv", type=int, default=0, metavar="K",
@@ -125,8 +125,10 @@ def training_config(args: argparse.Namespace, cls: str):
     if args.max_gap is not None:
         if args.max_gap < 1:
             raise DataError(f"--max-gap {args.max_gap}: must be at least 1")
+        # Windows (long sequences) must overlap by a link's length to stitch across it.
         tracker = replace(tracker, graph=replace(tracker.graph, max_gap=args.max_gap),
-                          first_pass_max_gap=args.max_gap, interpolate_max_gap=args.max_gap)
+                          first_pass_max_gap=args.max_gap, interpolate_max_gap=args.max_gap,
+                          overlap=max(tracker.overlap, args.max_gap))
     changes: dict[str, Any] = {"mode": args.mode, "tracker": tracker}
     for option, name in (("epochs", "epochs"), ("window", "window"), ("stride", "stride"),
                          ("batch", "batch_windows"), ("lr", "lr"),
