@@ -34,6 +34,7 @@ Rerun logger is one) and writes resumable checkpoints when given a folder.
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from collections.abc import Callable
@@ -317,18 +318,6 @@ def validation_view(net: TrackingNet, window: TrainingWindow, config: TrainConfi
         wrongly_chosen=y_star[g.link_slice][diff] > 0)
 
 
-def _lazy(build: Callable[[], TrainedModel]) -> Callable[[], TrainedModel]:
-    """``build`` run on the first call only; its result returned by every call."""
-    built: list[TrainedModel] = []
-
-    def get() -> TrainedModel:
-        if not built:
-            built.append(build())
-        return built[0]
-
-    return get
-
-
 # ------------------------------------------------------------------------------ training
 def train(sequences: list[LabelledSequence], config: TrainConfig,
           validation: list[LabelledSequence] | None = None,
@@ -400,7 +389,7 @@ def train(sequences: list[LabelledSequence], config: TrainConfig,
                 progress(step, total_steps, loss)
         net.eval()
         val_summary = None
-        epoch_model = _lazy(lambda: complete_model(net, sequences, config))
+        epoch_model = functools.cache(lambda: complete_model(net, sequences, config))
         if val is not None:
             complete = epoch_model()
             tracks = track_sequences(complete.net, val.sequences, complete.tracker)

@@ -420,12 +420,13 @@ class _Explainer:
         if g >= 0:
             out["other_gt_id"] = g
             owner = self.track_of_gt.get((t, g), (-1, -1))[0]
-            out["det_iou"] = self._iou_with_gt(d, t, g)
+            out["det_iou"] = self._iou_with_gt(self.dets.box2d_px[d], t, g)
             if owner >= 0:
                 return {"error": "FP", "cause": "duplicate_track",
                         "text": f"{head}: {seen} shows gt {g}, which the evaluator matched to "
                                 f"track {owner}: a duplicate track"}
-            box_iou = self._box_iou_with_gt(int(self.records.result_index[r]), t, g)
+            box_iou = self._iou_with_gt(self.run.tracks.box2d_px[self.records.result_index[r]],
+                                        t, g)
             if box_iou < ASSOCIATION_IOU <= out["det_iou"]:
                 return {"error": "FP", "cause": "smoothed_box",
                         "text": f"{head}: {seen} shows gt {g} (IoU {_iou(out['det_iou'])}), but "
@@ -623,18 +624,11 @@ class _Explainer:
         best = int(np.argmax(iou))
         return float(iou[best]), int(self.gt.track_id[rows[best]])
 
-    def _box_iou_with_gt(self, row: int, t: int, g: int) -> float:
-        """2D IoU of track box ``row`` with GT object g at frame t (NaN if g is not there)."""
+    def _iou_with_gt(self, box: np.ndarray, t: int, g: int) -> float:
+        """2D IoU of image box ``box`` with GT object g at frame t (NaN if g is not there)."""
         rows = self.objects[self.object_start[t]:self.object_start[t + 1]]
         rows = rows[self.gt.track_id[rows] == g]
-        return float(iou_2d(self.run.tracks.box2d_px[row], self.gt.box2d_px[rows[:1]])[0, 0]) \
-            if len(rows) else np.nan
-
-    def _iou_with_gt(self, d: int, t: int, g: int) -> float:
-        rows = self.objects[self.object_start[t]:self.object_start[t + 1]]
-        rows = rows[self.gt.track_id[rows] == g]
-        return float(iou_2d(self.dets.box2d_px[d], self.gt.box2d_px[rows[:1]])[0, 0]) \
-            if len(rows) else np.nan
+        return float(iou_2d(box, self.gt.box2d_px[rows[:1]])[0, 0]) if len(rows) else np.nan
 
     def _last_tracked(self, g: int, t: int) -> tuple[int, int]:
         """Last frame before t where the evaluator matched g (TP), and that track; -1s."""

@@ -85,7 +85,8 @@ class SequenceAnalysis:
 
 def analyse_sequence(run: RunData, config: EvalConfig | None, model: CostModel | None = None,
                      blame: bool = True, margins: bool = True, images: bool = True,
-                     decision_margins: bool = True) -> SequenceAnalysis:
+                     decision_margins: bool = True,
+                     detection_decisions: DetectionDecisions | None = None) -> SequenceAnalysis:
     """Analyse one prepared run.
 
     Args:
@@ -96,6 +97,8 @@ def analyse_sequence(run: RunData, config: EvalConfig | None, model: CostModel |
         decision_margins: with ``margins``, also the margin of every decision (the report's
             ranking), not only of the errors' decisions (the replay needs those alone).
         images: read the sequence's images for the lighting conditions (when it has them).
+        detection_decisions: the run's :class:`DetectionDecisions`, when the caller has them
+            (built here otherwise, for a tracker run).
     """
     seq = run.sequence
     timings: dict[str, float] = {}
@@ -125,9 +128,12 @@ def analyse_sequence(run: RunData, config: EvalConfig | None, model: CostModel |
     det_conditions = detection_conditions(run.detections, seq.gt, run.detection_gt_id,
                                           run.cls, det_lighting)
     conditions = event_conditions(events, event_lighting)
-    track_rows = (DetectionDecisions.from_run(run).detection_of_track_rows(len(run.tracks))
-                  if run.tracking is not None
-                  else track_detection_rows(run.tracks, run.detections))
+    if run.tracking is not None:
+        decided = (detection_decisions if detection_decisions is not None
+                   else DetectionDecisions.from_run(run))
+        track_rows = decided.detection_of_track_rows(len(run.tracks))
+    else:
+        track_rows = track_detection_rows(run.tracks, run.detections)
     detection = event_detection_rows(events, track_rows, run.detection_gt_id,
                                      run.detections.frame)
     table = build_error_table(events, seq.gt, run.tracks, detection, conditions)

@@ -173,7 +173,8 @@ class ReplayLogger:
         self.analysis = analyse_sequence(data, data.evaluation.config, data.model,
                                          blame=data.model is not None,
                                          margins=data.model is not None, images=False,
-                                         decision_margins=False)
+                                         decision_margins=False,
+                                         detection_decisions=self.decisions)
         table = self.analysis.errors
         self.blame_margin = dict(zip(table.event_id.tolist(),
                                      zip(table.blame.tolist(), table.margin.tolist(),
