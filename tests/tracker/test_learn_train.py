@@ -176,10 +176,12 @@ def test_output_settings_are_the_best_of_the_grid_on_the_training_sequences(sequ
             itertools.product(*(dict(OUTPUT_GRID, **OUTPUT_REFINE)[k] for k in keys))]
     picked = {k: getattr(chosen, k) for k in keys}
     assert picked in grid
-    # Every setting that differs from the choice in one refined value only scores no better.
+    # Every setting that differs from the choice in one refined value only scores no better,
+    # and of equal ones the first listed is taken.
     for key, values in OUTPUT_REFINE.items():
-        for v in values:
-            assert mota(replace(chosen, **{key: v})) <= best
+        scores = [mota(replace(chosen, **{key: v})) for v in values]
+        assert max(scores) <= best
+        assert getattr(chosen, key) == values[scores.index(max(scores))]
 
 
 def test_cv_command_writes_fold_models_with_their_held_out_sequences(world, tmp_path, capsys):
