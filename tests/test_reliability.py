@@ -40,6 +40,7 @@ from tracker.kitti import (
     write_tracking_file,
 )
 from tracker.model_io import default_model_path, load_model
+from tracker.outputs import STAMP, write_stamp
 from tracker.oxts import load_oxts
 from tracker.sequence import Sequence
 from tracker.solve import THETA_LIMIT, solve
@@ -55,6 +56,11 @@ def run_cli(module: str, *args: str, timeout: float = 120) -> subprocess.Complet
     env = {k: v for k, v in os.environ.items() if k != "RERUN"}
     return subprocess.run([sys.executable, "-m", module, *map(str, args)], cwd=REPO, env=env,
                           capture_output=True, text=True, timeout=timeout)
+
+
+def listing(folder: Path) -> list[str]:
+    """The entries of an output folder, without the writer's stamp (tracker.outputs.STAMP)."""
+    return sorted(p.name for p in folder.iterdir() if p.name != STAMP)
 
 
 def start_cli(module: str, *args: str) -> subprocess.Popen:
@@ -571,11 +577,11 @@ def test_track_refuses_a_non_empty_out_and_overwrite_replaces_it_whole(call, tmp
     first = call("tracker.track", "--data", root, "--dets", dets, "--out", out)
     assert first.returncode == 0, first.stderr
     assert_user_error(call("tracker.track", "--data", root, "--dets", dets, "--out", out,
-                              "--seqs", "0000"), "not empty", "--overwrite")
+                              "--seqs", "0000"), "earlier output", "--overwrite")
     again = call("tracker.track", "--data", root, "--dets", dets, "--out", out,
                     "--seqs", "0000", "--overwrite")
     assert again.returncode == 0, again.stderr
-    assert sorted(p.name for p in out.iterdir()) == ["0000.txt", "config.json"]  # no stale 0002
+    assert listing(out) == ["0000.txt", "config.json"]  # no stale 0002
     manifest = json.loads((out / "config.json").read_text())
     assert manifest["result_files"] == ["0000.txt"] and manifest["sequences"] == ["0000"]
     assert manifest["frames"]["0000"]["num_frames"] == 15
@@ -583,7 +589,7 @@ def test_track_refuses_a_non_empty_out_and_overwrite_replaces_it_whole(call, tmp
     foreign.mkdir()
     (foreign / "holiday.jpg").write_text("precious")
     assert_user_error(call("tracker.track", "--data", root, "--dets", dets, "--out", foreign,
-                              "--overwrite"), "not an output of this command")
+                              "--overwrite"), "not an output of this project's commands")
     assert (foreign / "holiday.jpg").read_text() == "precious"
 
 
@@ -615,6 +621,7 @@ def test_ctrl_c_during_track_leaves_the_old_results_untouched(tmp_path):
     out.mkdir()
     (out / "config.json").write_text('{"result_files": ["0000.txt"]}\n')
     (out / "0000.txt").write_text("old\n")
+    write_stamp(out, "python -m tracker.track")
     proc = start_cli("tracker.track", "--data", root, "--dets", dets, "--out", out,
                      "--overwrite")
     tmp = tmp_path / f".results.tmp-{proc.pid}"
@@ -625,7 +632,7 @@ def test_ctrl_c_during_track_leaves_the_old_results_untouched(tmp_path):
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 130 and "Traceback" not in err, err
     assert err.strip().splitlines()[-1] == "interrupted"
-    assert sorted(p.name for p in out.iterdir()) == ["0000.txt", "config.json"]
+    assert listing(out) == ["0000.txt", "config.json"]
     assert (out / "0000.txt").read_text() == "old\n"
     assert not tmp.exists()
 
@@ -639,8 +646,7 @@ def test_two_runs_on_one_out_leave_one_whole_result(tmp_path):
     codes = [run.wait(timeout=120) for run in runs]
     assert 0 in codes and set(codes) <= {0, 2}, codes
     manifest = json.loads((out / "config.json").read_text())
-    assert sorted(p.name for p in out.iterdir()) == sorted([*manifest["result_files"],
-                                                            "config.json"])
+    assert listing(out) == sorted([*manifest["result_files"], "config.json"])
     fresh = tmp_path / "fresh"
     seqs = ["--seqs", ",".join(manifest["sequences"])]
     assert run_cli("tracker.track", "--data", root, "--dets", dets, "--out", fresh,
@@ -660,10 +666,10 @@ def test_replay_failure_and_interrupt_never_leave_a_partial_file_at_save(kitti_r
     (world / "training" / "image_02" / "0000" / "000005.png").write_bytes(b"not a png")
     save = tmp_path / "rec" / "0000.rrd"
     save.parent.mkdir()
-    save.write_bytes(b"the previous recording")
+    save.write_bytes(b"RRF2 the previous recording")
     out = run_cli("workbench.replay", "--data", world, "--seq", "0000", "--save", save)
     assert_user_error(out, "000005.png")
-    assert save.read_bytes() == b"the previous recording"
+    assert save.read_bytes() == b"RRF2 the previous recording"
     assert sorted(p.name for p in save.parent.iterdir()) == ["0000.rrd"]
 
     # Ctrl-C mid-replay: what was logged is kept as 0020.partial.rrd, and it says so.
@@ -713,7 +719,7 @@ def test_generate_refuses_an_existing_world_or_replaces_it_whole(call, tmp_path)
     assert load_seqmap(out / "training" / "seqmap.txt") == {"0000": 2}
     stale = out / "training" / "label_02" / "0007.txt"
     stale.write_text("stale\n")
-    assert_user_error(call("workbench.generate", "--out", out, *args), "not empty")
+    assert_user_error(call("workbench.generate", "--out", out, *args), "earlier output")
     assert stale.exists()
     assert call("workbench.generate", "--out", out, "--overwrite", *args).returncode == 0
     assert not stale.exists() and (out / "training" / "label_02" / "0000.txt").is_file()
@@ -799,7 +805,7 @@ def test_sequence_names_are_checked_by_every_command(call, tmp_path):
     ok = call("tracker.track", "--data", root, "--dets", dets, "--out", out,
                  "--seqs", "0000, 0002", "--cls", "car")
     assert ok.returncode == 0, ok.stderr
-    assert sorted(p.name for p in out.iterdir()) == ["0000.txt", "0002.txt", "config.json"]
+    assert listing(out) == ["0000.txt", "0002.txt", "config.json"]
 
 
 def test_cls_is_case_insensitive_in_the_replay(call, kitti_root, tmp_path):

@@ -105,15 +105,27 @@ def load_model(path: str | Path) -> tuple[CostModel, TrackerConfig | None]:
     return model, config
 
 
+def is_model_file(path: str | Path) -> bool:
+    """Whether ``path`` is a spatial model file (JSON with ``cost_model`` and ``tracker``),
+    the kind of file ``python -m tracker.fit`` may replace."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return False
+    return isinstance(data, dict) and {"cost_model", "tracker"} <= set(data)
+
+
 def save_model(path: str | Path, model: SpatialCostModel, config: TrackerConfig,
                notes: dict[str, Any] | None = None) -> None:
     """Write a spatial model file (folders created; whole or absent: temporary file + rename)."""
-    from tracker.outputs import check_output_file, write_file_atomically
+    from tracker.outputs import write_file_atomically
 
     data = {"cost_model": model.to_dict(), "tracker": config.to_dict()}
     if notes:
         data["notes"] = notes
-    write_file_atomically(check_output_file(path), json.dumps(data, indent=2) + "\n")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_file_atomically(path, json.dumps(data, indent=2) + "\n")
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,17 +1,27 @@
-"""Outputs that are whole or absent: a temporary sibling, renamed into place when complete.
+"""Outputs that are whole or absent, and one rule for replacing them.
 
-Every command that writes a folder or a file (``tracker.track --out``, ``workbench.replay
---save``, ``workbench.generate --out``, the sample render) writes it here:
+**The rule, the same for every writer** (``tracker.track``, ``tracker.fit``, ``tracker.train``,
+``workbench.replay``, ``workbench.report``, ``workbench.generate``, ``workbench.batch``,
+``workbench.annotate export``): a target that exists and was not written by this command is
+refused (a :class:`~tracker.errors.DataError`, exit 2, one line) before any work starts; a
+target the command itself wrote is replaced with ``--overwrite`` (the replay and the report,
+whose outputs are views rebuilt from the data all the time, replace their own without it), and
+only when it holds nothing the command did not write (a report nested inside a report, a
+database beside the results, ...). How a target is known as the command's own:
 
-- :func:`atomic_folder` yields a temporary folder beside the target
-  (``.NAME.tmp-PID``); when the body completes, the folder is renamed into place (a rename is
+- a folder holds the :data:`STAMP` file the command left there (:func:`write_stamp`): who wrote
+  it and the entries it wrote; every entry of the folder must be one of those;
+- a file is recognised by its content, with a predicate the command gives (an ``.rrd``'s magic
+  bytes, a model file's keys, an export's header).
+
+How outputs stay whole:
+
+- :func:`atomic_folder` yields a temporary folder beside the target (``.NAME.tmp-PID``); when
+  the body completes, the stamp is written and the folder renamed into place (a rename is
   atomic on one file system), replacing the previous one; if the body fails or is interrupted,
-  the temporary folder is removed and the target is untouched. A target that is not empty is
-  refused unless ``overwrite``, and even then only replaced when it holds the command's
-  manifest (so ``--overwrite`` can never delete a folder some other tool wrote).
-- :func:`temporary_path` names the temporary sibling of a file (``.NAME.tmp-PID.SUFFIX``) for
-  writers that rename it themselves (the replay keeps an interrupted recording as
-  ``NAME.partial.rrd``).
+  the temporary folder is removed and the target is untouched.
+- :func:`write_file_atomically` and :func:`temporary_path` do the same for one file (the replay
+  keeps an interrupted recording as ``NAME.partial.rrd``).
 - Temporaries left by a process that no longer runs (killed with SIGKILL, a power cut) are
   removed by the next writer of the same target (:func:`remove_stale_temporaries`).
 - :func:`exclusive_lock` serialises two processes writing one target (the second waits).
@@ -30,7 +40,7 @@ import os
 import re
 import shutil
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +57,9 @@ def temporary_path(target: str | Path, pid: int | None = None) -> Path:
 
 def _temporary_pattern(target: Path) -> re.Pattern:
     return re.compile(rf"\.{re.escape(target.stem)}\.(?:tmp|old)-(\d+){re.escape(target.suffix)}")
+
+
+_TEMPORARY = re.compile(r"\..+\.(?:tmp|old)-\d+(?:\.\w+)?")
 
 
 def _pid_alive(pid: int) -> bool:
@@ -113,37 +126,101 @@ def _folder_lock(folder: Path) -> Iterator[None]:
         os.close(fd)
 
 
-def check_output_folder(out: str | Path, overwrite: bool, manifest: str,
-                        option: str = "--out") -> Path:
-    """The absolute target folder, or DataError when it may not be written.
+#: The file every folder writer leaves in its output: ``{"written_by": COMMAND, "entries":
+#: [names]}``, the command that wrote the folder and the top-level entries it wrote there.
+STAMP = ".written-by.json"
 
-    Refused: a path that exists and is not a folder; a non-empty folder without ``overwrite``;
-    a non-empty folder without ``manifest`` (not this command's output) even with ``overwrite``.
+
+def read_stamp(folder: str | Path) -> dict[str, Any] | None:
+    """The stamp of an output folder (:data:`STAMP`), or None when it has none or it is not
+    the JSON this module writes."""
+    data = read_manifest(folder, STAMP)
+    if data is None or not isinstance(data.get("written_by"), str) \
+            or not isinstance(data.get("entries"), list):
+        return None
+    return data
+
+
+def write_stamp(folder: str | Path, writer: str, extra: list[str] | tuple[str, ...] = ()
+                ) -> None:
+    """Stamp ``folder`` as ``writer``'s output: its entries now (and ``extra``, names it will
+    write later). Writers that fill their folder step by step (training, the batch) call it
+    again after each step; :func:`atomic_folder` calls it once, before the swap."""
+    folder = Path(folder)
+    names = sorted({p.name for p in folder.iterdir() if p.name != STAMP} | set(extra))
+    write_manifest(folder, STAMP, {"written_by": writer, "entries": names})
+
+
+def _shown(names: list[str]) -> str:
+    return ", ".join(names[:5]) + (" ..." if len(names) > 5 else "")
+
+
+def check_output_folder(out: str | Path, overwrite: bool, writer: str,
+                        option: str = "--out") -> Path:
+    """The absolute target folder, or DataError when ``writer`` may not write it (the rule of
+    the module docstring).
+
+    Refused: a path that exists and is not a folder; a non-empty folder ``writer`` did not
+    write (no stamp, or another command's); one that holds entries ``writer`` did not write; a
+    previous output of ``writer`` without ``overwrite``.
     """
     out = Path(os.path.abspath(out))
     if out.exists() and not out.is_dir():
-        raise DataError(f"{option} {out}: exists and is not a folder")
-    if out.is_dir():
-        try:
-            entries = sorted(p.name for p in out.iterdir())
-        except OSError as exc:
-            raise DataError(f"{option} {out}: cannot list the folder ({exc.strerror})") from None
-        if entries and not overwrite:
-            shown = ", ".join(entries[:5]) + (" ..." if len(entries) > 5 else "")
-            raise DataError(f"{option} {out}: not empty ({len(entries)} entries: {shown}); "
-                            f"pass --overwrite to replace it whole, or choose another folder")
-        if entries and not (out / manifest).is_file():
-            raise DataError(f"{option} {out}: not empty and not an output of this command (no "
-                            f"{manifest}), so it is never replaced; choose another folder")
+        raise DataError(f"{option} {out}: exists and is not a folder; choose another path")
+    if not out.is_dir():
+        return out
+    try:
+        entries = sorted(p.name for p in out.iterdir() if p.name != STAMP)
+    except OSError as exc:
+        raise DataError(f"{option} {out}: cannot list the folder ({exc.strerror})") from None
+    if not entries:
+        return out
+    stamp = read_stamp(out)
+    if stamp is None or stamp["written_by"] != writer:
+        who = f"written by {stamp['written_by']}" if stamp is not None else \
+            "not an output of this project's commands"
+        raise DataError(f"{option} {out}: not empty ({len(entries)} entries: "
+                        f"{_shown(entries)}) and {who}, so {writer} never replaces it; choose "
+                        f"another folder")
+    # (Temporaries ``.NAME.tmp-PID`` of a killed run are this project's too.)
+    foreign = [name for name in entries if name not in set(stamp["entries"])
+               and not _TEMPORARY.fullmatch(name)]
+    if foreign:
+        raise DataError(f"{option} {out}: holds {_shown(foreign)}, which {writer} did not "
+                        f"write, so it is never replaced; move that out or choose another "
+                        f"folder")
+    if not overwrite:
+        raise DataError(f"{option} {out}: holds an earlier output of {writer}; pass "
+                        f"--overwrite to replace it whole, or choose another folder")
     return out
 
 
-def check_output_file(path: str | Path, option: str = "--out") -> Path:
-    """The absolute path of an output file, its folder created; DataError when the path is a
-    folder or its folder cannot be written (checked before any long work starts)."""
+def check_output_file(path: str | Path, option: str = "--out", *, overwrite: bool = False,
+                      is_own: Callable[[Path], bool] | None = None,
+                      what: str = "an output of this command") -> Path:
+    """The absolute path of an output file, its folder created; DataError when it may not be
+    written (checked before any long work starts).
+
+    Refused: a folder; a folder that cannot be written; an existing file that is not ``what``
+    (``is_own(path)`` false, or no ``is_own``: the command recognises none of its own); an
+    existing file of this command's without ``overwrite``.
+    """
     path = Path(os.path.abspath(path))
     if path.is_dir():
         raise DataError(f"{option} {path}: is a folder, expected a file name")
+    if path.exists() or path.is_symlink():
+        own = False
+        if is_own is not None and path.is_file():
+            try:
+                own = bool(is_own(path))
+            except (OSError, ValueError):
+                own = False
+        if not own:
+            raise DataError(f"{option} {path}: exists and is not {what}, so it is never "
+                            f"replaced; choose another file name")
+        if not overwrite:
+            raise DataError(f"{option} {path}: exists ({what}); pass --overwrite to replace "
+                            f"it, or choose another file name")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -166,15 +243,16 @@ def write_file_atomically(path: str | Path, text: str) -> None:
 
 
 @contextlib.contextmanager
-def atomic_folder(out: str | Path, overwrite: bool = False, manifest: str = "config.json",
+def atomic_folder(out: str | Path, overwrite: bool, writer: str,
                   option: str = "--out") -> Iterator[Path]:
-    """Yield a temporary folder to fill; rename it to ``out`` when the body completes.
+    """Yield a temporary folder to fill; stamp it as ``writer``'s and rename it to ``out`` when
+    the body completes.
 
     ``out`` is checked first (:func:`check_output_folder`) and again at the swap (another run
     may have written it meanwhile). On any exception, KeyboardInterrupt included, the temporary
     folder is removed and ``out`` is left as it was.
     """
-    out = check_output_folder(out, overwrite, manifest, option)
+    out = check_output_folder(out, overwrite, writer, option)
     parent = out.parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
@@ -188,8 +266,9 @@ def atomic_folder(out: str | Path, overwrite: bool = False, manifest: str = "con
     tmp.mkdir()
     try:
         yield tmp
+        write_stamp(tmp, writer)
         with _folder_lock(parent):
-            check_output_folder(out, overwrite, manifest, option)
+            check_output_folder(out, overwrite, writer, option)
             if out.exists():
                 old = out.with_name(f".{out.stem}.old-{os.getpid()}{out.suffix}")
                 os.rename(out, old)

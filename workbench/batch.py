@@ -73,6 +73,7 @@ from typing import Any
 
 from tracker.cli.common import run_command, sequence_names
 from tracker.errors import DataError
+from tracker.outputs import write_stamp
 from workbench.batch_tasks import (
     FAULT_ENV,
     RECORDINGS_DIR,
@@ -87,6 +88,7 @@ from workbench.batch_tasks import (
 
 DO_STEPS = ("track", "evaluate", "replay", "report")
 SUMMARY = "summary.json"
+WRITER = "python -m workbench.batch"
 REPORT_DIR = "report"
 DEFAULT_RETRIES = 3
 #: Sequences longer than this, when the tracker solves them in windows (always beyond
@@ -270,7 +272,7 @@ def resolve(args: argparse.Namespace) -> Plan:
         first = Sequence(data, names[0], dets) if dets is not None else None
         _, _, chosen = tracker_settings(cls, model, {}, first)
         track_model = chosen if model is None else model
-    out = check_output_folder(args.out, args.overwrite, SUMMARY)
+    out = check_output_folder(args.out, args.overwrite, WRITER)
     for inside, option in ((data, "--data"), (dets, "--dets")):
         if inside is not None and (out == inside or out in inside.parents):
             raise DataError(f"--out {out}: inside {option} {inside} (--overwrite would delete "
@@ -355,12 +357,13 @@ def _claim(out: Path, overwrite: bool) -> Iterator[None]:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             raise DataError(f"--out {out}: another batch is writing it right now") from None
-        if overwrite:
+        if overwrite:         # (resolve checked that the batch wrote all of it)
             for entry in out.iterdir():
                 if entry.is_dir() and not entry.is_symlink():
                     shutil.rmtree(entry)
                 else:
                     entry.unlink()
+        write_stamp(out, WRITER, extra=(RESULTS_DIR, RECORDINGS_DIR, REPORT_DIR, SUMMARY))
         yield
     finally:
         os.close(fd)
@@ -645,7 +648,7 @@ class Batch:
                     key = f"{run['host']}:{run['pid']}"
                     workers[key] = max(workers.get(key, 0.0), round(run["peak_rss_mb"], 1))
         return {
-            "written_by": "python -m workbench.batch", "status": self.status,
+            "written_by": WRITER, "status": self.status,
             "started": self.started, "pid": os.getpid(),
             "finished": None if self.status == "running"
             else datetime.now(timezone.utc).isoformat(),

@@ -390,7 +390,7 @@ def test_options_are_checked_and_an_earlier_folder_is_never_lost(world_root, tmp
     other.mkdir()
     (other / "notes.txt").write_text("keep me")
     assert run_batch("--data", world_root, "--out", other, "--overwrite") == 2
-    assert "not an output of this command" in capsys.readouterr().err
+    assert "not an output of this project's commands" in capsys.readouterr().err
     assert (other / "notes.txt").read_text() == "keep me"
 
     assert run_batch("--data", world_root, "--out", out, "--seqs", "0000") == 0

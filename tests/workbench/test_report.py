@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import re
+import shutil
 import subprocess
 import sys
 from collections import Counter
@@ -207,7 +208,7 @@ def test_report_folder_is_whole_or_absent(world_root, tmp_path, monkeypatch, cap
     other.mkdir()
     (other / "mine.txt").write_text("keep")
     assert main(["--data", str(world_root), "--out", str(other)]) == 2
-    assert "not an output of this command" in capsys.readouterr().err
+    assert "not an output of this project's commands" in capsys.readouterr().err
     assert [p.name for p in other.iterdir()] == ["mine.txt"]
 
     out = _report(world_root, tmp_path / "report", "--no-blame")
@@ -224,6 +225,15 @@ def test_report_folder_is_whole_or_absent(world_root, tmp_path, monkeypatch, cap
     assert sorted(p.name for p in tmp_path.iterdir()) == ["notes", "report"]
 
     monkeypatch.undo()
-    (out / "stale.txt").write_text("from an older report")
+    # Something put into a report (another report, notes) keeps it from being replaced ...
+    (out / "kitti").mkdir()
+    (out / "kitti" / "index.html").write_text("a nested report")
+    assert main(["--data", str(world_root), "--out", str(out), "--no-blame"]) == 2
+    assert "holds kitti, which python -m workbench.report did not write" in \
+        capsys.readouterr().err
+    assert (out / "kitti" / "index.html").read_text() == "a nested report"
+    # ... and once it is moved out, the next run replaces the report (its own) without asking.
+    shutil.rmtree(out / "kitti")
+    (out / "index.html").write_text("from an older report")
     _report(world_root, out, "--no-blame")
-    assert not (out / "stale.txt").exists() and (out / "index.html").is_file()
+    assert (out / "index.html").read_text() != "from an older report"

@@ -24,6 +24,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--data", required=True)
     parser.add_argument("--dets", required=True)
     parser.add_argument("--out", required=True, help="model JSON to write")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace an existing model file at --out")
     parser.add_argument("--cls", default="Car", help="class (any case)")
     parser.add_argument("--seqs", default=None)
     parser.add_argument("--quick", action="store_true", help="a small grid (for smoke tests)")
@@ -40,7 +42,7 @@ def _run(args: argparse.Namespace) -> int:
     from tracker.classes import tracked_class
     from tracker.costs import DET_FEATURE_NAMES, LINK_FEATURE_NAMES
     from tracker.graph import GraphConfig
-    from tracker.model_io import save_model
+    from tracker.model_io import is_model_file, save_model
     from tracker.track import TrackerConfig
 
     try:
@@ -52,7 +54,9 @@ def _run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     from tracker.outputs import check_output_file
 
-    check_output_file(args.out)             # before minutes of fitting, not after
+    # Before minutes of fitting, not after; only a model file is ever replaced.
+    check_output_file(args.out, overwrite=args.overwrite, is_own=is_model_file,
+                      what="a model file")
     names = sequence_names(args.seqs, list_sequences(args.data))
     train = fit.load_train(args.data, args.dets, names, cls)
     names = [t.name for t in train]

@@ -34,6 +34,7 @@ from tracker.cli.common import run_command, sequence_names
 from tracker.errors import DataError
 
 MANIFEST = "config.json"
+WRITER = "python -m tracker.track"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -92,7 +93,7 @@ def _run(args: argparse.Namespace) -> int:
         if ignored:
             print(f"note: ignoring {', '.join(ignored)} in {dets_dir} (no such sequence in "
                   f"--data)", file=sys.stderr)
-    out = check_output_folder(args.out, args.overwrite, MANIFEST)
+    out = check_output_folder(args.out, args.overwrite, WRITER)
     sequences = [Sequence(args.data, name, dets_dir, split=args.split) for name in names]
     for seq in sequences:
         if not seq.detections_path.exists():      # (a folder there: the reader says so)
@@ -106,7 +107,7 @@ def _run(args: argparse.Namespace) -> int:
     total = sum(s.num_frames for s in sequences)
     n_tracks = 0
     frames: dict[str, dict[str, Any]] = {}
-    with atomic_folder(out, args.overwrite, MANIFEST) as tmp, \
+    with atomic_folder(out, args.overwrite, WRITER) as tmp, \
             tqdm(total=total, unit="frame", desc="tracking") as bar:
         for i in range(len(sequences)):
             # Drop each sequence (its cached detections) once tracked: memory stays one
@@ -118,7 +119,7 @@ def _run(args: argparse.Namespace) -> int:
             n_tracks += len(np.unique(result.tracks.track_id))
             frames[seq.name] = frame_entry(seq, config)
         write_manifest(tmp, MANIFEST, build_manifest(
-            "python -m tracker.track", config, model, model_path, args.data, dets_dir, names,
+            WRITER, config, model, model_path, args.data, dets_dir, names,
             frames))
     print(f"wrote {len(names)} result files ({n_tracks} tracks) and {MANIFEST} to {out}")
     return 0

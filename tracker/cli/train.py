@@ -263,7 +263,7 @@ def _convert(source: str, target: str) -> int:
 
     if Path(target).suffix != ".npz":
         raise DataError(f"--convert {target}: the new model file's name must end in .npz")
-    path = check_output_file(target, "--convert")
+    path = check_output_file(target, "--convert", what="a converted model")
     if path.resolve() == Path(source).resolve():
         raise DataError(f"--convert {source} {target}: the new file would replace the old")
     data = convert_learned_file(source, path)

@@ -49,6 +49,7 @@ OPS = ("modify", "delete", "add")
 _COLUMN = {name: i for i, name in enumerate(TRACKING_FIELDS)}
 _REQUIRED_TO_ADD = ("type", "track_id", "h", "w", "l", "x", "y", "z", "rotation_y")
 MARKER = "corrections.json"
+WRITER = "python -m workbench.annotate export"
 
 
 def parse_fields(text: str) -> dict:
@@ -288,10 +289,6 @@ def export_label_02(data_root: str | Path, corrections: list[Annotation], out: s
         raise DataError(f"{label_dir}: no label files to correct")
     if out.resolve() == root or root in out.resolve().parents:
         raise DataError(f"--out {out}: must not be inside the data root {root}")
-    if out.exists() and (not out.is_dir() or (any(out.iterdir())
-                                              and not (out / MARKER).is_file())):
-        raise DataError(f"--out {out}: exists and is not a previous label export (no {MARKER});"
-                        f" choose a new folder")
     by_seq: dict[str, list[Annotation]] = {}
     for a in sorted(corrections, key=lambda a: (a.created_utc, a.id or 0)):
         if a.correction is None:
@@ -305,7 +302,7 @@ def export_label_02(data_root: str | Path, corrections: list[Annotation], out: s
 
     applied, warnings, record = 0, [], []
     # Replaced whole (temporary sibling, then rename) only when a previous export (checked above).
-    with atomic_folder(out, overwrite=True, manifest=MARKER) as tmp:
+    with atomic_folder(out, overwrite=True, writer=WRITER) as tmp:
         labels_out = tmp / "training" / "label_02"
         labels_out.mkdir(parents=True)
         for path in sorted(label_dir.glob("*.txt")):

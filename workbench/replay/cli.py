@@ -143,7 +143,15 @@ def check_args(args: argparse.Namespace) -> None:
         if args.save.name.endswith(PARTIAL_SUFFIX):
             raise DataError(f"--save {args.save}: the name {PARTIAL_SUFFIX} is kept for "
                             f"interrupted recordings")
-        check_output_file(args.save, "--save")
+        check_output_file(args.save, "--save", overwrite=True, is_own=is_recording,
+                          what="a Rerun recording")
+
+
+def is_recording(path: Path) -> bool:
+    """Whether ``path`` starts as a Rerun recording does (``RRF2``, rerun's file magic): the
+    only kind of file the replay replaces."""
+    with open(path, "rb") as f:
+        return f.read(4) == b"RRF2"
 
 
 def check_bind(host: str, port: int) -> None:
@@ -237,7 +245,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"note: {data.model_note}", file=sys.stderr)
 
     rrd = args.save if args.save is not None else DEFAULT_RECORDINGS / f"{seq.name}.rrd"
-    rrd = check_output_file(rrd, "--save")
+    rrd = check_output_file(rrd, "--save", overwrite=True, is_own=is_recording,
+                            what="a Rerun recording")
     remove_stale_temporaries(rrd)
     tmp = temporary_path(rrd)
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=f"seq-{seq.name}",

@@ -28,7 +28,7 @@ from pathlib import Path
 from tracker.cli.common import run_command, split_names
 from tracker.errors import DataError
 
-MANIFEST = "metrics.json"   # what marks a folder as a report (replaced by the next run)
+WRITER = "python -m workbench.report"   # a report replaces its own previous report
 
 DEFAULT_OUT = Path("report")
 
@@ -121,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
     from tracker.outputs import atomic_folder, check_output_folder
     from workbench.report.write import write_report
 
-    check_output_folder(args.out, overwrite=True, manifest=MANIFEST)   # before the long work
+    check_output_folder(args.out, overwrite=True, writer=WRITER)   # before the long work
     options = _resolve(args)
     start = time.perf_counter()
     bar = tqdm(total=len(options.seqs), desc="report: track + analyse", unit="seq",
@@ -139,8 +139,8 @@ def run(args: argparse.Namespace) -> int:
             bar.set_postfix_str(stage, refresh=False)
 
     # Whole or absent: written beside the target and renamed into place; a previous report
-    # there (it holds metrics.json) is replaced, any other non-empty folder refused.
-    with atomic_folder(args.out, overwrite=True, manifest=MANIFEST) as tmp:
+    # there is replaced (tracker.outputs: the rule), any other non-empty folder refused.
+    with atomic_folder(args.out, overwrite=True, writer=WRITER) as tmp:
         index, data = write_report(options, tmp, args.gallery, progress=step)
     bar.close()
     index = Path(os.path.abspath(args.out)) / index.name

@@ -415,7 +415,7 @@ def generate(out: str | Path, config: GenerateConfig = GenerateConfig(),
     return out
 
 
-MANIFEST = "generator_config.json"
+WRITER = "python -m workbench.generate"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -454,7 +454,7 @@ def _run(args: argparse.Namespace) -> int:
                         "0 < --lidar-density <= 4")
     config = GenerateConfig(args.seqs, args.frames, args.seed, args.lidar_density, args.masks)
     start = time.perf_counter()
-    with atomic_folder(args.out, args.overwrite, MANIFEST) as tmp:
+    with atomic_folder(args.out, args.overwrite, WRITER) as tmp:
         generate(tmp, config, progress=not args.quiet, workers=args.workers)
     print(f"wrote {config.num_sequences} sequences x {config.num_frames} frames to {args.out} "
           f"in {time.perf_counter() - start:.1f} s", file=sys.stderr)

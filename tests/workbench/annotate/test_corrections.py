@@ -125,7 +125,7 @@ def test_export_replaces_its_own_folder_only_and_warns_on_a_correction_left_with
     (foreign / "notes.txt").write_text("mine")
     code = main(["--db", str(db), "--data", str(world_root), "export", "--format", "label_02",
                  "--out", str(foreign)])
-    assert code == 2 and "not a previous label export" in capsys.readouterr().err
+    assert code == 2 and "never replaces it" in capsys.readouterr().err
     assert (foreign / "notes.txt").read_text() == "mine"
     out = tmp_path / "out"
     for _ in range(2):                    # the second export replaces the first
