@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import pytest
+
 from tests.browser import broken_images, console_errors
+
+pytestmark = pytest.mark.slow          # a real browser
 
 
 def test_browser_reports_broken_images_and_console_errors(browser, tmp_path):

@@ -76,6 +76,7 @@ def test_tracking_works_with_only_the_core_dependencies(kitti_root, tmp_path):
     assert "spatial model" not in out.stderr            # no fallback note
 
 
+@pytest.mark.slow
 def test_tracking_imports_torch_only_for_training_or_appearance_models():
     """Both shipped models load without torch; training imports it."""
     code = ("import sys, tracker.track, tracker.model_io, tracker.cli.track, tracker.cli.train, "

@@ -614,6 +614,7 @@ def wait_for(condition, timeout: float = 60.0, what: str = "") -> None:
         time.sleep(0.02)
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_track_leaves_the_old_results_untouched(tmp_path):
     root = tmp_path / "data"
     dets = write_root(root, {f"{i:04d}": 300 for i in range(12)})
@@ -637,6 +638,7 @@ def test_ctrl_c_during_track_leaves_the_old_results_untouched(tmp_path):
     assert not tmp.exists()
 
 
+@pytest.mark.slow
 def test_two_runs_on_one_out_leave_one_whole_result(tmp_path):
     root = tmp_path / "data"
     dets = write_root(root, {f"{i:04d}": 60 for i in range(4)})
@@ -656,6 +658,7 @@ def test_two_runs_on_one_out_leave_one_whole_result(tmp_path):
     assert not list(tmp_path.glob(".results.*"))
 
 
+@pytest.mark.slow
 def test_replay_failure_and_interrupt_never_leave_a_partial_file_at_save(kitti_root,
                                                                         tiny_world, tmp_path):
     from rerun.chunk import RrdReader
@@ -700,6 +703,7 @@ def test_replay_failure_and_interrupt_never_leave_a_partial_file_at_save(kitti_r
     assert "/world/ego/tracks" in store.schema().entity_paths()
 
 
+@pytest.mark.slow
 def test_two_replays_with_one_save_leave_a_decodable_recording(kitti_root, tmp_path):
     from rerun.chunk import RrdReader
 
@@ -738,6 +742,7 @@ def start_render(root: Path) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+@pytest.mark.slow
 def test_killed_render_leaves_no_workers_and_two_next_renders_clean_up_once(tmp_path):
     root = tmp_path / "sample" / "rendered"
     killed = start_render(root)
@@ -767,6 +772,7 @@ def test_killed_render_leaves_no_workers_and_two_next_renders_clean_up_once(tmp_
     assert sorted(p.name for p in root.parent.iterdir()) == [".rendered.lock", "rendered"]
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_a_render_at_once_with_one_line(tmp_path):
     out = tmp_path / "world"
     proc = start_cli("workbench.generate", "--out", out, "--seqs", "1", "--frames", "20",
@@ -846,6 +852,7 @@ def test_long_sequences_default_to_windows():
     assert effective_window(TrackerConfig(window=50, overlap=5), 20_000) == (50, 5)
 
 
+@pytest.mark.slow
 def test_tracker_working_memory_does_not_grow_with_the_sequence():
     """Peak traced memory of one tracking call minus its input and output arrays, at one
     detection density, for 2100 and 6300 frames (both windowed): flat. (Keeping the window

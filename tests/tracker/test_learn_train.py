@@ -20,7 +20,7 @@ from tracker.track import TrackerConfig
 FRAMES = 30
 
 
-pytestmark = pytest.mark.usefixtures("one_torch_thread")
+pytestmark = [pytest.mark.usefixtures("one_torch_thread"), pytest.mark.slow]   # training
 
 
 @pytest.fixture(scope="module")

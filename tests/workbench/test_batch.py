@@ -120,6 +120,7 @@ def evaluate_json(data: Path, results: Path, seqs, capsys) -> dict:
 
 
 # ------------------------------------------------------------------- the same as serial
+@pytest.mark.slow
 def test_ray_batch_gives_the_serial_commands_outputs(world_root, serial, ray_instance, tmp_path,
                                                     capsys):
     """Ray with 2 workers: result files and manifest as tracker.track's (to the byte), each
@@ -165,6 +166,7 @@ def test_ray_batch_gives_the_serial_commands_outputs(world_root, serial, ray_ins
     assert leftovers(out) == []
 
 
+@pytest.mark.slow
 def test_combined_metrics_equal_tracker_evaluate_on_the_train_split(kitti_root, tmp_path,
                                                                      capsys):
     """The 10 real sequences in this process: the summary's combined metrics and every
@@ -199,7 +201,7 @@ def corrupt_detections(world_root: Path, tmp_path: Path) -> tuple[Path, Path]:
     return dets, dets / "0001.txt"
 
 
-@pytest.mark.parametrize("executor", ["local", "ray"])
+@pytest.mark.parametrize("executor", ["local", pytest.param("ray", marks=pytest.mark.slow)])
 def test_a_bad_sequence_fails_alone_with_its_message(executor, world_root, serial, tmp_path,
                                                      request, capsys):
     """0001's detection file is corrupt: 0000 still completes (its file is the serial one), the
@@ -232,6 +234,7 @@ def test_a_bad_sequence_fails_alone_with_its_message(executor, world_root, seria
 
 
 @pytest.mark.parametrize("executor", ["ray", "local"])
+@pytest.mark.slow
 def test_a_worker_killed_once_is_retried_and_the_output_is_complete(executor, world_root, serial,
                                                                    tmp_path, monkeypatch,
                                                                    request):
@@ -296,6 +299,7 @@ def fleet(world_root: Path, root: Path, copies: int) -> Path:
 
 
 @pytest.mark.parametrize("executor", ["ray", "local"])
+@pytest.mark.slow
 def test_ctrl_c_stops_the_whole_batch_within_seconds(executor, world_root, tmp_path):
     """Ctrl-C (SIGINT to the batch's process group, as a terminal sends it) while replays
     are being written: exit 130 within seconds, every worker process gone, no temporary or
@@ -423,6 +427,7 @@ def windowed_model(tmp_path: Path, window: int, overlap: int) -> Path:
 
 
 @pytest.mark.parametrize("executor", ["ray", "local"])
+@pytest.mark.slow
 def test_a_long_sequence_split_into_window_tasks_gives_the_serial_file(executor, world_root,
                                                                        tmp_path, request):
     """Windows of 10 frames (overlap 4) on the 30-frame world and --split-frames 8: each
@@ -458,6 +463,7 @@ def test_a_long_sequence_split_into_window_tasks_gives_the_serial_file(executor,
     assert leftovers(out) == []
 
 
+@pytest.mark.slow
 def test_a_part_killed_once_is_retried_and_a_bad_part_fails_its_sequence(world_root, tmp_path,
                                                                          monkeypatch, capsys):
     """The kill lands on a part of 0001 (split into window tasks): retried by the local pool,
@@ -492,6 +498,7 @@ def test_a_part_killed_once_is_retried_and_a_bad_part_fails_its_sequence(world_r
     assert not (out / "results" / "0001.txt").exists() and leftovers(out) == []
 
 
+@pytest.mark.slow
 def test_a_kitti_length_sequence_beyond_the_whole_sequence_limit_splits(kitti_root, tmp_path):
     """Sequence 0020 three times over (2511 frames, beyond the 2000 frames solved at once: the
     tracker uses windows of 500), with the default model: the batch's window tasks give the
@@ -522,6 +529,7 @@ def test_a_kitti_length_sequence_beyond_the_whole_sequence_limit_splits(kitti_ro
         (tmp_path / "serial" / "0100.txt").read_bytes()
 
 
+@pytest.mark.slow
 def test_the_batch_joins_a_running_ray_cluster_at_its_address(world_root, serial, tmp_path):
     """A Ray head started apart (``ray start --head --block``, as on a cluster's head node) and
     the batch, in its own process, joining it with ``--address HOST:PORT``: the tasks run in
@@ -567,6 +575,7 @@ def test_the_batch_joins_a_running_ray_cluster_at_its_address(world_root, serial
         head.communicate(timeout=60)
 
 
+@pytest.mark.slow
 def test_without_an_address_the_batch_starts_its_own_ray_instance(world_root, serial, tmp_path):
     """No --address: a new local instance, even where RAY_ADDRESS (or the file a crashed local
     instance leaves, /tmp/ray/ray_current_cluster) names a cluster that is gone; a bare
@@ -610,6 +619,7 @@ def test_the_batch_chooses_the_tracking_model_as_tracker_track_does(world_root, 
     assert ours["model_path"] == theirs["model_path"] and ours["model_path"].endswith(".json")
 
 
+@pytest.mark.slow
 def test_a_worker_plans_a_sequence_once_for_all_its_parts(world_root, tmp_path):
     """The parts of one long sequence reuse the process's last plan; a changed detection file
     (size or modification time) or other settings plan again."""

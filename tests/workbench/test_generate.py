@@ -76,6 +76,7 @@ def _points_in_boxes(points_cam: np.ndarray, boxes: BoxesCam, margin_m: float = 
 
 
 # --------------------------------------------------------------------------- loading
+@pytest.mark.slow
 def test_loads_through_the_foundation_loaders(world: Path) -> None:
     assert list_sequences(world) == ["0000", "0001"]
     seq = Sequence(world, "0000", detections=world / "detections" / "sim" / "Car")
@@ -364,6 +365,7 @@ def _digest(root: Path) -> dict[str, str]:
             for p in sorted(root.rglob("*")) if p.is_file()}
 
 
+@pytest.mark.slow
 def test_same_seed_gives_identical_bytes(tmp_path: Path) -> None:
     args = ["--seqs", "2", "--frames", "4", "--seed", "11", "--lidar-density", "0.25",
             "--quiet"]

@@ -346,6 +346,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_serve_binds_grpc_to_localhost_and_shuts_down_cleanly(kitti_root, tmp_path):
     port = free_port()
     env = {k: v for k, v in os.environ.items() if k != "RERUN"}
@@ -473,6 +474,7 @@ def ink_rows(png: bytes) -> int:
     return int((np.abs(body - background) > 80).any(axis=1).sum())
 
 
+@pytest.mark.slow
 def test_the_web_viewer_shows_the_error_log_of_a_detections_only_recording(kitti_rrd, kitti_run,
                                                                            browser):
     """Rerun's own web viewer in headless Chromium: the error log view is not empty (it was,

@@ -108,6 +108,7 @@ def test_errors_csv_has_one_row_per_event_of_the_evaluation(report_dir, results_
     assert all(r["blame"] for r in rows)                   # blame for every event
 
 
+@pytest.mark.slow
 def test_compare_with_itself_reports_no_change(report_dir, results_dir, world_root, tmp_path):
     again = _report(world_root, tmp_path / "again", "--compare", str(report_dir))
     compare = json.loads((again / "metrics.json").read_text())["compare"]
@@ -122,6 +123,7 @@ def test_compare_with_itself_reports_no_change(report_dir, results_dir, world_ro
     assert "No blame" in (saved / "index.html").read_text()
 
 
+@pytest.mark.slow
 def test_compare_finds_the_errors_a_run_fixes(report_dir, results_dir, world_root, tmp_path):
     """Drop every box of one track from the results: its frames' errors change, and the
     comparison lists them event by event."""
@@ -139,6 +141,7 @@ def test_compare_finds_the_errors_a_run_fixes(report_dir, results_dir, world_roo
     assert compare["deltas"]["fn"]["delta"] < 0
 
 
+@pytest.mark.slow
 def test_page_renders_in_headless_chromium(report_dir, browser):
     browser.get((report_dir / "index.html").as_uri())
     assert broken_images(browser) == []
@@ -170,6 +173,7 @@ def test_importing_the_report_loads_no_plotting_or_viewer():
     assert out.stdout.strip().splitlines()[-1] == "[]"
 
 
+@pytest.mark.slow
 def test_report_groups_failures_by_tag_with_the_human_auto_split(world_root, report_dir,
                                                                   results_dir, tmp_path):
     """Tags from the annotation store: two human tags on error events of this run and the
@@ -199,6 +203,7 @@ def test_report_groups_failures_by_tag_with_the_human_auto_split(world_root, rep
     assert "workbench.annotate" in plain and "data-tag-" not in plain
 
 
+@pytest.mark.slow
 def test_report_folder_is_whole_or_absent(world_root, tmp_path, monkeypatch, capsys):
     """A non-empty folder that is not a report is refused untouched; a failing run leaves the
     previous report as it was and no temporary folder; a second run replaces the first."""

@@ -17,6 +17,8 @@ import pytest
 from tests.workbench.annotate.conftest import REPO, run_cli
 from workbench.annotate.store import SCHEMA_VERSION, UID, AnnotationStore
 
+pytestmark = pytest.mark.slow          # real processes, kill -9, concurrent writers
+
 #: A writer process: checks and adds N tags one transaction each (as N `annotate add` or N
 #: review-page saves would), printing each uid once its commit returned.
 WRITER = r"""

@@ -97,6 +97,7 @@ def visible_event_ids(driver) -> list[str]:
         ".filter(e => e.offsetParent !== null).map(e => e.dataset.eventId)")
 
 
+@pytest.mark.slow
 def test_tag_a_gallery_item_reload_and_find_it_in_sqlite(browser, server):
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support.ui import Select
