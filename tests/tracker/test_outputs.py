@@ -112,3 +112,39 @@ def test_a_file_target_is_replaced_only_when_it_is_the_commands_own(tmp_path):
         check_output_file(mine, overwrite=True)
     with pytest.raises(DataError, match="is a folder"):
         check_output_file(tmp_path, overwrite=True, is_own=is_own)
+
+
+# ------------------------------------------------------- the run's manifest decides
+def _results(tmp_path, cls="Pedestrian", seqs=("0000", "0002")):
+    folder = tmp_path / "results"
+    folder.mkdir()
+    (folder / "config.json").write_text(json.dumps({"tracker": {"cls": cls},
+                                                    "sequences": list(seqs)}))
+    return folder
+
+
+def test_the_manifest_gives_class_and_sequences_when_the_options_do_not(tmp_path):
+    from tracker.metrics.io import results_settings
+
+    folder = _results(tmp_path)
+    assert results_settings(folder, None, None) == ("Pedestrian", ["0000", "0002"])
+    assert results_settings(folder / "0000.txt", None, None)[0] == "Pedestrian"   # one file
+    assert results_settings(folder, "pedestrian", ["0002"]) == ("Pedestrian", ["0002"])
+    assert results_settings(None, None, None) == ("Car", None)
+    assert results_settings(None, "cyclist", None) == ("Cyclist", None)
+
+
+def test_a_class_or_sequence_that_contradicts_the_manifest_is_refused(tmp_path):
+    from tracker.metrics.io import results_settings
+
+    folder = _results(tmp_path)
+    with pytest.raises(DataError, match=r"--cls Car contradicts .*config.json: the run tracked "
+                                        r"Pedestrian"):
+        results_settings(folder, "car", None)
+    with pytest.raises(DataError, match="--seqs: 0003 not in the run"):
+        results_settings(folder, None, ["0000", "0003"])
+    with pytest.raises(DataError, match="not a KITTI class"):
+        results_settings(folder, "Truk", None)
+    bare = tmp_path / "bare"
+    bare.mkdir()                                    # no manifest: the options decide
+    assert results_settings(bare, "car", ["0003"]) == ("Car", ["0003"])

@@ -65,3 +65,51 @@ def unlisted_result_files(results_dir: str | Path) -> list[Path] | None:
         return None
     listed = set(manifest["result_files"])
     return sorted(p for p in results_dir.glob("*.txt") if p.name not in listed)
+
+
+def results_settings(results: str | Path | None, cls: str | None, seqs: list[str] | None,
+                     default_cls: str = "Car") -> tuple[str, list[str] | None]:
+    """The class and the sequences to evaluate (or replay, report ...) a results folder with:
+    the run's manifest decides.
+
+    ``results``: a result folder, or one result file (its folder's manifest counts), or None
+    (no saved results: the options alone decide). ``cls`` / ``seqs``: the ``--cls`` and
+    ``--seqs`` options (None when not given). Returns (the KITTI class name, the sequence
+    names or None for "every labelled sequence").
+
+    The manifest (``config.json``, written by ``tracker.track`` and ``workbench.batch``) names
+    the class the run tracked and the sequences it wrote. Without the options, those are used;
+    a ``--cls`` that contradicts the manifest is a DataError naming both (scoring a Pedestrian
+    run as Car gives MOTA 0 % with every object missed, which is never what was meant); a
+    ``--seqs`` naming a sequence the run did not write is one too. Without a manifest the
+    options (or ``default_cls``) decide.
+    """
+    from tracker.classes import kitti_class
+    from tracker.outputs import load_manifest
+
+    given = None
+    if cls is not None:
+        given = kitti_class(cls)
+        if given is None:
+            raise DataError(f"--cls {cls!r}: not a KITTI class")
+    manifest: dict = {}
+    folder = None
+    if results is not None:
+        folder = Path(results) if Path(results).is_dir() else Path(results).parent
+        manifest = load_manifest(folder)
+    tracked = manifest.get("tracker", {}).get("cls") if isinstance(manifest.get("tracker"),
+                                                                   dict) else None
+    run_cls = kitti_class(tracked) if isinstance(tracked, str) else None
+    if given is not None and run_cls is not None and given != run_cls:
+        raise DataError(f"--cls {given} contradicts {folder / 'config.json'}: the run tracked "
+                        f"{run_cls}; leave --cls out (the manifest decides) or pass "
+                        f"--cls {run_cls}")
+    written = manifest.get("sequences")
+    run_seqs = [str(s) for s in written] if isinstance(written, list) else None
+    if seqs is not None and run_seqs is not None:
+        missing = [s for s in seqs if s not in run_seqs]
+        if missing:
+            raise DataError(f"--seqs: {', '.join(missing)} not in the run "
+                            f"({folder / 'config.json'} lists {', '.join(run_seqs)})")
+    return (given or run_cls or kitti_class(default_cls) or default_cls,
+            seqs if seqs is not None else run_seqs)
