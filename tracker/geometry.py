@@ -189,20 +189,33 @@ def iou_2d(a_xyxy: np.ndarray, b_xyxy: np.ndarray) -> np.ndarray:
 
 
 _CHUNK_PAIRS = 4096      # (4, 4, K) temporaries of 128 kB stay in cache: faster than 16384
-#: Batches from this size go to the compiled kernel (tracker.kernels) when numba is installed:
-#: below it, importing numba (about 0.3 s) costs more than it saves.
-KERNEL_MIN_PAIRS = 20_000
+#: The compiled kernel (tracker.kernels) takes over once this process's pairs, the current
+#: batch included, reach this many (where numba is installed). Loading numba costs a fixed
+#: time (its import, scipy.linalg's BLAS and the cached machine code: about 1 s of CPU and
+#: 120 MB) and then saves about 0.6 us per pair, so the kernel pays for itself only beyond
+#: about this many pairs (``python -m benchmarks.bench_iou`` measures both). Counting the
+#: pairs done so far is the ski-rental rule: a run that stays below the break-even never pays
+#: the load (the KITTI train split tracks about 0.66 M pairs), and a longer one pays at most
+#: twice the best choice made in hindsight; a single batch beyond it loads the kernel at once.
+KERNEL_MIN_PAIRS = 2_000_000
+
+
+class _PairCount:
+    """Pairs this process computed with numpy (the rule of :data:`KERNEL_MIN_PAIRS`: the cost
+    it weighs, an import, is per process too)."""
+
+    numpy_pairs = 0
 
 
 def convex_intersection_area(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
     """(K,) intersection areas of K pairs of convex quadrilaterals P[k], Q[k], each (K, 4, 2).
 
-    The numpy code (:func:`convex_intersection_area_numpy`), or for large batches, where numba
-    is installed, the compiled loop of :mod:`tracker.kernels`: bitwise the same areas, about
-    five times faster.
+    The numpy code (:func:`convex_intersection_area_numpy`), or once the process's work has
+    passed :data:`KERNEL_MIN_PAIRS` pairs and where numba is installed, the compiled loop of
+    :mod:`tracker.kernels`: bitwise the same areas, about five times faster per pair.
     """
-    # Once the kernel is loaded (a large batch came first), it serves every batch.
-    if len(P) >= KERNEL_MIN_PAIRS or "tracker.kernels" in sys.modules:
+    # Once the kernel is loaded, it serves every batch.
+    if _PairCount.numpy_pairs + len(P) >= KERNEL_MIN_PAIRS or "tracker.kernels" in sys.modules:
         kernel = _kernel()
         if kernel is not None:
             out = kernel(np.ascontiguousarray(P, np.float64), np.ascontiguousarray(Q, np.float64))
@@ -210,6 +223,7 @@ def convex_intersection_area(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
             if len(special):
                 out[special] = convex_intersection_area_numpy(P[special], Q[special])
             return out
+    _PairCount.numpy_pairs += len(P)
     return convex_intersection_area_numpy(P, Q)
 
 

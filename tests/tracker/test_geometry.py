@@ -197,15 +197,49 @@ def make_boxes(x: np.ndarray, z: np.ndarray, ry: np.ndarray) -> BoxesCam:
                            hwl_m=np.tile([1.5, 1.6, 4.0], (n, 1)), rotation_y_rad=ry)
 
 
+KERNEL_RULE = """
+import sys
+import numpy as np
+from tracker import geometry
+geometry.KERNEL_MIN_PAIRS = 1000
+rng = np.random.default_rng(0)
+def batch(k):
+    return rng.uniform(-1, 1, (k, 4, 2)), rng.uniform(-1, 1, (k, 4, 2))
+loaded = []
+for k in [int(v) for v in sys.argv[1:]]:
+    areas = geometry.convex_intersection_area(*batch(k))
+    assert areas.shape == (k,)
+    loaded.append("tracker.kernels" in sys.modules)
+print(loaded)
+"""
+
+
+@pytest.mark.parametrize(("batches", "loaded"), [
+    ((400, 500), [False, False]),                    # below the break-even: never loaded
+    ((400, 500, 200), [False, False, True]),         # the run's total crosses it
+    ((1500,), [True]),                               # one batch beyond it: at once
+    ((1200, 10), [True, True]),                      # once loaded, it serves every batch
+])
+def test_the_kernel_loads_only_once_the_runs_work_repays_it(batches, loaded):
+    """The ski-rental rule of tracker.geometry.KERNEL_MIN_PAIRS, in fresh processes."""
+    pytest.importorskip("numba")
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", KERNEL_RULE, *map(str, batches)],
+                         capture_output=True, text=True, check=True, timeout=120)
+    assert out.stdout.strip() == str(loaded)
+
+
 def test_the_compiled_kernel_gives_the_numpy_areas_bit_for_bit():
     """tracker.kernels (numba) against the numpy code on random footprints, both orientations,
     identical, touching and axis-aligned pairs (parallel sides go back to the numpy code)."""
     pytest.importorskip("numba")
-    from tracker.geometry import KERNEL_MIN_PAIRS, convex_intersection_area_numpy
+    from tracker.geometry import convex_intersection_area_numpy
     from tracker.kernels import convex_intersection_area as kernel
 
     rng = np.random.default_rng(7)
-    n = KERNEL_MIN_PAIRS + 500
+    n = 20_500
     yaw = np.where(rng.random(n) < 0.2, 0.0, rng.uniform(-4, 4, n))
     a = make_boxes(rng.uniform(-4, 4, n), rng.uniform(-4, 4, n), yaw)
     b = make_boxes(rng.uniform(-4, 4, n), rng.uniform(-4, 4, n), rng.uniform(-4, 4, n))
