@@ -44,9 +44,6 @@ SUMMARY = [
      ("startup", "track_0017_s"), "{:.2f} s"),
     ("train split, car, 2D, spatial model, one pass: MOTA", ("quality", "mota_pct"), "{:.2f} %"),
     ("the same: IDS", ("quality", "ids"), "{:d}"),
-    ("spatial model, leave-one-sequence-out (tracker.fit): MOTA", ("quality", "loso_cv_mota_pct"),
-     "{:.2f} %"),
-    ("the same: IDS", ("quality", "loso_cv_ids"), "{:d}"),
 ]
 
 
