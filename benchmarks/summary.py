@@ -65,9 +65,9 @@ def conditions(doc: dict) -> str:
         return doc["provenance"]
     m = doc["machine"]
     before, after = m["load_average_before"][0], m["load_average_after"][0]
-    return (f"Measured {doc['measured_at'][:10]} at commit `{doc['commit']}` with `{doc['command']}`"
-            f" on {m['cpu_model']} ({m['cores_usable']} cores), load average {before:.1f} "
-            f"before, {after:.1f} after.")
+    return (f"Measured {doc['measured_at'][:10]} at commit `{doc['commit']}` with "
+            f"`{doc['command']}` on {m['cpu_model']} ({m['cores_usable']} cores), load "
+            f"average {before:.1f} before, {after:.1f} after.")
 
 
 def render(results: Path = _cli.RESULTS) -> str:
