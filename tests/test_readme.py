@@ -131,9 +131,26 @@ class Workspace:
                     "MPLBACKEND": "Agg"}
 
     def written_outside_ignored(self) -> list[str]:
-        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=all"],
-                                cwd=self.copy, capture_output=True, text=True, check=True)
-        return status.stdout.splitlines()
+        """What the blocks wrote or changed outside the git-ignored folders: tracked files
+        changed, new files git would track, and ignored files that only a file pattern
+        ignores (an ``.rrd`` is ignored anywhere, but ``tracker/models/x.rrd`` is no output
+        folder)."""
+        status = subprocess.run(["git", "status", "--porcelain", "--ignored",
+                                 "--untracked-files=all"], cwd=self.copy, capture_output=True,
+                                text=True, check=True).stdout.splitlines()
+        stray = [line for line in status if not line.startswith("!! ")]
+        ignored = [line[3:] for line in status if line.startswith("!! ")]
+        if ignored:
+            rules = subprocess.run(["git", "check-ignore", "-v", "--no-index", "--stdin"],
+                                   cwd=self.copy, input="\n".join(ignored) + "\n",
+                                   capture_output=True, text=True).stdout.splitlines()
+            for line in rules:
+                rule, _, path = line.partition("\t")
+                source, _, pattern = rule.split(":", 2)
+                if not (pattern.endswith("/") or pattern.startswith("/sample_data/")
+                        or source.endswith("info/exclude")):
+                    stray.append(f"!! {path} (ignored only by the file pattern {pattern!r})")
+        return stray
 
     def run(self, block: Block) -> str | None:
         """Run ``block``; None when it succeeded and wrote only ignored files, else why not."""
