@@ -54,6 +54,13 @@ def parser(name: str, doc: str | None) -> argparse.ArgumentParser:
     return p
 
 
+def shown_path(path: Path) -> str:
+    """``path`` relative to the checkout when it is inside it (figures name no machine's
+    folders), else as given."""
+    resolved = Path(path).resolve()
+    return str(resolved.relative_to(REPO)) if resolved.is_relative_to(REPO) else str(path)
+
+
 def progress(message: str) -> None:
     """A progress line on stderr (never part of the table or the JSON)."""
     print(message, file=sys.stderr, flush=True)

@@ -192,7 +192,7 @@ def measure(args) -> dict:
 
     torch.set_num_threads(1)
     model_path = args.model or tracked_class("Car").learned_model_path
-    out = {"model": str(model_path)}
+    out = {"model": _cli.shown_path(model_path)}
     if not args.skip_speed:
         out["speed"] = measure_speed(args, model_path)
     dirs = args.cv_dirs or (run_cv_again(args) if args.run_cv else SHIPPED_CV_RUNS)

@@ -237,10 +237,9 @@ def measure(args) -> dict:
 
     data, model_path = Path(args.data), Path(args.model)
     model, config = load_model(model_path)
-    out = {"model": str(model_path.resolve().relative_to(_cli.REPO))
-           if model_path.resolve().is_relative_to(_cli.REPO) else str(model_path),
-           "solver": config.solver, "max_gap": config.graph.max_gap,
-           "two_pass": config.two_pass, "window": config.window, "repeat": args.repeat}
+    out = {"model": _cli.shown_path(model_path), "solver": config.solver,
+           "max_gap": config.graph.max_gap, "two_pass": config.two_pass,
+           "window": config.window, "repeat": args.repeat}
     have_data = (data / "detections" / "pointrcnn" / "Car").is_dir()
     if have_data:
         _cli.progress("1. tracking speed over the train split")
