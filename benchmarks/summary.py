@@ -19,6 +19,7 @@ import argparse
 import importlib
 import json
 import sys
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -84,10 +85,12 @@ def render(results: Path = _cli.RESULTS) -> str:
         doc = json.loads(path.read_text())
         rows = [(label, format_value(value, fmt)) for label, key_path, fmt in module.SUMMARY
                 if (value := lookup(doc["figures"], key_path)) is not None]
-        parts.append(f"From [`benchmarks/results/{name}.json`](../benchmarks/results/{name}.json)"
-                     f". {conditions(doc)}")
+        parts.append(textwrap.fill(f"From [`benchmarks/results/{name}.json`](../benchmarks/"
+                                   f"results/{name}.json). {conditions(doc)}", 100,
+                                   break_on_hyphens=False, break_long_words=False))
         if doc.get("notes"):
-            parts.append("\n" + " ".join(doc["notes"]))
+            parts.append("\n" + textwrap.fill(" ".join(doc["notes"]), 100,
+                                               break_on_hyphens=False, break_long_words=False))
         parts += ["", "| figure | value |", "| --- | --- |"]
         parts += [f"| {label} | {value} |" for label, value in rows]
     parts.append("\n" + END)
