@@ -13,14 +13,10 @@ analysis; one definition, so they all agree on what a "true link" is.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
-from typing import Any
-
 import numpy as np
 
 from tracker.boxes import BoxesCam
 from tracker.classes import tracked_class
-from tracker.errors import DataError
 from tracker.geometry import iou_2d, iou_3d
 
 IOU_MIN = 0.5
@@ -67,31 +63,3 @@ def match_to_ground_truth(dets: BoxesCam, gt: BoxesCam, cls: str = "Car",
         neutral[d0 + r[ok]] = np.isin(gt.cls[g0 + c[ok]], neutral_names)
     return gt_id, neutral
 
-
-def require_supervision(sequences: Iterable[Any], cls: str) -> None:
-    """Refuse to learn from sequences without ground truth (fitting and training call this).
-
-    ``sequences``: :class:`tracker.sequence.Sequence` objects (anything with ``name``,
-    ``label_path``, ``sensors`` and ``gt``). Raises :class:`DataError` when a sequence has no
-    label file, an empty one (not a single object, DontCare included), or when none of them
-    labels an object of ``cls`` or its neutral class. Without this a fit "succeeds" on
-    nothing: every detection counts as false, the train MOTA of an empty ground truth reads
-    100 %, and the model written tracks nothing.
-    """
-    sequences = list(sequences)
-    if not sequences:
-        raise DataError("no sequences to learn from")
-    known = tracked_class(cls)
-    labelled = 0
-    for seq in sequences:
-        if not seq.sensors["labels"]:
-            raise DataError(f"{seq.label_path}: label file not found: sequence {seq.name} has "
-                            f"no ground truth to learn from")
-        if len(seq.gt) == 0:
-            raise DataError(f"{seq.label_path}: no labels: sequence {seq.name} has no ground "
-                            f"truth to learn from")
-        labelled += int(np.isin(seq.gt.cls, (known.name, *known.neutral)).sum())
-    if labelled == 0:
-        names = ", ".join(seq.name for seq in sequences)
-        raise DataError(f"no {known.name} labels in sequence(s) {names}: nothing to learn "
-                        f"{known.name} tracking from")

@@ -3,6 +3,7 @@ reproducible and resumable, the command writes a model the tracker reads."""
 
 from __future__ import annotations
 
+import itertools
 import json
 from dataclasses import replace
 from pathlib import Path
@@ -11,7 +12,9 @@ import numpy as np
 import pytest
 import torch
 
+from tracker.costs.learned import LearnedCostModel
 from tracker.learn.data import load_sequences, make_windows
+from tracker.learn.evaluate import sequence_counts, summarise, track_sequences
 from tracker.learn.matching import candidate_pairs
 from tracker.learn.train import TrainConfig, matching_error, new_net, train
 from tracker.nets import NetConfig
@@ -154,34 +157,32 @@ def test_train_command_writes_a_model_the_tracker_uses(world, tmp_path, capsys):
 
 
 def test_output_settings_are_the_best_of_the_grid_on_the_training_sequences(sequences):
-    """fit_output_settings: every OUTPUT_GRID combination, then each OUTPUT_REFINE value on the
-    best; gaps filled up to the graph's longest link; nothing scores better than its choice."""
-    import itertools
-
-    from tracker.learn.evaluate import sequence_counts, summarise, track_sequences
-    from tracker.learn.train import OUTPUT_GRID, OUTPUT_REFINE, fit_output_settings
+    """The learned model's output settings come from the shared search: the best of every
+    OUTPUT_GRID combination on the training sequences (first of equals), gaps filled up to the
+    graph's longest link. Scored here by tracking with each candidate's full settings (the
+    search post-processes one raw tracking instead)."""
+    from tracker.learn.output_settings import OUTPUT_GRID
+    from tracker.learn.train import complete_model
 
     result = train(sequences, small_config(("geometry",), epochs=1))
-    chosen = fit_output_settings(result.net, sequences, TRACKER)
-    assert chosen.interpolate_max_gap == TRACKER.graph.max_gap
+    chosen = complete_model(result.net, sequences, small_config(("geometry",),
+                                                                fit_output=True)).tracker
+    assert chosen.interpolate_max_gap == TRACKER.graph.max_gap == 3
     assert chosen.graph == TRACKER.graph and chosen.two_pass == TRACKER.two_pass
 
+    model = LearnedCostModel.from_net(result.net)
+
     def mota(config):
-        tracks = track_sequences(result.net, sequences, config)
+        tracks = track_sequences(model, sequences, config)
         return summarise(sequence_counts(sequences, tracks).values())["mota"]
 
-    best = mota(chosen)
-    keys = list(OUTPUT_GRID) + list(OUTPUT_REFINE)
-    grid = [dict(zip(keys, values, strict=True)) for values in
-            itertools.product(*(dict(OUTPUT_GRID, **OUTPUT_REFINE)[k] for k in keys))]
-    picked = {k: getattr(chosen, k) for k in keys}
-    assert picked in grid
-    # Every setting that differs from the choice in one refined value only scores no better,
-    # and of equal ones the first listed is taken.
-    for key, values in OUTPUT_REFINE.items():
-        scores = [mota(replace(chosen, **{key: v})) for v in values]
-        assert max(scores) <= best
-        assert getattr(chosen, key) == values[scores.index(max(scores))]
+    keys = list(OUTPUT_GRID)
+    grid = [replace(TRACKER, interpolate_max_gap=3, **dict(zip(keys, values, strict=True)))
+            for values in itertools.product(*OUTPUT_GRID.values())]
+    scores = [mota(c) for c in grid]
+    first_best = grid[scores.index(max(scores))]
+    assert {k: getattr(chosen, k) for k in keys} == {k: getattr(first_best, k) for k in keys}
+    assert mota(chosen) == max(scores)
 
 
 def test_cv_command_writes_fold_models_with_their_held_out_sequences(world, tmp_path, capsys):

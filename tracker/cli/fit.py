@@ -1,15 +1,18 @@
 """Fit the spatial cost model and the tracker settings on labelled KITTI sequences.
 
     python -m tracker.fit --data ../shared/kitti --dets ../shared/kitti/detections/pointrcnn/Car \\
-        --out tracker/models/spatial_car.json [--cls Car] [--seqs ...] [--quick]
+        --out runs/spatial_car.json [--cls Car] [--seqs ...] [--quick] [--overwrite]
 
-The method is documented in :mod:`tracker.fit`.
+The method is documented in :mod:`tracker.fit`. Shows a progress bar (stderr) over the
+search's settings, then prints the train and leave-one-sequence-out MOTA, the chosen settings
+and where the model went. Write under an ignored folder (``runs/``) and copy a model over a
+shipped one (``tracker/models/``) only on purpose.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import math
 import sys
 import time
 from dataclasses import replace
@@ -38,54 +41,65 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
     from tracker import fit
     from tracker.classes import tracked_class
-    from tracker.costs import DET_FEATURE_NAMES, LINK_FEATURE_NAMES
+    from tracker.costs import DET_FEATURE_NAMES, LINK_FEATURE_NAMES, SpatialCostModel
     from tracker.graph import GraphConfig
+    from tracker.learn.data import load_sequences
+    from tracker.learn.evaluate import summarise
+    from tracker.learn.output_settings import OUTPUT_GRID, best_index
     from tracker.model_io import is_model_file, save_model
+    from tracker.outputs import check_output_file
+    from tracker.sequence import list_sequences
     from tracker.track import TrackerConfig
 
     try:
         cls = tracked_class(args.cls).name
     except ValueError as exc:
         raise DataError(f"--cls: {exc}") from None
-    from tracker.sequence import list_sequences
-
     start = time.perf_counter()
-    from tracker.outputs import check_output_file
-
     # Before minutes of fitting, not after; only a model file is ever replaced.
     check_output_file(args.out, overwrite=args.overwrite, is_own=is_model_file,
                       what="a model file")
     names = sequence_names(args.seqs, list_sequences(args.data))
-    train = fit.load_train(args.data, args.dets, names, cls)
-    names = [t.name for t in train]
+    sequences = load_sequences(args.data, args.dets, names, cls)
+    names = [s.name for s in sequences]
     config = TrackerConfig(cls=cls, graph=GraphConfig(max_gap=fit.DEFAULT_MAX_GAP))
-    model = fit.fit_cost_model(train, replace(config.graph, max_gap=fit.LINK_FIT_MAX_GAP))
+    model = fit.fit_cost_model(sequences, replace(config.graph, max_gap=fit.LINK_FIT_MAX_GAP))
     print("fitted det " + ", ".join(f"{n} {w:.3f}" for n, w in zip(
         DET_FEATURE_NAMES, model.det_weights, strict=True))
         + f", bias {model.det_bias:.3f}; link "
         + ", ".join(f"{n} {w:.3f}" for n, w in zip(LINK_FEATURE_NAMES, model.link_weights,
                                                     strict=True))
         + f", bias {model.link_bias:.3f}")
-    grid, post_grid = ((fit.QUICK_GRID, fit.QUICK_POST_GRID) if args.quick
-                       else (fit.GRID, fit.POST_GRID))
-    candidates = fit.search(train, model, config, grid, post_grid)
-    best = max(candidates, key=lambda c: c.mota(names))
-    full = fit.mota_of(best.counts.values())
-    cv = fit.cross_validate(candidates, names)
+    grid = fit.QUICK_GRID if args.quick else fit.GRID
+    total = math.prod(len(values) for values in grid.values())
+    with tqdm(total=total, desc=f"fit {cls}", unit="setting", file=sys.stderr) as bar:
+        def on_progress(done: int, total: int) -> None:
+            bar.total, bar.n = total, done
+            bar.refresh()
+
+        candidates = fit.search(sequences, model, config, grid, progress=on_progress)
+    best = candidates[best_index(candidates)]
+    full = summarise(best.counts.values())
+    cv = fit.cross_validate_choice(candidates, names)
     notes = {
         "fitted_on": names, "method": "tracker/fit.py module docstring",
-        "train_mota": full[0], "train_ids": full[1], "train_fp": full[2], "train_fn": full[3],
-        "loso_cv_mota": cv["mota"], "loso_cv_ids": cv["ids"],
+        "train_mota": full["mota"], "train_ids": full["ids"], "train_fp": full["fp"],
+        "train_fn": full["fn"], "loso_cv_mota": cv["mota"], "loso_cv_ids": cv["ids"],
         "candidates": len(candidates),
     }
-    save_model(args.out, best.model, best.config, notes)
-    print(f"train MOTA {100 * full[0]:.2f} % (IDS {full[1]}, FP {full[2]}, FN {full[3]}); "
-          f"leave-one-sequence-out CV MOTA {100 * cv['mota']:.2f} % (IDS {cv['ids']}) over "
-          f"{len(candidates)} candidates, {time.perf_counter() - start:.0f} s")
+    save_model(args.out, best.model, best.tracker, notes)
+    model_fields = set(SpatialCostModel.__dataclass_fields__)
+    chosen = {k: getattr(best.model if k in model_fields else best.tracker, k)
+              for k in (*grid, *OUTPUT_GRID, "interpolate_max_gap")}
+    print(f"train MOTA {100 * full['mota']:.2f} % (IDS {full['ids']}, FP {full['fp']}, FN "
+          f"{full['fn']}); leave-one-sequence-out CV MOTA {100 * cv['mota']:.2f} % (IDS "
+          f"{cv['ids']}) over {len(candidates)} candidates, {time.perf_counter() - start:.0f} s")
+    print("chosen: " + ", ".join(f"{k} {v}" for k, v in chosen.items()))
     print(f"wrote {args.out}")
-    print(json.dumps({k: v for k, v in notes.items() if k != "fitted_on"}))
     return 0
 
 

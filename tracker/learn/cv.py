@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from tracker.costs.learned import LearnedCostModel
 from tracker.learn.data import LabelledSequence
 from tracker.learn.evaluate import sequence_counts, summarise, track_sequences
 from tracker.learn.matching import (
@@ -145,8 +146,8 @@ def cross_validate(sequences: list[LabelledSequence], config: TrainConfig,
         def score_epoch(record: EpochRecord, epoch_model: Callable[[], TrainedModel],
                         fold=fold, held=held, label=label) -> None:
             model = epoch_model()
-            counts = sequence_counts(held, track_sequences(model.net, held, model.tracker),
-                                     config.tracker.cls)
+            tracks = track_sequences(LearnedCostModel.from_net(model.net), held, model.tracker)
+            counts = sequence_counts(held, tracks, config.tracker.cls)
             fold.counts.append(counts)
             fold.match_scores.append({s.name: net_pair_scores(model.net, pairs[s.name])
                                       for s in held})

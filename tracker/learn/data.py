@@ -1,5 +1,8 @@
 """Labelled sequences and the training windows cut from them (numpy; no torch here).
 
+:func:`load_sequences` is the one loader of labelled data: the spatial fit
+(:mod:`tracker.fit`), the training (:mod:`tracker.learn.train`) and the matching evaluation
+read through it, so they refuse the same inputs (no supervision: :func:`require_supervision`).
 A :class:`LabelledSequence` is one sequence's class-filtered, frame-sorted detections with their
 ground-truth association (:mod:`tracker.learn.targets`), the network inputs of all its
 detections (computed once, as the tracker computes them on a whole-sequence window) and its
@@ -24,11 +27,13 @@ import numpy as np
 
 from tracker.association import match_to_ground_truth
 from tracker.boxes import BoxesCam
+from tracker.classes import tracked_class
 from tracker.costs import SequenceSensors, link_features
 from tracker.errors import DataError
 from tracker.graph import DetectionGraph, GraphConfig, build_graph
 from tracker.learn.targets import devkit_ignored, ground_truth_assignment, link_labels
 from tracker.nets.inputs import DetectionInputs, LinkInputs, detection_inputs, link_inputs
+from tracker.sequence import Sequence
 from tracker.track import TrackerConfig, estimate_velocities
 
 VELOCITY_MODES = ("none", "gt")
@@ -36,7 +41,7 @@ VELOCITY_MODES = ("none", "gt")
 
 @dataclass(frozen=True, eq=False)
 class LabelledSequence:
-    """One sequence ready for training / evaluation (module docstring).
+    """One sequence ready for fitting, training or evaluation (module docstring).
 
     detections: (N,) class-filtered, frame-sorted; gt: all label rows; gt_id, neutral,
     ignored: (N,) association results; inputs: network inputs of all N detections; sensors:
@@ -63,33 +68,63 @@ class LabelledSequence:
 def load_sequences(root: str | Path, dets_dir: str | Path, names: Iterable[str] | None = None,
                    cls: str = "Car", crop_px: int | None = None, use_ego_motion: bool = True
                    ) -> list[LabelledSequence]:
-    """Sequences with labels and detections; crops of ``crop_px`` where images exist."""
-    from tracker.sequence import Sequence
+    """The labelled sequences that fitting, training and the matching evaluation learn from.
 
+    ``names`` default to every sequence with both labels and detections; crops of ``crop_px``
+    where images exist. DataError (one line naming the file) for: a missing detection folder
+    or file, and no supervision (:func:`require_supervision`), before any detections are read.
+    """
     root, dets_dir = Path(root), Path(dets_dir)
     if not dets_dir.is_dir():
         raise DataError(f"{dets_dir}: detection folder not found")
     if names is None:
         labels = {p.stem for p in (root / "training" / "label_02").glob("*.txt")}
         names = sorted(labels & {p.stem for p in dets_dir.glob("*.txt")})
+    sequences = [Sequence(root, name, dets_dir) for name in names]
+    if not sequences:
+        raise DataError(f"no sequence has both labels under {root} and detections in {dets_dir}")
+    for seq in sequences:
+        if not seq.detections_path.exists():      # (a folder there: the reader says so)
+            raise DataError(f"{seq.detections_path}: detection file not found (sequence "
+                            f"{seq.name})")
+    require_supervision(sequences, cls)
     out = []
-    for name in names:
-        seq = Sequence(root, name, dets_dir)
-        if not seq.sensors["labels"]:
-            raise DataError(f"{seq.label_path}: labels not found (training needs labels)")
-        if not seq.sensors["detections"]:
-            raise DataError(f"{seq.detections_path}: detections not found")
+    for seq in sequences:
         dets = seq.detections.of_class(cls)
         dets = dets[np.argsort(dets.frame, kind="stable")]
         gt_id, neutral = match_to_ground_truth(dets, seq.gt, cls)
         ignored = devkit_ignored(dets, seq.gt, gt_id, neutral, seq.num_frames)
         sensors = SequenceSensors.from_sequence(seq, use_ego_motion)
-        out.append(LabelledSequence(name, dets, seq.gt, seq.num_frames, gt_id, neutral, ignored,
-                                    detection_inputs(dets, sensors, crop_px), sensors, root,
-                                    dets_dir))
-    if not out:
-        raise DataError(f"no sequence has both labels under {root} and detections in {dets_dir}")
+        out.append(LabelledSequence(seq.name, dets, seq.gt, seq.num_frames, gt_id, neutral,
+                                    ignored, detection_inputs(dets, sensors, crop_px), sensors,
+                                    root, dets_dir))
     return out
+
+
+def require_supervision(sequences: list[Sequence], cls: str) -> None:
+    """Refuse to learn from sequences without ground truth (DataError naming the label file).
+
+    Refused: a sequence without a label file, one with an empty one (not a single object,
+    DontCare included), and sequences none of which labels an object of ``cls`` or its neutral
+    class (some may have none: not every sequence shows a cyclist). Without this a fit or a
+    training run "succeeds" on nothing: every detection counts as false, the train MOTA of an
+    empty ground truth reads 100 %, and the model written tracks nothing.
+    """
+    known = tracked_class(cls)
+    labelled = 0
+    for seq in sequences:
+        if not seq.sensors["labels"]:
+            raise DataError(f"{seq.label_path}: label file not found: sequence {seq.name} has "
+                            f"no ground truth to learn from")
+        if len(seq.gt) == 0:
+            raise DataError(f"{seq.label_path}: no labels: sequence {seq.name} has no ground "
+                            f"truth to learn from")
+        labelled += int(np.isin(seq.gt.cls, (known.name, *known.neutral)).sum())
+    if labelled == 0:
+        files = ", ".join(str(seq.label_path) for seq in sequences)
+        names = ", ".join(seq.name for seq in sequences)
+        raise DataError(f"{files}: no {known.name} labels in sequence(s) {names}: nothing to "
+                        f"learn {known.name} tracking from")
 
 
 @dataclass(frozen=True, eq=False)

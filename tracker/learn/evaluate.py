@@ -1,4 +1,8 @@
-"""Tracking a labelled sequence with a net and scoring it (devkit MOTA; tracker.metrics)."""
+"""Tracking labelled sequences with a cost model and counting its errors (devkit; tracker.metrics).
+
+Both fits score with these (:mod:`tracker.fit`, :mod:`tracker.learn`): tracks exactly as
+``python -m tracker.track`` writes them, counts per sequence, and one summary of summed counts.
+"""
 
 from __future__ import annotations
 
@@ -6,33 +10,35 @@ from collections.abc import Iterable
 from typing import Any
 
 from tracker.boxes import BoxesCam
+from tracker.costs import CostModel
 from tracker.costs.learned import LearnedCostModel
 from tracker.learn.data import LabelledSequence
 from tracker.metrics import EvalConfig, evaluate
-from tracker.metrics.clear import MotCounts
-from tracker.nets import TrackingNet
+from tracker.metrics.clear import MotCounts, clear_mot
 from tracker.track import Tracker, TrackerConfig
 
 
-def track_sequences(net: TrackingNet, sequences: Iterable[LabelledSequence],
+def track_sequences(model: CostModel, sequences: Iterable[LabelledSequence],
                     config: TrackerConfig) -> dict[str, BoxesCam]:
-    """Tracks per sequence, exactly as ``python -m tracker.track`` would produce them (with
-    the backend tracking uses: numpy for a net without appearance branches)."""
-    model = LearnedCostModel.from_net(net)
+    """Tracks per sequence name, exactly as ``python -m tracker.track`` would produce them with
+    ``model`` and ``config`` (the sequence's ego-motion poses and sensors; a net's model is
+    ``LearnedCostModel.from_net(net)``, the numpy backend for a net without appearance)."""
     tracker = Tracker(model, config, reduced_costs=False, keep_records=False)
     out = {}
     for seq in sequences:
-        # The sequence's inputs are those the tracker would compute (same detections).
-        model.remember_inputs(seq.detections, seq.sensors, seq.inputs)
+        if isinstance(model, LearnedCostModel):
+            # The sequence's inputs are those the tracker would compute (same detections).
+            model.remember_inputs(seq.detections, seq.sensors, seq.inputs)
         result = tracker.track_detections(seq.detections, seq.num_frames,
                                           seq.sensors.T_world_from_cam, sensors=seq.sensors)
         out[seq.name] = result.tracks
     return out
 
 
-def sequence_counts(sequences: list[LabelledSequence], tracks: dict[str, BoxesCam],
+def sequence_counts(sequences: Iterable[LabelledSequence], tracks: dict[str, BoxesCam],
                     cls: str = "car") -> dict[str, MotCounts]:
-    """Per-sequence devkit counts (2D)."""
+    """Devkit counts (2D) per sequence name of ``tracks`` (by name) against the labels."""
+    sequences = list(sequences)
     ev = evaluate({s.name: s.gt for s in sequences}, tracks,
                   {s.name: s.num_frames for s in sequences}, EvalConfig(cls=cls.lower(),
                                                                         mode="2d"))
@@ -40,9 +46,8 @@ def sequence_counts(sequences: list[LabelledSequence], tracks: dict[str, BoxesCa
 
 
 def summarise(counts: Iterable[MotCounts]) -> dict[str, Any]:
-    """MOTA, MOTP, MT, ML, IDS, FRAG, FP, FN of summed counts (tracker.metrics.clear_mot)."""
-    from tracker.metrics.clear import clear_mot
-
-    total = clear_mot(MotCounts.combine(list(counts)))
+    """MOTA, MOTP, MT, ML (fractions), IDS, FRAG, FP, FN (ints) of summed counts
+    (:func:`tracker.metrics.clear.clear_mot`; MOTA is -inf without GT)."""
+    total = clear_mot(MotCounts.combine(counts))
     return {"mota": total.mota, "motp": total.motp, "mt": total.mt, "ml": total.ml,
             "ids": total.ids, "frag": total.frag, "fp": total.fp, "fn": total.fn}

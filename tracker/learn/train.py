@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from tracker.costs.learned import LearnedCostModel
 from tracker.geometry import bev_corners
 from tracker.learn.data import VELOCITY_MODES, LabelledSequence, TrainingWindow, make_windows
 from tracker.learn.evaluate import sequence_counts, summarise, track_sequences
@@ -55,6 +56,7 @@ from tracker.learn.matching import (
     candidate_pairs,
     net_pair_scores,
 )
+from tracker.learn.output_settings import choose_output_settings
 from tracker.nets import (
     DetectionInputs,
     LinkInputs,
@@ -66,15 +68,6 @@ from tracker.nets import (
 from tracker.track import TrackerConfig
 
 MODES = ("end2end", "piecewise")
-#: Output post-processing settings (:mod:`tracker.postprocess`) tried after training, chosen by
-#: the devkit MOTA of the training sequences (:func:`fit_output_settings`): every combination of
-#: OUTPUT_GRID, then each OUTPUT_REFINE value on the best of them (smoothing barely interacts
-#: with the others, and the product would triple the search, which runs after every epoch).
-#: Gaps are always filled up to the graph's longest link (every fold chose that when 0 and 4
-#: were on offer too).
-OUTPUT_GRID: dict[str, tuple] = {"min_track_length": (1, 3),
-                                 "extend_start_frames": (0, 1, 2)}
-OUTPUT_REFINE: dict[str, tuple] = {"smooth_frames": (0, 1, 2)}
 NEW_END_GRID = (1.0, 2.0, 3.0, 4.0, 6.0)
 LINK_SCALE_GRID = (0.5, 1.0)
 CHECKPOINT_FORMAT = "mot-workbench/training-checkpoint"
@@ -98,8 +91,9 @@ class TrainConfig:
     val_every:       steps between validation matching-error records (0: only at epoch ends).
     net:             architecture; its branches are cut to the inputs the data have.
     tracker:         the tracker settings the model is trained for and shipped with.
-    fit_output:      after training, choose the output post-processing (:data:`OUTPUT_GRID`)
-                     on the training sequences' MOTA (else keep ``tracker``'s).
+    fit_output:      after training, choose the output post-processing on the training
+                     sequences' MOTA (:mod:`tracker.learn.output_settings`; else keep
+                     ``tracker``'s).
     pretrain_epochs: end2end only: the first epochs train the nets piecewise (BCE), the hinge
                      takes over after them (0: the hinge from the start, as in the paper).
     aux_bce:         end2end only: weight of the piecewise BCE losses added to the hinge
@@ -392,7 +386,8 @@ def train(sequences: list[LabelledSequence], config: TrainConfig,
         epoch_model = functools.cache(lambda: complete_model(net, sequences, config))
         if val is not None:
             complete = epoch_model()
-            tracks = track_sequences(complete.net, val.sequences, complete.tracker)
+            tracks = track_sequences(LearnedCostModel.from_net(complete.net), val.sequences,
+                                     complete.tracker)
             counts = sequence_counts(val.sequences, tracks, config.tracker.cls)
             val_summary = summarise(counts.values())
             val_error, view = _validate(net, val, config)
@@ -431,42 +426,16 @@ def complete_model(net: TrackingNet, sequences: list[LabelledSequence], config: 
                    ) -> TrainedModel:
     """The trackable model at this point of training: the net itself (end2end), or a copy with
     new / end and the link scale fitted on ``sequences`` (piecewise, :func:`fit_new_end`); and
-    the tracker settings, output post-processing fitted on ``sequences`` when
-    ``config.fit_output`` (:func:`fit_output_settings`)."""
+    the tracker settings, output post-processing chosen on ``sequences`` when
+    ``config.fit_output`` (:func:`tracker.learn.output_settings.choose_output_settings`)."""
     if config.mode == "piecewise":
         import copy
 
         net = copy.deepcopy(net).eval()
         fit_new_end(net, sequences, config.tracker)
-    tracker = fit_output_settings(net, sequences, config.tracker) if config.fit_output \
-        else config.tracker
+    tracker = (choose_output_settings(LearnedCostModel.from_net(net), sequences, config.tracker)
+               if config.fit_output else config.tracker)
     return TrainedModel(net, tracker)
-
-
-def fit_output_settings(net: TrackingNet, sequences: list[LabelledSequence],
-                        tracker: TrackerConfig) -> TrackerConfig:
-    """``tracker`` with the output post-processing that gives the best devkit MOTA on
-    ``sequences`` (:data:`OUTPUT_GRID`, then :data:`OUTPUT_REFINE`; tracked once without
-    post-processing, then post-processed per candidate)."""
-    import itertools
-
-    from tracker.postprocess import postprocess_with
-
-    raw = track_sequences(net, sequences, tracker.without_postprocessing())
-    frames = {s.name: s.num_frames for s in sequences}
-
-    def mota(candidate: TrackerConfig) -> float:
-        tracks = {n: postprocess_with(b, candidate, frames[n]) for n, b in raw.items()}
-        return summarise(sequence_counts(sequences, tracks, tracker.cls).values())["mota"]
-
-    keys = list(OUTPUT_GRID)
-    filled = replace(tracker, interpolate_max_gap=tracker.graph.max_gap)
-    candidates = [replace(filled, **dict(zip(keys, values, strict=True)))
-                  for values in itertools.product(*(OUTPUT_GRID[k] for k in keys))]
-    best = max(candidates, key=mota)        # the first of equals, as the grid lists them
-    for key, values in OUTPUT_REFINE.items():
-        best = max((replace(best, **{key: v}) for v in values), key=mota)
-    return best
 
 
 def _step(net: TrackingNet, optimiser: torch.optim.Optimizer, batch: list[TrainingWindow],
@@ -533,8 +502,8 @@ def fit_new_end(net: TrackingNet, sequences: list[LabelledSequence], tracker: Tr
             with torch.no_grad():
                 net.theta_new.fill_(-c)
                 net.theta_end.fill_(-c)
-            counts = sequence_counts(sequences, track_sequences(net, sequences, tracker),
-                                     tracker.cls)
+            tracks = track_sequences(LearnedCostModel.from_net(net), sequences, tracker)
+            counts = sequence_counts(sequences, tracks, tracker.cls)
             score = summarise(counts.values())["mota"]
             if score > best_mota:
                 best, best_mota = (c, s), score
