@@ -77,11 +77,8 @@ def _run(args: argparse.Namespace) -> int:
     grid = fit.QUICK_GRID if args.quick else fit.GRID
     total = math.prod(len(values) for values in grid.values())
     with tqdm(total=total, desc=f"fit {cls}", unit="setting", file=sys.stderr) as bar:
-        def on_progress(done: int, total: int) -> None:
-            bar.total, bar.n = total, done
-            bar.refresh()
-
-        candidates = fit.search(sequences, model, config, grid, progress=on_progress)
+        candidates = fit.search(sequences, model, config, grid,
+                                progress=lambda done, _: bar.update(done - bar.n))
     best = candidates[best_index(candidates)]
     full = summarise(best.counts.values())
     cv = fit.cross_validate_choice(candidates, names)
