@@ -23,12 +23,14 @@ runs. :func:`event_tags` is the pure rule table; :func:`auto_annotations` gather
 
 from __future__ import annotations
 
+import math
+import numbers
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from tracker.errors import DataError
-from workbench.annotate.store import Annotation
+from tracker.errors import ConfigError, DataError, check_int
+from workbench.annotate.records import Annotation
 
 if TYPE_CHECKING:          # numpy and the evaluation (scipy) are imported when a run is tagged:
     import numpy as np  # the command line builds AutoTagConfig for its --help
@@ -39,7 +41,9 @@ if TYPE_CHECKING:          # numpy and the evaluation (scipy) are imported when 
 
 @dataclass(frozen=True)
 class AutoTagConfig:
-    """Thresholds of the rules in the module docstring."""
+    """Thresholds of the rules in the module docstring, each checked against
+    :data:`THRESHOLD_RANGES` when built (a NaN threshold would make its rule silently never
+    fire; a negative IoU always fire)."""
 
     occlusion_min: int = 2
     truncation_min: float = 0.3
@@ -47,6 +51,34 @@ class AutoTagConfig:
     dark_max: float = 50.0
     detection_iou: float = 0.5
     fp_gt_iou_max: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name, (lo, hi) in THRESHOLD_RANGES.items():
+            value = getattr(self, name)
+            if name == "occlusion_min":
+                check_int(f"field {name}", value)
+            if isinstance(value, bool) or not isinstance(value, numbers.Real) \
+                    or not math.isfinite(value) or not lo <= value <= hi:
+                raise ConfigError(f"field {name}: must be a finite number in [{lo:g}, {hi:g}], "
+                                  f"got {value!r}")
+
+
+#: Inclusive range of each threshold: KITTI occlusion levels 0-3, truncation a fraction or
+#: KITTI tracking's levels 0-2, a distance in metres (finite), a grey level 0-255, IoUs 0-1.
+THRESHOLD_RANGES = {"occlusion_min": (0, 3), "truncation_min": (0.0, 2.0),
+                    "distance_min_m": (0.0, 1e6), "dark_max": (0.0, 255.0),
+                    "detection_iou": (0.0, 1.0), "fp_gt_iou_max": (0.0, 1.0)}
+#: The ``annotate auto`` option of each threshold: field -> (option, type, meaning).
+THRESHOLD_OPTIONS = {
+    "occlusion_min": ("--occlusion-min", int, "KITTI occlusion level"),
+    "truncation_min": ("--truncation-min", float, "truncation"),
+    "distance_min_m": ("--distance-min", float, "metres"),
+    "dark_max": ("--dark-max", float, "mean grey level"),
+    "detection_iou": ("--det-iou", float, "a GT box with no detection this close is a "
+                                          "detector miss"),
+    "fp_gt_iou_max": ("--fp-iou-max", float, "an FP this far from every GT box is a detector "
+                                            "false positive"),
+}
 
 
 def event_tags(records: ErrorRecords, brightness: np.ndarray, detection_iou: np.ndarray,

@@ -26,6 +26,7 @@ earlier ones' result.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import shutil
@@ -34,14 +35,22 @@ from pathlib import Path
 
 import numpy as np
 
-from tracker.boxes import BoxesCam, BoxesError
+from tracker.boxes import (
+    MAX_ABS_PIXEL,
+    MAX_ABS_ROTATION_RAD,
+    MAX_ABS_XZ_M,
+    MAX_ABS_Y_M,
+    MAX_SIZE_M,
+    BoxesCam,
+    BoxesError,
+)
 from tracker.calib import load_calib
 from tracker.classes import DONTCARE, KITTI_CLASSES, kitti_class
 from tracker.errors import DataError
 from tracker.geometry import project_boxes_to_image
-from tracker.kitti import TRACKING_FIELDS, load_tracking_file
-from tracker.outputs import atomic_folder
-from workbench.annotate.store import Annotation, utc_now
+from tracker.kitti import INT_FIELD_RANGES, TRACKING_FIELDS, load_tracking_file
+from tracker.outputs import atomic_folder, check_output_folder
+from workbench.annotate.records import Annotation, utc_now
 
 #: Fields a correction may set, in label_02 column order.
 LABEL_FIELDS = TRACKING_FIELDS[1:17]
@@ -69,40 +78,78 @@ def parse_fields(text: str) -> dict:
     return check_fields(values)
 
 
-def check_fields(values: dict) -> dict:
-    """Typed, range-checked label fields (DataError "field NAME: ...")."""
+#: Inclusive range of each numeric label field a correction may set: the integer ranges the
+#: label reader enforces (:data:`tracker.kitti.INT_FIELD_RANGES`; a correction's track id is an
+#: object's, so not -1, DontCare's) and the plausible box of :mod:`tracker.boxes` (metres,
+#: radians, pixels), so a stored correction always exports as a label file the readers take.
+FIELD_RANGES: dict[str, tuple[float, float]] = {
+    "track_id": (0, INT_FIELD_RANGES["track_id"][1]),
+    "occluded": (0, INT_FIELD_RANGES["occluded"][1]),
+    "truncated": (0.0, 2.0),                    # a fraction, or KITTI tracking's levels 0/1/2
+    "alpha": (-MAX_ABS_ROTATION_RAD, MAX_ABS_ROTATION_RAD),
+    **{name: (-MAX_ABS_PIXEL, MAX_ABS_PIXEL) for name in ("x1", "y1", "x2", "y2")},
+    **{name: (0.0, MAX_SIZE_M) for name in ("h", "w", "l")},   # and > 0
+    "x": (-MAX_ABS_XZ_M, MAX_ABS_XZ_M),
+    "y": (-MAX_ABS_Y_M, MAX_ABS_Y_M),
+    "z": (-MAX_ABS_XZ_M, MAX_ABS_XZ_M),
+    "rotation_y": (-MAX_ABS_ROTATION_RAD, MAX_ABS_ROTATION_RAD),
+}
+_INTEGER_FIELDS = ("track_id", "occluded")
+
+
+def check_fields(values) -> dict:
+    """Typed, range-checked label fields (DataError "field NAME: ..."): a known class for
+    ``type``, every number finite and within :data:`FIELD_RANGES`, integers for track_id and
+    occluded (``7`` or ``7.0``; ``1e30`` is out of range, never truncated), sizes > 0."""
+    if not isinstance(values, dict):
+        raise DataError(f"field correction: fields must be an object {{NAME: VALUE}}, got "
+                        f"{type(values).__name__}")
     out = {}
     for name, value in values.items():
         if name not in LABEL_FIELDS:
             raise DataError(f"field {name}: not a label field (one of {', '.join(LABEL_FIELDS)})")
         if name == "type":
-            cls = kitti_class(str(value))
+            cls = kitti_class(str(value)) if isinstance(value, str) else None
             if cls is None or cls == DONTCARE:
                 raise DataError(f"field type: {value!r} is not an object class (one of "
                                 f"{', '.join(c for c in KITTI_CLASSES if c != DONTCARE)})")
             out[name] = cls
             continue
-        try:
-            number = float(value)
-        except (TypeError, ValueError):
-            raise DataError(f"field {name}: not a number ({value!r})") from None
-        if not math.isfinite(number):
-            raise DataError(f"field {name}: not finite ({value!r})")
-        if name in ("track_id", "occluded"):
-            if number != int(number):
-                raise DataError(f"field {name}: expected an integer, got {value!r}")
-            number = int(number)
-            if name == "track_id" and number < 0:
-                raise DataError(f"field track_id: must be >= 0, got {number}")
-            if name == "occluded" and not 0 <= number <= 3:
-                raise DataError(f"field occluded: must be 0, 1, 2 or 3, got {number}")
-        elif name in ("h", "w", "l") and number <= 0:
+        number = _integer(name, value) if name in _INTEGER_FIELDS else _number(name, value)
+        lo, hi = FIELD_RANGES[name]
+        if name in ("h", "w", "l") and number <= 0:
             raise DataError(f"field {name}: a size must be positive, got {number}")
-        elif name == "truncated" and not 0 <= number <= 2:
-            raise DataError(f"field truncated: must be in [0, 2] (a fraction, or KITTI "
-                            f"tracking's levels 0/1/2), got {number}")
+        if not lo <= number <= hi and not (name == "alpha" and number == -10):
+            raise DataError(f"field {name}: {number:g} is outside [{lo:g}, {hi:g}]"
+                            f"{' (-10: unknown)' if name == 'alpha' else ''}")
         out[name] = number
     return out
+
+
+def _number(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | str):
+        raise DataError(f"field {name}: not a number ({value!r})")
+    try:
+        number = float(value)
+    except (ValueError, OverflowError):
+        raise DataError(f"field {name}: not a number ({value!r})") from None
+    if not math.isfinite(number):
+        raise DataError(f"field {name}: not finite ({value!r})")
+    return number
+
+
+def _integer(name: str, value) -> int:
+    """An integer from ``7``, ``"7"`` or an integral ``7.0`` (text parsed exactly, so a large
+    id is not rounded through a float)."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if isinstance(value, str):
+        with contextlib.suppress(ValueError):
+            return int(value.strip())
+    number = _number(name, value)
+    if number != int(number):
+        raise DataError(f"field {name}: expected an integer, got {value!r}")
+    return int(number)
 
 
 def complete_added_fields(fields: dict, calib_path: Path) -> dict:
@@ -129,8 +176,15 @@ def complete_added_fields(fields: dict, calib_path: Path) -> dict:
 def check_correction(index, a: Annotation, correction: dict) -> None:
     """Raise DataError unless ``correction`` applies to the labels of ``index`` (a
     :class:`workbench.annotate.references.DataIndex`)."""
+    if not isinstance(correction, dict):
+        raise DataError(f"field correction: expected an object {{\"op\": ...}}, got "
+                        f"{type(correction).__name__}")
+    unknown = sorted(set(correction) - {"op", "fields"})
+    if unknown:
+        raise DataError(f"field correction: unknown key(s) {', '.join(map(repr, unknown))} "
+                        f"(a correction has op and fields)")
     op = correction.get("op")
-    if op not in OPS:
+    if not isinstance(op, str) or op not in OPS:
         raise DataError(f"field correction: op {op!r} is not one of {', '.join(OPS)}")
     if a.gt_id is None:
         raise DataError("field gt_id: missing")
@@ -139,7 +193,7 @@ def check_correction(index, a: Annotation, correction: dict) -> None:
     if op == "add":
         if a.frame_stop is not None:
             raise DataError("field frame_stop: an added box is on one frame")
-        fields = check_fields(correction.get("fields") or {})
+        fields = check_fields(correction.get("fields", {}))
         missing = [name for name in LABEL_FIELDS if name not in fields]
         if missing:
             raise DataError(f"field correction: an added box needs every label field "
@@ -155,7 +209,7 @@ def check_correction(index, a: Annotation, correction: dict) -> None:
         if correction.keys() - {"op"}:
             raise DataError("field correction: a delete carries no fields")
         return
-    fields = check_fields(correction.get("fields") or {})
+    fields = check_fields(correction.get("fields", {}))
     if not fields:
         raise DataError("field correction: a modify needs at least one FIELD=VALUE")
     new_id = fields.get("track_id")
@@ -278,10 +332,15 @@ class ExportSummary:
 
 
 def export_label_02(data_root: str | Path, corrections: list[Annotation], out: str | Path,
-                    database: str | Path | None = None) -> ExportSummary:
+                    database: str | Path | None = None, overwrite: bool = False
+                    ) -> ExportSummary:
     """Write the corrected data root ``out`` (module docstring). ``corrections`` are the
-    correction annotations of ``data_root``; an existing ``out`` is replaced only when it is a
-    previous export (it holds ``corrections.json``)."""
+    correction annotations of ``data_root``. An existing ``out`` is refused unless it is a
+    previous export (:func:`tracker.outputs.check_output_folder`: its stamp says so, and it
+    holds nothing else) and ``overwrite`` is given; then it is replaced whole.
+
+    Each correction is checked again before anything is written (a database written by an
+    older version may hold one out of range), naming its annotation."""
     root = Path(data_root).expanduser().resolve()
     out = Path(out).expanduser().absolute()
     label_dir = root / "training" / "label_02"
@@ -289,20 +348,30 @@ def export_label_02(data_root: str | Path, corrections: list[Annotation], out: s
         raise DataError(f"{label_dir}: no label files to correct")
     if out.resolve() == root or root in out.resolve().parents:
         raise DataError(f"--out {out}: must not be inside the data root {root}")
+    check_output_folder(out, overwrite, WRITER)
     by_seq: dict[str, list[Annotation]] = {}
     for a in sorted(corrections, key=lambda a: (a.created_utc, a.id or 0)):
         if a.correction is None:
             continue
         if Path(a.data_root).resolve() != root:
             raise DataError(f"annotation {a.id}: made on {a.data_root}, not {root}")
+        try:
+            correction = a.correction_dict
+            if not isinstance(correction, dict) or correction.get("op") not in OPS:
+                raise DataError("field correction: not a correction this program wrote")
+            if "fields" in correction:
+                check_fields(correction["fields"])
+        except DataError as exc:
+            raise DataError(f"annotation {a.id} ({a.uid}): {exc}; remove it (annotate remove "
+                            f"{a.id}) and make it again") from None
         by_seq.setdefault(a.seq, []).append(a)
     unknown = sorted(set(by_seq) - {p.stem for p in label_dir.glob("*.txt")})
     if unknown:
         raise DataError(f"corrections for sequence(s) without a label file: {', '.join(unknown)}")
 
     applied, warnings, record = 0, [], []
-    # Replaced whole (temporary sibling, then rename) only when a previous export (checked above).
-    with atomic_folder(out, overwrite=True, writer=WRITER) as tmp:
+    # Replaced whole (temporary sibling, then rename), checked again at the swap.
+    with atomic_folder(out, overwrite=overwrite, writer=WRITER) as tmp:
         labels_out = tmp / "training" / "label_02"
         labels_out.mkdir(parents=True)
         for path in sorted(label_dir.glob("*.txt")):

@@ -21,7 +21,7 @@ from tracker.boxes import BoxesCam
 from tracker.errors import DataError
 from tracker.kitti import load_detections, load_tracking_file
 from tracker.sequence import Sequence, list_sequences
-from workbench.annotate.store import Annotation
+from workbench.annotate.records import Annotation
 
 
 @dataclass(frozen=True)

@@ -36,8 +36,9 @@ import rerun as rr
 from tracker.boxes import BoxesCam
 from tracker.kitti import load_detections
 from workbench.analysis.run import RunData
+from workbench.annotate.records import Annotation
 from workbench.annotate.references import parse_event_id
-from workbench.annotate.store import Annotation, AnnotationStore
+from workbench.annotate.store import AnnotationStore
 from workbench.replay.rerun_log import boxes_archetype
 
 ROOT = "world/ego/annotations"

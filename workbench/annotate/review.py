@@ -27,40 +27,26 @@ HTTP API (JSON): ``GET /_review/api/state`` (vocabulary, tags per event), ``POST
 ``{"error"}`` when refused: nothing written), ``DELETE /_review/api/tags/ID`` (a human tag made
 on an event of this report).
 
-Exposure: binds 127.0.0.1 unless ``--bind ADDR`` is given explicitly (the library refuses any
-other address without ``allow_remote``); anyone who can reach the port can write tags. On
-loopback, requests whose ``Host`` is not this server's address are refused (against DNS
-rebinding); writes
-need ``Content-Type: application/json`` and, when the browser sends one, a same-origin
-``Origin`` (a page on another site cannot post tags through the reviewer's browser).
+The HTTP server, its limits and its exposure: :mod:`.review_server` (binds 127.0.0.1 unless
+``--bind ADDR`` is given; anyone who can reach the port can write tags).
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
-import ipaddress
 import json
-import mimetypes
-import re
 import signal
-import socket
 import sys
 import threading
 from dataclasses import asdict
-from http import HTTPStatus
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
-from urllib.parse import unquote, urlsplit
 
 from tracker.cli.common import run_command
 from tracker.errors import DataError
+from workbench.annotate.review_server import DEFAULT_PORT
 
-STATIC = Path(__file__).parent / "static"
-PREFIX = "/_review/"
-MAX_BODY_BYTES = 64 * 1024
 MAX_NOTE_CHARS = 2000
-DEFAULT_PORT = 8765
 
 
 # ---------------------------------------------------------------------------------- the app
@@ -121,7 +107,8 @@ class ReviewApp:
 
     # ------------------------------------------------------------------------------ api
     def state(self) -> dict:
-        from workbench.annotate.store import AnnotationStore, login_name
+        from workbench.annotate.records import login_name
+        from workbench.annotate.store import AnnotationStore
         from workbench.annotate.summary import tags_by_event
 
         with AnnotationStore(self.db, readonly=True) as store:
@@ -141,8 +128,9 @@ class ReviewApp:
 
     def save(self, payload) -> dict:
         """Check and store one human tag on an event; DataError (nothing written) when refused."""
+        from workbench.annotate.records import UID, Annotation
         from workbench.annotate.references import check_annotation, parse_event_id
-        from workbench.annotate.store import UID, Annotation, AnnotationStore
+        from workbench.annotate.store import AnnotationStore
 
         if not isinstance(payload, dict):
             raise DataError("expected a JSON object")
@@ -210,185 +198,6 @@ def read_report_events(report: Path) -> dict[str, int]:
     return events
 
 
-# ------------------------------------------------------------------------------- the server
-def is_loopback(host: str) -> bool:
-    """True when every address ``host`` resolves to is a loopback address."""
-    try:
-        infos = socket.getaddrinfo(host, None)
-    except socket.gaierror:
-        return False
-    return bool(infos) and all(ipaddress.ip_address(info[4][0].split("%")[0]).is_loopback
-                               for info in infos)
-
-
-class ReviewServer(ThreadingHTTPServer):
-    """The HTTP server of a :class:`ReviewApp` (module docstring)."""
-
-    daemon_threads = True
-
-    def __init__(self, app: ReviewApp, host: str = "127.0.0.1", port: int = DEFAULT_PORT,
-                 allow_remote: bool = False):
-        if not is_loopback(host) and not allow_remote:
-            raise DataError(f"refusing to serve on {host}: the review page writes to the "
-                            f"annotation database and has no login; it binds 127.0.0.1 unless "
-                            f"--bind {host} is given explicitly")
-        self.app = app
-        super().__init__((host, port), _Handler)
-        self.host = host
-        bound = self.server_address[1]
-        names = {"127.0.0.1", "localhost", "[::1]", host}
-        #: Host headers accepted; None (any) once serving beyond loopback was asked for
-        #: explicitly, as remote browsers name the machine however they reach it.
-        self.allowed_hosts = {f"{name}:{bound}" for name in names} if is_loopback(host) \
-            else None
-
-    @property
-    def url(self) -> str:
-        host = "127.0.0.1" if self.host in ("0.0.0.0", "::") else self.host
-        return f"http://{host}:{self.server_address[1]}/"
-
-
-class _Handler(BaseHTTPRequestHandler):
-    server: ReviewServer
-    protocol_version = "HTTP/1.1"
-
-    def log_message(self, format, *args) -> None:        # noqa: A002 (the base's name)
-        pass                                               # quiet: the terminal is the user's
-
-    # ---------------------------------------------------------------------------- verbs
-    def do_GET(self) -> None:
-        if not self._host_ok():
-            return
-        path = urlsplit(self.path).path
-        if path == PREFIX + "api/state":
-            self._json(HTTPStatus.OK, self.server.app.state())
-        elif path in (PREFIX + "review.js", PREFIX + "review.css"):
-            self._file(STATIC / path[len(PREFIX):])
-        else:
-            self._report_file(path)
-
-    def do_POST(self) -> None:
-        if not self._write_ok():
-            return
-        if urlsplit(self.path).path != PREFIX + "api/tags":
-            self._json(HTTPStatus.NOT_FOUND, {"error": f"no such endpoint {self.path}"})
-            return
-        payload = self._body()
-        if payload is None:
-            return
-        self._answer(HTTPStatus.CREATED, lambda: self.server.app.save(payload))
-
-    def do_DELETE(self) -> None:
-        if not self._write_ok():
-            return
-        match = re.fullmatch(re.escape(PREFIX) + r"api/tags/(\d+)", urlsplit(self.path).path)
-        if match is None:
-            self._json(HTTPStatus.NOT_FOUND, {"error": f"no such endpoint {self.path}"})
-            return
-        self._answer(HTTPStatus.OK, lambda: self.server.app.delete(int(match[1])))
-
-    # ---------------------------------------------------------------------------- checks
-    def _host_ok(self) -> bool:
-        allowed = self.server.allowed_hosts
-        if allowed is not None and self.headers.get("Host") not in allowed:
-            self._json(HTTPStatus.FORBIDDEN, {"error": f"unexpected Host header "
-                                                       f"{self.headers.get('Host')!r}"})
-            return False
-        return True
-
-    def _write_ok(self) -> bool:
-        if not self._host_ok():
-            return False
-        origin = self.headers.get("Origin")
-        if origin is not None and origin != f"http://{self.headers.get('Host')}":
-            self._json(HTTPStatus.FORBIDDEN, {"error": f"cross-origin write from {origin!r}"})
-            return False
-        if self.command == "POST" and \
-                self.headers.get("Content-Type", "").split(";")[0].strip() != "application/json":
-            self._json(HTTPStatus.UNSUPPORTED_MEDIA_TYPE,
-                       {"error": "send Content-Type: application/json"})
-            return False
-        return True
-
-    def _body(self):
-        try:
-            length = int(self.headers.get("Content-Length", "0"))
-        except ValueError:
-            length = -1
-        if not 0 < length <= MAX_BODY_BYTES:
-            self._json(HTTPStatus.REQUEST_ENTITY_TOO_LARGE if length > MAX_BODY_BYTES
-                       else HTTPStatus.BAD_REQUEST,
-                       {"error": f"a JSON body of 1 to {MAX_BODY_BYTES} bytes"})
-            return None
-        try:
-            return json.loads(self.rfile.read(length).decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            self._json(HTTPStatus.BAD_REQUEST, {"error": f"not JSON: {exc}"})
-            return None
-
-    def _answer(self, status: HTTPStatus, action) -> None:
-        try:
-            result = action()
-        except DataError as exc:
-            self._json(HTTPStatus.BAD_REQUEST, {"error": str(exc)})
-            return
-        except Exception as exc:   # a bug: say so in one line, keep serving
-            self._json(HTTPStatus.INTERNAL_SERVER_ERROR,
-                       {"error": f"internal error: {type(exc).__name__}: {exc}"})
-            print(f"internal error: {type(exc).__name__}: {exc}", file=sys.stderr)
-            return
-        self._json(status, result)
-
-    # ---------------------------------------------------------------------------- replies
-    def _send(self, status: HTTPStatus, body: bytes, content_type: str) -> None:
-        self.send_response(status)
-        self.send_header("Content-Type", content_type)
-        self.send_header("Content-Length", str(len(body)))
-        self.send_header("Cache-Control", "no-store")
-        self.send_header("X-Content-Type-Options", "nosniff")
-        self.end_headers()
-        if self.command != "HEAD":
-            self.wfile.write(body)
-
-    def _json(self, status: HTTPStatus, payload) -> None:
-        self._send(status, json.dumps(payload).encode(), "application/json; charset=utf-8")
-
-    def _file(self, path: Path) -> None:
-        content_type = mimetypes.guess_type(path.name)[0] or "application/octet-stream"
-        if content_type.startswith("text/") or content_type.endswith("javascript"):
-            content_type += "; charset=utf-8"
-        self._send(HTTPStatus.OK, path.read_bytes(), content_type)
-
-    def _report_file(self, url_path: str) -> None:
-        report = self.server.app.report
-        path = (report / unquote(url_path).lstrip("/")).resolve()
-        if path != report and report not in path.parents:
-            self._json(HTTPStatus.FORBIDDEN, {"error": "outside the report folder"})
-            return
-        if path.is_dir():
-            path = path / "index.html"
-        if not path.is_file() and url_path == "/favicon.ico":
-            self._send(HTTPStatus.NO_CONTENT, b"", "image/x-icon")   # no console error
-            return
-        if not path.is_file():
-            self._json(HTTPStatus.NOT_FOUND, {"error": f"not found: {url_path}"})
-            return
-        if path.suffix.lower() in (".html", ".htm"):
-            self._send(HTTPStatus.OK, inject(path.read_text(encoding="utf-8")).encode(),
-                       "text/html; charset=utf-8")
-        else:
-            self._file(path)
-
-
-def inject(html: str) -> str:
-    """The page with the review style sheet and script added before ``</body>`` (or at the
-    end when it has none)."""
-    tags = (f'<link rel="stylesheet" href="{PREFIX}review.css">\n'
-            f'<script src="{PREFIX}review.js" defer></script>\n')
-    index = html.lower().rfind("</body>")
-    return html + tags if index < 0 else html[:index] + tags + html[index:]
-
-
 # ---------------------------------------------------------------------------------- the CLI
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m workbench.review", description=__doc__,
@@ -403,7 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--results", type=Path, default=None,
                         help="the run's results folder (default: metrics.json results)")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT,
-                        help=f"port (default {DEFAULT_PORT}; 0 = any free port)")
+                        help=f"port 0 to 65535 (default {DEFAULT_PORT}; 0 = any free port)")
     parser.add_argument("--bind", default=None,
                         help="address to serve on (default 127.0.0.1: this machine only; any "
                              "other address lets everyone who reaches it write tags)")
@@ -416,6 +225,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from workbench.annotate.review_server import ReviewServer, check_port, is_loopback
+
+    check_port(args.port)                   # before reading the report
     app = ReviewApp.from_report(args.report, args.db, args.data, args.results)
     host = args.bind if args.bind is not None else "127.0.0.1"
     server = ReviewServer(app, host, args.port, allow_remote=args.bind is not None)

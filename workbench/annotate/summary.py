@@ -17,7 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from workbench.annotate.references import parse_event_id
-from workbench.annotate.store import BUILTIN_TAGS, AnnotationStore
+from workbench.annotate.schema import BUILTIN_TAGS
+from workbench.annotate.store import AnnotationStore
 
 
 @dataclass(frozen=True)

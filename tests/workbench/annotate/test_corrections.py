@@ -128,11 +128,17 @@ def test_export_replaces_its_own_folder_only_and_warns_on_a_correction_left_with
     assert code == 2 and "never replaces it" in capsys.readouterr().err
     assert (foreign / "notes.txt").read_text() == "mine"
     out = tmp_path / "out"
-    for _ in range(2):                    # the second export replaces the first
-        code = main(["--db", str(db), "--data", str(world_root), "export", "--format",
-                     "label_02", "--out", str(out)])
-        err = capsys.readouterr().err
-        assert code == 0 and "not applied" in err
+    export = ["--db", str(db), "--data", str(world_root), "export", "--format", "label_02",
+              "--out", str(out)]
+    assert main(export) == 0 and "not applied" in capsys.readouterr().err
+    before = (out / "corrections.json").read_text()
+    code = main(export)                   # the same again: refused without --overwrite
+    assert code == 2 and "pass --overwrite" in capsys.readouterr().err
+    assert (out / "corrections.json").read_text() == before
+    assert main([*export, "--overwrite"]) == 0        # replaces the first
+    assert "not applied" in capsys.readouterr().err
+    assert json.loads((out / "corrections.json").read_text())["made_utc"] != \
+        json.loads(before)["made_utc"]
     provenance = json.loads((out / "corrections.json").read_text())
     assert len(provenance["applied"]) == 1 and len(provenance["warnings"]) == 1
     assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []

@@ -19,7 +19,8 @@ from tests.browser import broken_images, console_errors
 from tests.workbench.annotate.conftest import REPO, run_cli
 from tests.workbench.report_fixture import report_events, write_report
 from tracker.errors import DataError
-from workbench.annotate.review import ReviewApp, ReviewServer
+from workbench.annotate.review import ReviewApp
+from workbench.annotate.review_server import ReviewServer
 
 BOGUS_EVENT = "0000:3:FP:-1:4242"
 
