@@ -232,11 +232,12 @@ def check_output_file(path: str | Path, option: str = "--out", *, overwrite: boo
 
 
 def write_file_atomically(path: str | Path, text: str) -> None:
-    """Write ``text`` to a temporary sibling and rename it onto ``path`` (whole or absent)."""
+    """Write ``text`` (UTF-8, whatever the locale) to a temporary sibling and rename it onto
+    ``path`` (whole or absent)."""
     path = Path(path)
     tmp = temporary_path(path)
     try:
-        tmp.write_text(text)
+        tmp.write_text(text, encoding="utf-8")
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)

@@ -5,8 +5,8 @@ Formats (columns :data:`~workbench.annotate.records.EXPORT_COLUMNS`, ``uid`` the
 
 * **json**: ``{"format": "mot-workbench-annotations", "schema_version": 2, "annotations":
   [{...}, ...]}``, one object per line, typed values, ``correction`` an object.
-* **csv**: a header of the column names, one row per annotation, empty cells for missing
-  values, ``correction`` as JSON text. A spreadsheet runs a cell that begins with ``=``,
+* **csv**: RFC 4180 (CRLF line ends), a header of the column names, one row per annotation,
+  empty cells for missing values, ``correction`` as JSON text. A spreadsheet runs a cell that begins with ``=``,
   ``+``, ``-`` or ``@`` (and, in some, a tab or carriage return) as a formula: such a text cell
   is written with a leading apostrophe (``'=HYPERLINK(...)``), the convention spreadsheets
   show as text. A text cell that begins with an apostrophe gets one more, so reading back
@@ -58,7 +58,9 @@ def restore(text: str) -> str:
 
 
 def write_csv(rows: Iterable[Annotation], out: TextIO) -> None:
-    writer = csv.writer(out, lineterminator="\n")
+    """RFC 4180 csv: CRLF line ends, which also makes the csv module quote a cell holding a
+    lone carriage return (with ``\n`` line ends it would not, and the row would split)."""
+    writer = csv.writer(out, lineterminator="\r\n")
     writer.writerow(EXPORT_COLUMNS)
     for a in rows:
         cells = []
@@ -199,9 +201,11 @@ def import_annotations(annotations: list[tuple[str, Annotation]], db: Path) -> I
         except DataError as exc:
             raise DataError(f"{where}: {exc}; nothing imported") from None
         fresh.append(a)
-    with AnnotationStore(db) as store:
-        imported = store.insert_new(fresh)
-    present = len(annotations) - len(fresh) + (len(fresh) - imported)
+    imported = 0
+    if fresh:                           # (nothing new: the database is not even opened to write)
+        with AnnotationStore(db) as store:
+            imported = store.insert_new(fresh)
+    present = len(annotations) - imported
     return ImportResult(imported, present, len(differing), tuple(differing[:3]))
 
 

@@ -9,46 +9,9 @@ from pathlib import Path
 
 import pytest
 
+from tests.workbench.annotate.conftest import add_one_of_each, annotate, file_state
 from tests.workbench.report_fixture import report_events
-from workbench.annotate.cli import main
 from workbench.annotate.store import AnnotationStore, default_db_path
-
-
-def annotate(capsys, *args) -> tuple[int, str, str]:
-    code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def file_state(path: Path) -> tuple[bytes, int] | None:
-    return (path.read_bytes(), path.stat().st_mtime_ns) if path.exists() else None
-
-
-def add_one_of_each(capsys, db: Path, world: Path, results: Path, refs: dict) -> None:
-    """Every target kind, a label correction of each kind, notes that stress csv quoting."""
-    event = next(e for e in report_events(world, results, ["0000"])
-                 if e["kind"] == "FN")["event_id"]       # a GT event: no run needed
-    base = ["--db", db, "--data", world]
-    commands = [
-        ["add", "--seq", "0000", "--frame", 5, "--gt", refs["gt"], "--tag", "occlusion",
-         "--note", 'behind the "truck", mostly\nsecond line, ünïcode'],
-        ["add", "--seq", "0000", "--frame", 5, "--track", refs["track"], "--results", results,
-         "--tag", "association", "--note", "jumps to the van"],
-        ["add", "--seq", "0000", "--frame", 5, "--det", 1, "--tag", "detector-false-positive"],
-        ["add", "--seq", "0000", "--frame", 5, "--link", "4/0:1", "--tag", "association"],
-        ["add", "--seq", "0000", "--frames", "10:20", "--tag", "lighting"],
-        ["add", "--seq", "0000", "--frames", "3:9", "--gt", refs["gt"], "--tag", "distance"],
-        ["add", "--event", event, "--tag", "label-error", "--note", "the GT box is loose"],
-        ["correct", "--seq", "0000", "--frame", 5, "--gt", refs["gt"], "--set",
-         "h=1.9,w=1.7"],
-        ["correct", "--seq", "0000", "--frame", 6, "--gt", refs["gt_ids"][1], "--delete"],
-        ["correct", "--seq", "0000", "--frame", 7, "--add",
-         "type=Car,track_id=900,h=1.5,w=1.6,l=4,x=2,y=1.7,z=20,rotation_y=0.3"],
-    ]
-    for command in commands:
-        code, out, err = annotate(capsys, *base, *command)
-        assert code == 0, (command, err)
-        assert out.startswith("added "), out
 
 
 def test_every_target_round_trips_through_csv_and_json(capsys, tmp_path, world_root,

@@ -2,66 +2,24 @@
 
 from __future__ import annotations
 
-import http.client
-import json
-import queue
 import sqlite3
-import subprocess
-import sys
-import threading
 import time
-from pathlib import Path
 from urllib.parse import urlsplit
 
 import pytest
 
 from tests.browser import broken_images, console_errors
-from tests.workbench.annotate.conftest import REPO, run_cli
-from tests.workbench.report_fixture import report_events, write_report
+from tests.workbench.annotate.conftest import (
+    BOGUS_EVENT,
+    request,
+    run_cli,
+    start_server,
+    stop_server,
+)
+from tests.workbench.report_fixture import report_events
 from tracker.errors import DataError
 from workbench.annotate.review import ReviewApp
 from workbench.annotate.review_server import ReviewServer
-
-BOGUS_EVENT = "0000:3:FP:-1:4242"
-
-
-@pytest.fixture(scope="module")
-def report(world_root, sim_results, tmp_path_factory) -> Path:
-    """A report folder as the report issue writes it, with one extra item whose event is not
-    in errors.csv (the page must refuse to tag it)."""
-    events = report_events(world_root, sim_results)
-    folder = write_report(tmp_path_factory.mktemp("report") / "report", world_root,
-                          sim_results, events[:12])
-    index = folder / "index.html"
-    # A stale item, and a gallery link (a widget inside it would follow the link when used).
-    index.write_text(index.read_text().replace(
-        "</section>", f'<figure class="item" data-event-id="{BOGUS_EVENT}">stale</figure>'
-                      f'<a href="#top" data-event-id="{events[5]["event_id"]}"><img '
-                      f'src="event_0.png" alt="linked"></a></section>'))
-    return folder
-
-
-def start_server(report: Path, db: Path, *extra: str):
-    """``python -m workbench.review`` on a free port; returns (process, base URL)."""
-    proc = subprocess.Popen([sys.executable, "-m", "workbench.review", "--report", str(report),
-                             "--db", str(db), "--port", "0", *extra], cwd=REPO,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    lines: queue.Queue = queue.Queue()
-    threading.Thread(target=lambda: lines.put(proc.stdout.readline()), daemon=True).start()
-    try:
-        first = lines.get(timeout=60)
-    except queue.Empty:
-        proc.kill()
-        raise AssertionError("the review server printed nothing in 60 s") from None
-    assert first.startswith("review page: http://127.0.0.1:"), (first, proc.stderr.read())
-    return proc, first.split()[2]
-
-
-def stop_server(proc) -> str:
-    proc.terminate()
-    out, err = proc.communicate(timeout=30)
-    assert proc.returncode == 0, err
-    return out
 
 
 @pytest.fixture
@@ -70,7 +28,7 @@ def server(report, tmp_path, sim_results):
     assert run_cli("--db", str(db), "auto", "--results", str(sim_results)).returncode == 0
     proc, url = start_server(report, db)
     yield url, db
-    assert "review server stopped" in stop_server(proc)
+    assert "review server stopped" in stop_server(proc)[0]
 
 
 def wait_ready(driver, timeout: float = 20) -> None:
@@ -173,19 +131,6 @@ def test_tag_a_gallery_item_reload_and_find_it_in_sqlite(browser, server):
         "return performance.getEntriesByType('resource').map(e => e.name)")
     assert resources and all(r.startswith(origin) for r in resources), resources
     assert console_errors(browser) == []
-
-
-def request(url: str, method: str, path: str, body=None, headers=None):
-    parts = urlsplit(url)
-    con = http.client.HTTPConnection(parts.hostname, parts.port, timeout=10)
-    data = json.dumps(body).encode() if body is not None and not isinstance(body, bytes) \
-        else body
-    con.request(method, path, body=data, headers={"Content-Type": "application/json",
-                                                  **(headers or {})})
-    response = con.getresponse()
-    payload = json.loads(response.read() or b"{}")
-    con.close()
-    return response.status, payload
 
 
 def test_the_server_checks_every_write(report, tmp_path, world_root, sim_results):
