@@ -103,15 +103,19 @@ _OPTIONS = {"seq": "--seq", "frame": "--frame", "frame_stop": "--frames", "gt_id
             "dets": "--dets"}
 
 
-def _refuse(exc: DataError) -> DataError:
+#: In ``correct``, ``track_id`` is the label field a correction sets, not ``--track``.
+_CORRECT_OPTIONS = {k: v for k, v in _OPTIONS.items() if k != "track_id"}
+
+
+def _refuse(exc: DataError, options: dict = _OPTIONS) -> DataError:
     if str(exc).startswith("annotation refused"):
         return exc
-    text = re.sub(r"^field (\w+):", lambda m: f"field {m[1]} ({_OPTIONS[m[1]]}):"
-                  if m[1] in _OPTIONS else m[0], str(exc))
+    text = re.sub(r"^field (\w+):", lambda m: f"field {m[1]} ({options[m[1]]}):"
+                  if m[1] in options else m[0], str(exc))
     return DataError(f"annotation refused, nothing written: {text}")
 
 
-def _store_and_add(path: Path, annotations: list, index) -> list:
+def _store_and_add(path: Path, annotations: list, index, options: dict = _OPTIONS) -> list:
     """Check tags and references (read-only), then write everything in one transaction."""
     from workbench.annotate.references import check_annotation
     from workbench.annotate.store import AnnotationStore
@@ -121,12 +125,12 @@ def _store_and_add(path: Path, annotations: list, index) -> list:
             try:
                 store.check_tag(a.tag)
             except DataError as exc:
-                raise _refuse(exc) from None
+                raise _refuse(exc, options) from None
     for a in annotations:
         try:
             check_annotation(index, a)
         except DataError as exc:
-            raise _refuse(exc) from None
+            raise _refuse(exc, options) from None
     with AnnotationStore(path) as store:
         return store.add(annotations)
 
@@ -210,9 +214,9 @@ def correct(args: argparse.Namespace) -> int:
             raise DataError("--seq and --frame F (or --frames A:B) are required")
         index.check_sequence(args.seq)
         if args.add is not None:
-            fields = parse_fields(args.add)
-            fields = complete_added_fields(fields, root / "training" / "calib" /
-                                           f"{args.seq}.txt")
+            fields = _option(parse_fields, "--add", args.add)
+            fields = _option(complete_added_fields, "--add", fields,
+                             root / "training" / "calib" / f"{args.seq}.txt")
             gt_id = int(fields["track_id"])
             if args.gt is not None and args.gt != gt_id:
                 raise DataError(f"--gt {args.gt} differs from the added box's track_id {gt_id}")
@@ -222,17 +226,26 @@ def correct(args: argparse.Namespace) -> int:
                 raise DataError("--gt ID is required with --set / --delete")
             gt_id = args.gt
             correction = ({"op": "delete"} if args.delete
-                          else {"op": "modify", "fields": parse_fields(args.set)})
+                          else {"op": "modify", "fields": _option(parse_fields, "--set",
+                                                                  args.set)})
     except DataError as exc:
-        raise _refuse(exc) from None
+        raise _refuse(exc, _CORRECT_OPTIONS) from None
     annotation = Annotation(data_root=str(root), seq=args.seq, frame=frame,
                             frame_stop=frame_stop, target="gt", gt_id=gt_id, tag=args.tag,
                             note=args.note, source="human",
                             correction=canonical_correction(correction))
     path = db_path(args, root)
-    (stored,) = _store_and_add(path, [annotation], index)
+    (stored,) = _store_and_add(path, [annotation], index, _CORRECT_OPTIONS)
     echo(f"added {stored.id}: {_describe(stored)} correction {correction['op']} to {path}")
     return 0
+
+
+def _option(function, option: str, *args):
+    """``function(*args)``, its DataError prefixed with the option its input came from."""
+    try:
+        return function(*args)
+    except DataError as exc:
+        raise DataError(f"{option}: {exc}") from None
 
 
 def _filters_of(args: argparse.Namespace) -> dict:

@@ -120,10 +120,15 @@ def check_fields(values) -> dict:
         if name in ("h", "w", "l") and number <= 0:
             raise DataError(f"field {name}: a size must be positive, got {number}")
         if not lo <= number <= hi and not (name == "alpha" and number == -10):
-            raise DataError(f"field {name}: {number:g} is outside [{lo:g}, {hi:g}]"
-                            f"{' (-10: unknown)' if name == 'alpha' else ''}")
+            given = value.strip() if isinstance(value, str) else _shown(number)
+            raise DataError(f"field {name}: {given} is outside [{_shown(lo)}, "
+                            f"{_shown(hi)}]{' (-10: unknown)' if name == 'alpha' else ''}")
         out[name] = number
     return out
+
+
+def _shown(number: float) -> str:
+    return str(number) if isinstance(number, int) else f"{number:g}"
 
 
 def _number(name: str, value) -> float:
@@ -310,10 +315,11 @@ def _check_unique_ids(path: Path, text: str, seq: str) -> None:
     finally:
         tmp.unlink()
     real = boxes[~boxes.is_dontcare]
-    pairs = real.frame * 1_000_000 + real.track_id
-    values, counts = np.unique(pairs, return_counts=True)
+    # (frame, id) rows, not frame * 10**6 + id: ids go up to 2**63 - 1.
+    values, counts = np.unique(np.stack([real.frame, real.track_id], axis=1), axis=0,
+                               return_counts=True)
     if (counts > 1).any():
-        frame, track_id = divmod(int(values[np.argmax(counts > 1)]), 1_000_000)
+        frame, track_id = (int(v) for v in values[np.argmax(counts > 1)])
         raise DataError(f"corrected labels of sequence {seq}: frame {frame} would have two "
                         f"GT boxes with id {track_id}; fix or remove one of the corrections")
     try:

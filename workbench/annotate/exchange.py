@@ -6,12 +6,12 @@ Formats (columns :data:`~workbench.annotate.records.EXPORT_COLUMNS`, ``uid`` the
 * **json**: ``{"format": "mot-workbench-annotations", "schema_version": 2, "annotations":
   [{...}, ...]}``, one object per line, typed values, ``correction`` an object.
 * **csv**: RFC 4180 (CRLF line ends), a header of the column names, one row per annotation,
-  empty cells for missing values, ``correction`` as JSON text. A spreadsheet runs a cell that begins with ``=``,
-  ``+``, ``-`` or ``@`` (and, in some, a tab or carriage return) as a formula: such a text cell
-  is written with a leading apostrophe (``'=HYPERLINK(...)``), the convention spreadsheets
-  show as text. A text cell that begins with an apostrophe gets one more, so reading back
-  removes exactly one leading apostrophe from every text cell that has one and the round
-  trip is exact. Integer columns are numbers and are never changed.
+  empty cells for missing values, ``correction`` as JSON text. A spreadsheet runs a cell that
+  begins with ``=``, ``+``, ``-`` or ``@`` (and, in some, a tab or carriage return) as a
+  formula: such a text cell is written with a leading apostrophe (``'=HYPERLINK(...)``), the
+  convention spreadsheets show as text. A text cell that begins with an apostrophe gets one
+  more, so reading back removes exactly one leading apostrophe from every text cell that has
+  one and the round trip is exact. Integer columns are numbers and are never changed.
 
 Reading (:func:`read_annotations`) takes UTF-8 with or without a byte-order mark; UTF-16,
 binary data, bad UTF-8 and a malformed csv or json are a DataError naming the file and line.

@@ -50,6 +50,8 @@ MAX_JSON_DEPTH = 8
 READ_TIMEOUT_S = 10.0
 BODY_DEADLINE_S = 30.0
 LISTEN_BACKLOG = 128
+LINGER_S = 2.0
+LINGER_MAX_BYTES = 16 * MAX_BODY_BYTES
 DEFAULT_PORT = 8765
 
 def check_port(port) -> None:
@@ -104,6 +106,25 @@ class _Handler(BaseHTTPRequestHandler):
 
     def log_message(self, format, *args) -> None:        # noqa: A002 (the base's name)
         pass                                               # quiet: the terminal is the user's
+
+    def finish(self) -> None:
+        super().finish()
+        if self.close_connection:
+            self._linger()
+
+    def _linger(self) -> None:
+        """Before closing, read what the client still sends (a body that was refused unread),
+        for at most :data:`LINGER_S`: closing a socket with unread data makes the kernel send
+        a reset, and the client would lose the answer it was given."""
+        with contextlib.suppress(OSError):
+            self.connection.shutdown(socket.SHUT_WR)
+            self.connection.settimeout(LINGER_S)
+            deadline, left = time.monotonic() + LINGER_S, LINGER_MAX_BYTES
+            while left > 0 and time.monotonic() < deadline:
+                chunk = self.connection.recv(65536)
+                if not chunk:
+                    break
+                left -= len(chunk)
 
     # ---------------------------------------------------------------------------- verbs
     def do_GET(self) -> None:

@@ -152,10 +152,7 @@ def open_readonly(path: Path) -> tuple[sqlite3.Connection, int]:
     if path.exists() and not path.is_file():
         raise DataError(f"{path}: is a folder, not a database file")
     if not path.is_file():
-        con = sqlite3.connect(":memory:", isolation_level=None)
-        with transaction(con):
-            create(con)
-        return con, 0
+        return _empty_store(), 0
     uri = path.resolve().as_uri()
     con = None
     try:
@@ -178,7 +175,20 @@ def open_readonly(path: Path) -> tuple[sqlite3.Connection, int]:
         if con is not None:
             con.close()
         raise
+    if version == 0:            # an empty file (another process is creating it): no tags yet
+        con.close()
+        return _empty_store(), 0
     return con, version
+
+
+def _empty_store() -> sqlite3.Connection:
+    """An in-memory store with the schema and the built-in tags: what a missing or empty
+    database reads as."""
+    con = sqlite3.connect(":memory:", isolation_level=None)
+    with transaction(con):
+        create(con)
+    con.execute("PRAGMA foreign_keys = ON")
+    return con
 
 
 def _connect_uri(uri: str) -> sqlite3.Connection:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from tracker.boxes import BoxesCam
 from tracker.cli.evaluate import main as evaluate_main
@@ -142,3 +143,40 @@ def test_export_replaces_its_own_folder_only_and_warns_on_a_correction_left_with
     provenance = json.loads((out / "corrections.json").read_text())
     assert len(provenance["applied"]) == 1 and len(provenance["warnings"]) == 1
     assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
+
+
+@pytest.mark.parametrize("fields, message", [
+    ("track_id=1e30", "--set: field track_id: 1e30 is outside [0, 9223372036854775807]"),
+    ("track_id=9223372036854775808", "field track_id"), ("track_id=-1", "field track_id"),
+    ("track_id=2.5", "expected an integer"), ("x=1e30", "field x: 1e30 is outside [-500, 500]"),
+    ("y=-101", "field y"), ("z=nan", "field z: not finite"), ("h=31", "field h"),
+    ("w=0", "a size must be positive"), ("rotation_y=7", "field rotation_y"),
+    ("alpha=-7", "field alpha"), ("x1=1e6", "field x1"), ("occluded=4", "field occluded"),
+    ("truncated=3", "field truncated")])
+def test_a_correction_out_of_the_readers_range_is_refused_when_written(capsys, tmp_path,
+                                                                       world_root, refs, fields,
+                                                                       message):
+    db = tmp_path / "c.sqlite"
+    code = main(["--db", str(db), "--data", str(world_root), "correct", "--seq", "0000",
+                 "--frame", "5", "--gt", str(refs["gt"]), "--set", fields])
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and message in lines[0], lines
+    assert not db.exists()
+
+
+def test_corrections_at_the_edges_of_the_ranges_export_as_label_files_the_readers_take(
+        capsys, tmp_path, world_root, refs):
+    db = tmp_path / "c.sqlite"
+    edges = ("track_id=9223372036854775807,h=30,w=0.01,l=30,x=-500,y=100,z=500,"
+             "rotation_y=-6.283,alpha=-10,x1=-100000,y1=0,x2=100000,y2=375,occluded=3,"
+             "truncated=2")
+    assert annotate(capsys, "--db", db, "--data", world_root, "correct", "--seq", "0000",
+                    "--frame", 5, "--gt", refs["gt"], "--set", edges) == 0
+    out = tmp_path / "labels"
+    assert annotate(capsys, "--db", db, "--data", world_root, "export", "--format", "label_02",
+                    "--out", out) == 0
+    labels = load_tracking_file(out / "training" / "label_02" / "0000.txt")
+    row = (labels.frame == 5) & (labels.track_id == 2**63 - 1)
+    assert row.sum() == 1
+    assert labels.hwl_m[row][0].tolist() == [30.0, 0.01, 30.0]
+    assert labels.xyz_cam_m[row][0].tolist() == [-500.0, 100.0, 500.0]
