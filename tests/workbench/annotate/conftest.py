@@ -59,12 +59,31 @@ def refs(world_root, sim_results) -> dict:
 
 # ------------------------------------------------------------------------------ in process
 def annotate(capsys, *args) -> tuple[int, str, str]:
-    """``python -m workbench.annotate ARGS`` in this process: (exit code, stdout, stderr)."""
+    """``python -m workbench.annotate ARGS`` in this process: (exit code, stdout, stderr); the
+    code is the one the process would exit with (``sys.exit(main())``). Without ``capsys``
+    (in a fixture wider than a test) the output is left to pytest and returned empty."""
     from workbench.annotate.cli import main
 
     code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
+    out, err = capsys.readouterr() if capsys is not None else ("", "")
     return code, out, err
+
+
+def refused(capsys, *args) -> str:
+    """The one ``error:`` line of an annotate command that must exit 2 (run in this
+    process)."""
+    code, _, err = annotate(capsys, *args)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("error: "), (code, err)
+    return lines[0]
+
+
+def one_error_line(result: subprocess.CompletedProcess) -> str:
+    """The one ``error:`` line of a process that must exit 2."""
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: "), \
+        (result.returncode, result.stderr)
+    return lines[0]
 
 
 def file_state(path: Path) -> tuple[bytes, int] | None:
@@ -97,9 +116,7 @@ def add_one_of_each(capsys, db: Path, world: Path, results: Path, refs: dict) ->
     for command in commands:
         code, out, err = annotate(capsys, *base, *command)
         assert code == 0, (command, err)
-        assert out.startswith("added "), out
-
-
+        assert capsys is None or out.startswith("added "), out
 
 # ------------------------------------------------------------------- a user who cannot write
 #: prctl(PR_CAPBSET_DROP) and the capabilities that let root write any file.

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.workbench.annotate.conftest import run_cli
+from tests.workbench.annotate.conftest import one_error_line, refused, run_cli
 from tracker.errors import ConfigError
 from workbench.annotate.auto import THRESHOLD_OPTIONS, THRESHOLD_RANGES, AutoTagConfig
 
@@ -15,13 +15,14 @@ from workbench.annotate.auto import THRESHOLD_OPTIONS, THRESHOLD_RANGES, AutoTag
     ("--det-iou", "-1", "[0, 1]"), ("--fp-iou-max", "1.5", "[0, 1]"),
     ("--dark-max", "300", "[0, 255]"), ("--occlusion-min", "7", "[0, 3]"),
     ("--truncation-min", "-0.1", "[0, 2]")])
-def test_a_threshold_out_of_range_is_exit_2_naming_the_option(tmp_path, sim_results, option,
-                                                              value, rule):
+def test_a_threshold_out_of_range_is_exit_2_naming_the_option(capsys, tmp_path, sim_results,
+                                                              option, value, rule):
     db = tmp_path / "a.sqlite"
-    result = run_cli("--db", str(db), "auto", "--results", str(sim_results), option, value)
-    lines = result.stderr.strip().splitlines()
-    assert result.returncode == 2 and len(lines) == 1, result.stderr
-    assert lines[0].startswith(f"error: {option} ") and value in lines[0] and rule in lines[0]
+    args = ("--db", db, "auto", "--results", sim_results, option, value)
+    # The two cases of the issue in a real process; the others in this one (same exit code).
+    line = one_error_line(run_cli(*map(str, args))) if value in ("nan", "-1") \
+        else refused(capsys, *args)
+    assert line.startswith(f"error: {option} ") and value in line and rule in line
     assert not db.exists()
 
 

@@ -20,14 +20,15 @@ from tests.workbench.report_fixture import report_events
 from workbench.annotate.review_server import MAX_BODY_BYTES, READ_TIMEOUT_S, json_depth
 
 
-@pytest.fixture
-def served(report, tmp_path):
-    db = tmp_path / "review.sqlite"
+@pytest.fixture(scope="module")
+def served(report, tmp_path_factory):
+    """One server for the module's requests (each test checks it still serves); its stderr
+    must hold no traceback and no internal error at the end."""
+    db = tmp_path_factory.mktemp("served") / "review.sqlite"
     proc, url = start_server(report, db)
     yield url, db, proc
-    if proc.poll() is None:
-        _, err = stop_server(proc)
-        assert "Traceback" not in err and "internal error" not in err, err
+    _, err = stop_server(proc)
+    assert "Traceback" not in err and "internal error" not in err, err
 
 
 def raw(url: str, data: bytes, timeout: float = 20) -> bytes:

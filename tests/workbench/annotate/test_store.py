@@ -18,6 +18,8 @@ import pytest
 from tests.workbench.annotate.conftest import (
     REPO,
     make_read_only,
+    one_error_line,
+    refused,
     request,
     run_cli,
     start_server,
@@ -31,13 +33,6 @@ from workbench.annotate.store import AnnotationStore
 def many(root: Path, gt_id: int, n: int, note: str = "") -> list[Annotation]:
     return [Annotation(data_root=str(root.resolve()), seq="0000", frame=5, target="gt",
                        gt_id=gt_id, tag="other", note=f"{note}{i}") for i in range(n)]
-
-
-def one_error_line(result) -> str:
-    lines = result.stderr.strip().splitlines()
-    assert result.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: "), \
-        (result.returncode, result.stderr)
-    return lines[0]
 
 
 # --------------------------------------------------------------------------- damaged pages
@@ -60,8 +55,10 @@ def garbled(world_root, refs, tmp_path_factory) -> Path:
 
 @pytest.mark.parametrize("command", [["list"], ["list", "--json"], ["export", "--format", "csv"],
                                      ["info"], ["tags", "--add", "new", "--description", "x"]])
-def test_a_database_with_garbled_pages_is_exit_2_naming_the_file(garbled, command):
-    line = one_error_line(run_cli("--db", str(garbled), *command))
+def test_a_database_with_garbled_pages_is_exit_2_naming_the_file(capsys, garbled, command):
+    # `list` in a real process; the others in this one (main returns the process's code).
+    line = one_error_line(run_cli("--db", str(garbled), *command)) if command == ["list"] \
+        else refused(capsys, "--db", garbled, *command)
     assert str(garbled) in line and "malformed" in line
 
 
