@@ -268,8 +268,8 @@ def list_(args: argparse.Namespace) -> int:
     out = sys.stdout
     with AnnotationStore(path, readonly=True) as store:
         if args.json:           # one object per line, encoded by SQLite (C0 controls escaped)
-            rows = [json_printable(row) for row in store.query_json(**_filters_of(args))]
-            out.write("[\n" + ",\n".join(rows) + "\n]\n" if rows else "[]\n")
+            rows = store.query_json(**_filters_of(args))
+            out.write(json_printable("[\n" + ",\n".join(rows) + "\n]\n") if rows else "[]\n")
             return 0
         rows = store.query_columns(_LIST_COLUMNS + TARGET_COLUMNS, **_filters_of(args))
     if not rows:
@@ -286,10 +286,9 @@ def list_(args: argparse.Namespace) -> int:
         target = describe_target(*row[n:]).split(" @ ")[0]
         if correction is not None:
             target += f" [{json.loads(correction)['op']}]"
-        author = printable(author)
-        lines.append(f"{id_:>6}  {printable(seq):<4}  {frames:<9}  {printable(target):<26}  "
-                     f"{printable(tag):<23}  {source:<6}  {author[:10]:<10}  {created[:10]:<10}"
-                     f"  {printable(note)}")
+        # One escape per row: a newline in a note becomes \n, the row stays one line.
+        lines.append(printable(f"{id_:>6}  {seq:<4}  {frames:<9}  {target:<26}  {tag:<23}  "
+                               f"{source:<6}  {author[:10]:<10}  {created[:10]:<10}  {note}"))
     out.write("\n".join(lines) + "\n")
     echo(f"{len(rows)} annotations in {path}", sys.stderr)
     return 0

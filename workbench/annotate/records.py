@@ -10,6 +10,7 @@ characters (a NUL would make the exported csv a binary file), a uid of 32 hex di
 
 from __future__ import annotations
 
+import functools
 import getpass
 import json
 import re
@@ -19,7 +20,6 @@ from dataclasses import dataclass, field, fields
 from datetime import datetime, timezone
 
 from tracker.errors import DataError
-from tracker.kitti import MAX_FRAME
 
 TARGETS = ("track", "det", "link", "gt", "frames", "event")
 SOURCES = ("auto", "human")
@@ -127,11 +127,19 @@ def describe_target(target, frame, frame_stop, track_id, det, link_src_frame, li
 COLUMNS = tuple(f.name for f in fields(Annotation))
 #: Columns an export carries (``id`` is local to one file; ``uid`` is the identity).
 EXPORT_COLUMNS = tuple(c for c in COLUMNS if c != "id")
-#: Integer columns and their inclusive range.
-INT_COLUMNS = {"frame": (0, MAX_FRAME), "frame_stop": (1, MAX_FRAME + 1), "track_id": INT64,
-               "det": INT64, "link_src_frame": INT64, "link_src": INT64, "link_dst": INT64,
-               "gt_id": INT64, "id": INT64}
+#: Integer columns (their ranges: :func:`int_range`).
+INT_COLUMNS = frozenset({"frame", "frame_stop", "track_id", "det", "link_src_frame", "link_src",
+                         "link_dst", "gt_id", "id"})
 TEXT_COLUMNS = tuple(c for c in COLUMNS if c not in INT_COLUMNS)
+
+
+@functools.cache
+def int_range(name: str) -> tuple[int, int]:
+    """The inclusive range of an integer column: frames those of :data:`tracker.kitti.MAX_FRAME`
+    (imported here, not at module load: ``list`` needs neither it nor numpy), ids 64 bits."""
+    from tracker.kitti import MAX_FRAME
+
+    return {"frame": (0, MAX_FRAME), "frame_stop": (1, MAX_FRAME + 1)}.get(name, INT64)
 
 
 def canonical_correction(correction: dict | None) -> str | None:
@@ -148,7 +156,8 @@ def check_record(a: Annotation) -> None:
         raise DataError(f"field source: {a.source!r} is not auto or human")
     if not isinstance(a.uid, str) or not UID.match(a.uid):
         raise DataError(f"field uid: {a.uid!r} is not 32 lower-case hex digits")
-    for name, (lo, hi) in INT_COLUMNS.items():
+    for name in INT_COLUMNS:
+        lo, hi = int_range(name)
         value = getattr(a, name)
         if value is not None and (isinstance(value, bool) or not isinstance(value, int)
                                   or not lo <= value <= hi):
@@ -166,7 +175,7 @@ def parse_int(value, name: str) -> int | None:
     """An int column from text or JSON (``''`` / None -> None), within its range."""
     if value is None or value == "":
         return None
-    lo, hi = INT_COLUMNS[name]
+    lo, hi = int_range(name)
     if isinstance(value, bool) or not isinstance(value, int | str):
         raise DataError(f"field {name}: expected an integer, got {value!r}")
     try:

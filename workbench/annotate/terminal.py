@@ -28,13 +28,21 @@ def _escape(match: re.Match) -> str:
 
 def printable(text: str) -> str:
     """``text`` with every character of the module docstring escaped (others unchanged)."""
-    return _UNSAFE.sub(_escape, str(text))
+    text = str(text)
+    # str.isprintable is false for every escaped character (and a few harmless ones, which
+    # the expression then leaves alone): the common case costs one C loop, no regex.
+    return text if text.isprintable() else _UNSAFE.sub(_escape, text)
+
+
+#: What JSON may carry raw inside a string and a terminal would obey (JSON escapes C0 itself).
+_JSON_UNSAFE = re.compile("[\x7f-\x9f\u200e\u200f\u202a-\u202e\u2066-\u2069\u2028\u2029]")
 
 
 def json_printable(text: str) -> str:
-    """JSON text with the characters JSON may carry raw but a terminal would obey (C1
-    controls, direction overrides) written as ``\\uXXXX`` escapes: the same JSON value.
-
-    Only inside strings can such characters occur in JSON, where ``\\uXXXX`` means the same.
-    """
-    return _UNSAFE.sub(lambda m: f"\\u{ord(m.group()):04x}", text)
+    """JSON text (any layout) with the characters JSON may carry raw but a terminal would obey
+    (DEL, C1 controls, direction overrides, line separators) written as ``\\uXXXX`` escapes:
+    the same JSON value, as such characters occur only inside strings, where ``\\uXXXX``
+    means the same. ASCII text without DEL (the common case) is returned as it is at once."""
+    if text.isascii() and "\x7f" not in text:
+        return text
+    return _JSON_UNSAFE.sub(lambda m: f"\\u{ord(m.group()):04x}", text)
