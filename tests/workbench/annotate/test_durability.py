@@ -99,18 +99,20 @@ def test_read_only_commands_never_write_the_database(tmp_path, world_root, refs)
         assert run_cli("--db", str(db), "--data", str(world_root), *args).returncode == 0
     time.sleep(0.05)          # an mtime written now would differ from the one recorded
     state = (db.read_bytes(), db.stat().st_mtime_ns)
-    commands = [["list"], ["list", "--json", "--seq", "0000"], ["export", "--format", "csv"],
-                ["export", "--format", "json", "--out", str(tmp_path / "x.json")],
-                ["export", "--format", "label_02", "--out", str(tmp_path / "labels")],
+    def commands(out: Path) -> list[list[str]]:
+        return [["list"], ["list", "--json", "--seq", "0000"], ["export", "--format", "csv"],
+                ["export", "--format", "json", "--out", str(out / "x.json")],
+                ["export", "--format", "label_02", "--out", str(out / "labels")],
                 ["tags"], ["info"]]
-    for command in commands:
+
+    for command in commands(tmp_path):
         result = run_cli("--db", str(db), "--data", str(world_root), *command)
         assert result.returncode == 0, (command, result.stderr)
         assert (db.read_bytes(), db.stat().st_mtime_ns) == state, command
         wal = db.with_name(db.name + "-wal")
         assert not wal.exists() or wal.stat().st_size == 0, command
     missing = tmp_path / "missing.sqlite"
-    for command in commands:
+    for command in commands(tmp_path / "from-missing"):
         assert run_cli("--db", str(missing), "--data", str(world_root), *command
                        ).returncode == 0, command
     assert not missing.exists()
