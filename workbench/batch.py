@@ -15,8 +15,9 @@ stitching), so the file is the same. ``track`` writes
 ``OUT/recordings/NAME.rrd`` by running ``python -m workbench.replay`` itself. Then, in this
 process: ``OUT/results/config.json`` (the manifest of ``tracker.track``, from the same function,
 listing the sequences tracked), the combined metrics (the per-sequence counts combined in
-sequence order, exactly as ``tracker.evaluate`` combines them: equal to ``python -m
-tracker.evaluate --results OUT/results --seqs ...``), ``OUT/report/`` (the report command over
+sequence order, exactly as ``tracker.evaluate`` combines them: equal to the ``python -m
+tracker.evaluate`` command the batch prints, with ``--seqs`` when it evaluated other sequences
+than every labelled one), ``OUT/report/`` (the report command over
 every sequence of the batch that succeeded) and ``OUT/summary.json``.
 
 The report tracks again, by its own tracking rather than from ``OUT/results``: its blame and
@@ -24,6 +25,10 @@ margins need the tracker's per-window records (costs, LP solution, residual netw
 result files do not hold, and tracking is a small share of its time (about a tenth on the train
 split). The two runs use the same model and settings, so the summary states whether the
 report's total MOTA agrees with the batch's combined MOTA.
+
+Before any task: a ``--data`` or ``--dets`` that does not exist is named as such, and a batch
+whose detection files hold no detection of ``--cls`` (Pedestrian files with the default Car)
+is refused naming the classes they hold (:func:`check_class_in_batch`).
 
 Executors. ``local``: in this process one task after another, or with ``--workers N > 1`` a
 ``ProcessPoolExecutor`` of N spawned processes (a worker that dies is replaced and the tasks it
@@ -41,9 +46,12 @@ complete (:mod:`tracker.outputs`); the report is written to ``OUT/.report.tmp-PI
 Ctrl-C (or SIGTERM) stops the whole batch within seconds: outstanding Ray tasks are cancelled
 (``force``: their workers exit at once), pool workers are terminated, the temporaries they leave
 are removed, and what was complete stays, listed in ``summary.json`` (``status:
-interrupted``). ``OUT`` must be new or empty; ``--overwrite`` replaces an earlier batch's folder
-(one with a ``summary.json``, never another folder), deleting it when the new batch starts
-(after every option and input check). Two batches cannot write one ``OUT`` at once.
+interrupted``); the result files written so far get their manifest (``results/config.json``
+listing exactly those sequences), and the last line says what ``OUT`` holds, counted on disk
+(a completed part of a split sequence writes nothing). ``OUT`` must be new or empty;
+``--overwrite`` replaces an earlier batch's folder (one this command wrote and that holds
+nothing else, never another folder), deleting it when the new batch starts (after every option
+and input check). Two batches cannot write one ``OUT`` at once.
 
 Exit codes (:mod:`tracker.cli.common`): 0 every task succeeded; 2 bad input or usage, also
 when some sequence failed on bad input (after the others finished); 1 a task failed on an
@@ -60,6 +68,7 @@ import json
 import multiprocessing
 import os
 import re
+import shlex
 import shutil
 import signal
 import sys
@@ -217,7 +226,6 @@ def resolve(args: argparse.Namespace) -> Plan:
     from tracker.classes import kitti_class
     from tracker.cli.track import tracker_settings
     from tracker.outputs import check_output_folder
-    from tracker.sequence import list_sequences
 
     steps = parse_steps(args.do)
     cls = kitti_class(args.cls)
@@ -234,17 +242,20 @@ def resolve(args: argparse.Namespace) -> Plan:
                                                        args.address):
             raise DataError(f"--address {args.address!r}: expected 'auto' or ray://HOST:PORT")
     _check_extras(steps, args.executor)
-    data = Path(os.path.abspath(args.data))
-    available = list_sequences(data)
-    if not available:
-        raise DataError(f"--data {args.data}: no sequences (no training/calib/*.txt)")
-    from workbench.analysis.run import default_detections
+    from workbench.analysis.run import (
+        check_data_root,
+        check_detections_folder,
+        default_detections,
+    )
 
+    available = check_data_root(args.data)
+    data = Path(os.path.abspath(args.data))
+    check_detections_folder(args.dets, [])
     dets = args.dets if args.dets is not None else default_detections(data, cls)
     if dets is not None:
         dets = Path(os.path.abspath(dets))
         if not dets.is_dir():
-            raise DataError(f"--dets {args.dets}: detection folder not found")
+            raise DataError(f"--dets {args.dets}: not a folder (a folder of NNNN.txt files)")
     elif {"track", "replay", "report"} & set(steps):
         raise DataError(f"no detections of {cls} under {data / 'detections'}: pass --dets DIR")
     if args.seqs.strip().lower() == "all":
@@ -272,6 +283,8 @@ def resolve(args: argparse.Namespace) -> Plan:
         first = Sequence(data, names[0], dets) if dets is not None else None
         _, _, chosen = tracker_settings(cls, model, {}, first)
         track_model = chosen if model is None else model
+        if dets is not None:
+            check_class_in_batch(data, dets, names, cls, first)
     out = check_output_folder(args.out, args.overwrite, WRITER)
     for inside, option in ((data, "--data"), (dets, "--dets")):
         if inside is not None and (out == inside or out in inside.parents):
@@ -289,6 +302,37 @@ def resolve(args: argparse.Namespace) -> Plan:
                 sequences=names, labelled=labelled, executor=args.executor,
                 address=args.address, workers=args.workers, retries=args.retries,
                 fault=os.environ.get(FAULT_ENV) or None, parts=parts)
+
+
+def check_class_in_batch(data: Path, dets: Path, names: list[str], cls: str,
+                         first: Any = None) -> None:
+    """DataError when no detection file of the batch holds a detection of ``cls``
+    (:func:`workbench.analysis.run.check_class_present`: a batch of Pedestrian files with the
+    default ``--cls Car`` would track nothing and report every object missed), before any task
+    starts.
+
+    Files are read in order until one holds the class, so a usual batch reads one (``first``,
+    already read to choose the model) and only a batch that would be refused reads them all.
+    A file that is missing or cannot be read is left to its task (it fails that sequence alone
+    with its message)."""
+    from tracker.sequence import Sequence
+    from workbench.analysis.run import check_class_present
+
+    tables = {}
+    for name in names:
+        try:
+            seq = first if first is not None and first.name == name else Sequence(data, name,
+                                                                                  dets)
+            if seq.detections_path is None or not seq.detections_path.is_file():
+                continue
+            table = seq.detections
+        except (DataError, OSError):
+            continue
+        if table.is_class(cls).any():
+            return
+        tables[name] = table
+    if tables:
+        check_class_present(tables, cls, dets)
 
 
 def split_parts(data: Path, dets: Path | None, names: list[str], cls: str, model: Path | None,
@@ -449,6 +493,10 @@ class Batch:
             self.status = "complete" if progress.failed == 0 else "failed"
         except KeyboardInterrupt:
             self.status = "interrupted"
+            # The result files written so far form a run of their own: its manifest lists
+            # exactly those sequences, so replay, report and evaluate read them as that run.
+            with contextlib.suppress(Exception):
+                self._write_manifest()
             with contextlib.suppress(Exception):
                 print(self.table())
             raise
@@ -462,10 +510,7 @@ class Batch:
             self.timings_s["wall"] = time.perf_counter() - start
             self._write_summary()
             if self.status == "interrupted":
-                done = sum(r.ok for r in self.results.values())
-                print(f"interrupted: {done} of {len(specs)} tasks had completed; their outputs "
-                      f"are in {plan.out} ({SUMMARY} lists them), nothing partial is left",
-                      file=sys.stderr)
+                print(self._interrupted_line(len(specs)), file=sys.stderr)
         print(self.table())
         print(f"wrote {plan.out}: {self._written()}")
         failures = [r for r in self.results.values() if not r.ok]
@@ -700,8 +745,8 @@ class Batch:
             from tracker.cli.evaluate import format_table
 
             text += ["", f"combined metrics ({len(evaluation.per_sequence)} sequences with "
-                         f"labels; = python -m tracker.evaluate --results "
-                         f"{self.plan.out / RESULTS_DIR}):", format_table(evaluation)]
+                         f"labels; the same as {self.evaluate_command(evaluation)}):",
+                     format_table(evaluation)]
         if self.report is not None:
             text.append("")
             if self.report["status"] == "ok":
@@ -720,14 +765,54 @@ class Batch:
         return "\n".join(text)
 
     def _written(self) -> str:
+        """What OUT holds now, counted on disk (not taken from the tasks' word): the result
+        files and whether their manifest is there, the recordings, the report, the summary."""
         out = self.plan.out
-        parts = [SUMMARY]
-        for folder in (RESULTS_DIR, RECORDINGS_DIR):
-            if (out / folder).is_dir():
-                parts.append(f"{folder}/ ({len(list((out / folder).iterdir()))} files)")
+        parts = []
+        results = [p for p in (out / RESULTS_DIR).glob("*.txt") if not p.name.startswith(".")]
+        if results:
+            manifest = (out / RESULTS_DIR / "config.json").is_file()
+            parts.append(f"{RESULTS_DIR}/ ({len(results)} result file(s)"
+                         f"{' and config.json' if manifest else ', no config.json'})")
+        recordings = [p for p in (out / RECORDINGS_DIR).glob("*.rrd")
+                      if not _TEMPORARY.fullmatch(p.name)]
+        if recordings:
+            parts.append(f"{RECORDINGS_DIR}/ ({len(recordings)} recording(s))")
         if (out / REPORT_DIR / "index.html").is_file():
             parts.append(f"{REPORT_DIR}/index.html")
-        return ", ".join(parts)
+        return ", ".join(parts + [SUMMARY])
+
+    def _interrupted_line(self, n_tasks: int) -> str:
+        """The truth after Ctrl-C: how many tasks had completed and what OUT holds (counted on
+        disk: a completed part of a split sequence writes nothing until every part is done,
+        and a task that failed wrote nothing)."""
+        out = self.plan.out
+        done = [key for key, r in self.results.items() if r.ok]
+        parts = sum(":windows" in key for key in done)
+        written = self._written()
+        lost = (f"; {parts} completed part(s) of split sequences are not kept (a split sequence "
+                f"is written when all its parts are done)" if parts else "")
+        if written == SUMMARY:
+            return (f"interrupted: {len(done)} of {n_tasks} tasks had completed, but no output "
+                    f"was written: {out} holds only {SUMMARY} (status interrupted){lost}")
+        return (f"interrupted: {len(done)} of {n_tasks} tasks had completed; {out} holds "
+                f"{written} ({SUMMARY} lists them); nothing partial is left{lost}")
+
+    def evaluate_command(self, evaluation) -> str:
+        """The ``python -m tracker.evaluate`` command that prints the combined metrics, to copy:
+        ``--seqs`` when the evaluated sequences are not every labelled sequence of ``--data``
+        (evaluate's default: a batch over some sequences, or one where some failed, would
+        otherwise fail on a missing result file), ``--cls`` for a class other than Car."""
+        plan = self.plan
+        names = list(evaluation.per_sequence)
+        labelled = sorted(p.stem for p in (plan.data / "training" / "label_02").glob("*.txt"))
+        argv = ["python", "-m", "tracker.evaluate", "--data", str(plan.data), "--results",
+                str(plan.out / RESULTS_DIR)]
+        if plan.cls.lower() != "car":
+            argv += ["--cls", plan.cls]
+        if names != labelled:
+            argv += ["--seqs", ",".join(names)]
+        return shlex.join(argv)
 
 
 def _interrupt(signum, frame) -> None:

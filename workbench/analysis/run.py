@@ -67,6 +67,147 @@ def default_detections(root: Path, cls: str) -> Path | None:
     return None
 
 
+def check_data_root(root: str | Path, option: str = "--data") -> list[str]:
+    """The sequences of the dataset root a user named (:func:`tracker.sequence.list_sequences`),
+    or a DataError that says what is wrong with the folder itself: no such folder (a typo such
+    as ``../shared/kiti``), not a folder, or no ``training/calib/*.txt`` (a KITTI root is the
+    folder holding ``training/``; the hint names it when ``training/`` itself was given).
+
+    Without this check a typo reads as an empty dataset ("sequence 0000 not found ...
+    available: none"), which sends the user looking for a missing sequence instead of a
+    misspelt path.
+    """
+    from tracker.sequence import list_sequences
+
+    root = Path(root)
+    if not root.exists():
+        raise DataError(f"{option} {root}: no such folder")
+    if not root.is_dir():
+        raise DataError(f"{option} {root}: not a folder (expected a dataset root holding "
+                        f"training/)")
+    available = list_sequences(root)
+    if not available:
+        hint = (f"; pass {root.parent}, the folder holding training/"
+                if root.name in ("training", "testing") else
+                " (expected a dataset root holding training/calib, training/label_02, ...)")
+        raise DataError(f"{option} {root}: no sequences (no training/calib/*.txt){hint}")
+    return available
+
+
+def check_detections_folder(dets: Path | None, names: list[str], option: str = "--dets"
+                            ) -> None:
+    """DataError naming ``dets`` (the ``--dets`` a user gave) when it does not exist, or is a
+    folder without the detection file ``NAME.txt`` of one of the sequences ``names``. None:
+    the data's default folder (:func:`default_detections`), nothing to check."""
+    if dets is None:
+        return
+    dets = Path(dets)
+    if not dets.exists():
+        raise DataError(f"{option} {dets}: no such folder")
+    if dets.is_dir():
+        missing = [n for n in names if not (dets / f"{n}.txt").is_file()]
+        if missing:
+            raise DataError(f"{option} {dets}: no detection file {missing[0]}.txt (sequence "
+                            f"{missing[0]})")
+
+
+def class_counts(detections: BoxesCam) -> dict[str, int]:
+    """Rows per class name of a detection (or result) table, most frequent first."""
+    if len(detections) == 0:
+        return {}
+    names, counts = np.unique(np.asarray(detections.cls, dtype=str), return_counts=True)
+    order = np.argsort(-counts, kind="stable")
+    return {str(names[i]): int(counts[i]) for i in order}
+
+
+def check_class_present(tables: dict[str, BoxesCam], cls: str, where: Path | None,
+                        what: str = "detection", option: str = "--dets",
+                        counted: tuple[str, ...] | None = None, empty_ok: bool = False
+                        ) -> dict[str, int]:
+    """Per sequence the number of rows of class ``cls``; DataError when the whole run has none.
+
+    ``tables``: every row of each sequence's detection (or result) file, all classes, as read
+    from ``where`` (the folder, for the message); ``what`` / ``option``: what the rows are and
+    the option that names them; ``counted``: the lower-case class names that count as ``cls``
+    (default ``cls`` alone; results of Car also count Van, as the evaluation loads them);
+    ``empty_ok``: files without any row are no contradiction (results: a run may track
+    nothing), only rows of other classes alone are.
+
+    A run with no detection of its class tracks nothing and is scored as every object missed
+    (MOTA 0 %, thousands of FN events, exit 0), which is never what was meant: most often the
+    files of another class (``--dets .../Pedestrian`` with the default ``--cls Car``). The
+    message names the classes the files hold and the option that fixes it; it mirrors
+    ``tracker.track``'s refusal of a run without detections of its class. An empty file is no
+    contradiction (a detector may find nothing in a sequence), but a run of empty files only
+    has nothing to track either.
+    """
+    from tracker.classes import kitti_class
+
+    counted = counted or (cls.lower(),)
+    held_by_sequence = {name: class_counts(t) for name, t in tables.items()}
+    per_sequence = {name: sum(n for c, n in held.items() if c.lower() in counted)
+                    for name, held in held_by_sequence.items()}
+    if sum(per_sequence.values()):
+        return per_sequence
+    held: dict[str, int] = {}
+    for counts in held_by_sequence.values():
+        for name, n in counts.items():
+            held[name] = held.get(name, 0) + n
+    held = dict(sorted(held.items(), key=lambda kv: -kv[1]))
+    names = list(tables)
+    if len(names) == 1 and where is not None and Path(where).is_dir():
+        files = f"{option} {Path(where) / (names[0] + '.txt')}"
+    else:
+        files = f"{option} {where}" + (f" ({len(names)} sequences)" if len(names) > 1 else "")
+    if not held:
+        if empty_ok:
+            return per_sequence
+        raise DataError(f"{files}: no {what}s at all, so nothing of class {cls}")
+    shown = ", ".join(f"{name} {n}" for name, n in held.items())
+    most = max(held, key=held.get)
+    holds = "the file holds" if len(names) == 1 else "the files hold"
+    raise DataError(f"{files}: no {cls} {what} ({holds} {shown}); pass --cls "
+                    f"{kitti_class(most) or most}, or {option} with {cls} {what}s")
+
+
+def check_results(results: Path | None, names: list[str], cls: str,
+                  option: str = "--results") -> None:
+    """DataError naming ``results`` (saved tracks: a folder of ``NAME.txt`` or one file) when
+    it does not exist, lacks the file of one of the sequences ``names``, or holds tracks of
+    other classes only.
+
+    The class check applies where no manifest names the run's class (a folder that
+    ``tracker.track`` did not write): there :func:`tracker.metrics.io.results_settings` has
+    already refused a contradicting ``--cls``. Result rows of the class's neutral neighbour
+    count (Car results may say Van, as the evaluation loads them); empty files are no
+    contradiction (a run may track nothing).
+    """
+    from tracker.outputs import load_manifest
+
+    if results is None:
+        return
+    results = Path(results)
+    if not results.exists():
+        raise DataError(f"{option} {results}: no such file or folder")
+    if results.is_dir():
+        missing = [n for n in names if not (results / f"{n}.txt").is_file()]
+        if missing:
+            raise DataError(f"{option} {results}: no result file {missing[0]}.txt (sequence "
+                            f"{missing[0]})")
+        paths = {n: results / f"{n}.txt" for n in names}
+    else:
+        paths = {names[0] if len(names) == 1 else results.stem: results}
+    folder = results if results.is_dir() else results.parent
+    tracked = load_manifest(folder).get("tracker")
+    if isinstance(tracked, dict) and isinstance(tracked.get("cls"), str):
+        return
+    config = eval_config_for(cls)
+    check_class_present({n: load_tracking_file(p) for n, p in paths.items()}, cls, results,
+                        "result", option,
+                        counted=config.loaded_types if config is not None else None,
+                        empty_ok=True)
+
+
 def eval_config_for(cls: str) -> EvalConfig | None:
     """The devkit evaluation of a class (Car, Pedestrian, Cyclist), None for other classes."""
     return EvalConfig(cls=cls) if cls.lower() in TRACKED_CLASSES else None

@@ -19,14 +19,28 @@ written to a temporary sibling (``.SEQ.tmp-PID.rrd``, :mod:`tracker.outputs`) an
 ``--save`` only when complete, so a failure (a bad PNG at frame 5) or a second replay with the
 same ``--save`` never leaves a truncated or mixed file there. Ctrl-C keeps what was logged, as
 ``SEQ.partial.rrd`` beside ``--save``, and says so; the previous recording stays untouched.
+A disk that fills up (or a quota, an I/O error) is found the same way: rerun's file writer
+stops (it says why on stderr only; :func:`write_failure` asks the file system again), or the
+file lacks rerun's footer; the replay keeps what was written as ``SEQ.partial.rrd`` and exits 2
+with one line saying the disk is full; ``--save`` is never written.
+
+The manifest decides: with ``--results`` of a run that has a ``config.json`` (``tracker.track``,
+``workbench.batch``), the class is the run's; a ``--cls`` that contradicts it is refused. A run
+with no detection (or result) of the class is refused naming the classes the files hold, instead
+of being scored as every object missed. The headline is the frames replayed (``--frames``); a
+ratio without labelled objects reads ``n/a``. Without a display the last lines are the recipe
+that opens the recording in a browser (``rerun FILE`` needs a display).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import errno
 import ipaddress
 import math
 import os
+import shlex
 import signal
 import socket
 import sys
@@ -64,7 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--dets", type=Path, default=None,
                         help="detections folder with 00NN.txt (default: the data's "
                              "detections/{sim,pointrcnn}/CLS)")
-    parser.add_argument("--cls", default="Car", help="class to track (default Car; any case)")
+    parser.add_argument("--cls", default=None,
+                        help="class to track (any case; default: with --results the class of "
+                             "the run, from its config.json, else Car)")
     parser.add_argument("--results", type=Path, default=None,
                         help="replay saved tracks (folder of 00NN.txt or one file) instead of "
                              "running the tracker")
@@ -196,8 +212,15 @@ def main(argv: list[str] | None = None) -> int:
 def run(args: argparse.Namespace) -> int:
     import rerun as rr
 
-    from tracker.classes import kitti_class
-    from workbench.analysis.run import prepare_run
+    from tracker.metrics.io import results_settings
+    from workbench.analysis.run import (
+        check_class_present,
+        check_data_root,
+        check_detections_folder,
+        check_results,
+        default_detections,
+        prepare_run,
+    )
     from workbench.annotate.rerun_tags import log_annotations_from_db
     from workbench.annotate.store import default_db_path
     from workbench.replay.logger import HISTOGRAM_NAMES, ReplayLogger
@@ -207,30 +230,35 @@ def run(args: argparse.Namespace) -> int:
         default_blueprint,
     )
 
-    cls = kitti_class(args.cls)
-    if cls is None:
-        raise DataError(f"--cls {args.cls!r}: not a KITTI class")
     check_args(args)
-    root = args.data
-    if root is None:
+    if args.results is not None and not args.results.exists():
+        raise DataError(f"--results {args.results}: no such file or folder")
+    # The class: --cls, else the saved run's manifest (a contradicting --cls is refused).
+    cls, _ = results_settings(args.results, args.cls, None)
+    if args.data is None:
         from workbench.sim.sample_data import ensure_sample_data
 
         root = ensure_sample_data()
-    from workbench.analysis.run import default_detections
-
-    dets = args.dets if args.dets is not None else default_detections(root, cls)
-    available = list_sequences(root)
+        available = list_sequences(root)
+    else:
+        root = args.data
+        available = check_data_root(root)
     try:
         check_sequence_name(args.seq, available)
     except DataError as exc:
         raise DataError(f"--seq: {exc}") from None
     if args.seq not in available:
         raise DataError(f"sequence {args.seq} not found under {root / 'training'} "
-                        f"(available: {', '.join(available) or 'none'})")
+                        f"(available: {', '.join(available)})")
+    check_detections_folder(args.dets, [args.seq])
+    check_results(args.results, [args.seq], cls)
+    dets = args.dets if args.dets is not None else default_detections(root, cls)
     seq = Sequence(root, args.seq, detections=dets)
-    if not seq.sensors["detections"] and args.results is None:
-        raise DataError(f"no detections for sequence {args.seq}: pass --dets DIR "
-                        f"(looked in {root / 'detections'})")
+    if args.results is None:
+        if not seq.sensors["detections"]:
+            raise DataError(f"no detections of {cls} for sequence {args.seq}: pass --dets DIR "
+                            f"(looked in {root / 'detections'}/{{sim,pointrcnn}}/{cls})")
+        check_class_present({seq.name: seq.detections}, cls, dets)
     missing = [name for name, present in seq.sensors.items() if not present]
     if missing:
         print(f"sequence {seq.name}: no {', '.join(missing)} (those layers are not logged)",
@@ -238,15 +266,15 @@ def run(args: argparse.Namespace) -> int:
     frames = parse_frames(args.frames, seq.num_frames)
     if args.db is not None and not args.db.is_file():
         raise DataError(f"--db {args.db}: no annotation database there")
+    rrd = args.save if args.save is not None else DEFAULT_RECORDINGS / f"{seq.name}.rrd"
+    rrd = check_output_file(rrd, "--save", overwrite=True, is_own=is_recording,
+                            what="a Rerun recording")
 
     data = prepare_run(seq, cls, args.results, args.model, args.solver, args.window,
                        args.overlap)
     if data.model_note:
         print(f"note: {data.model_note}", file=sys.stderr)
 
-    rrd = args.save if args.save is not None else DEFAULT_RECORDINGS / f"{seq.name}.rrd"
-    rrd = check_output_file(rrd, "--save", overwrite=True, is_own=is_recording,
-                            what="a Rerun recording")
     remove_stale_temporaries(rrd)
     tmp = temporary_path(rrd)
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=f"seq-{seq.name}",
@@ -294,28 +322,124 @@ def run(args: argparse.Namespace) -> int:
         if grpc is not None:
             linger(args.linger)
         rec.disconnect()            # writes the footer: the file is complete
+        if not is_complete_recording(tmp):
+            # A write failure at the very end is reported by rerun on stderr only, and the
+            # file lacks its footer: never rename a cut recording onto --save.
+            raise RecordingWriteError(write_failure(tmp))
         os.replace(tmp, rrd)
     except KeyboardInterrupt:
         _keep_partial(rec, logger, tmp, rrd, logged, len(frames))
         raise
+    except (RuntimeError, RecordingWriteError) as exc:
+        # rerun raises RuntimeError when its file writer has died ("File-writer thread shut
+        # down prematurely", "Failed to encode LogMsg") and says why on stderr only: ask the
+        # file system again; a failure it does not explain is a bug, raised as it is.
+        cause = exc.cause if isinstance(exc, RecordingWriteError) else write_failure(tmp)
+        if cause is None and not isinstance(exc, RecordingWriteError):
+            raise
+        rec.disconnect()
+        raise DataError(keep_cut_recording(cause, tmp, rrd, logged, len(frames))) from None
     finally:
         rec.disconnect()
         tmp.unlink(missing_ok=True)
-    headline = logger.headline()
+    headline = logger.headline(frames)
     if headline is not None:
         print(headline)
     print(f"saved {rrd} ({rrd.stat().st_size / 1e6:.1f} MB, {len(frames)} frames)")
-    print(f"open it with: rerun {rrd}")
+    print(open_hint(rrd))
     return 0
+
+
+# ----------------------------------------------------------------- when the file cannot be written
+class RecordingWriteError(Exception):
+    """rerun's file writer stopped before the recording was complete; ``cause`` is the
+    OSError that writing the file gives now (None when it can be written again)."""
+
+    def __init__(self, cause: OSError | None):
+        super().__init__(str(cause) if cause is not None else "the file writer stopped")
+        self.cause = cause
+
+
+#: How a recording that rerun finished ends (rerun-sdk 0.41: its stream footer, then the
+#: footer's version).
+RRD_FOOTER_MAGIC = b"RRF2FOOT"
+#: Bytes appended to a recording (and cut off again) to learn why rerun could not write it.
+PROBE_BYTES = 1 << 20
+
+
+def write_failure(path: Path) -> OSError | None:
+    """Why ``path`` cannot be written now: the OSError of appending :data:`PROBE_BYTES` to it
+    (ENOSPC on a full disk), or None. A regular file is cut back to its size afterwards, so
+    what rerun wrote stays as it was. (rerun's own error does not reach Python: its writer
+    thread only logs it; so the file system is asked again.)"""
+    if not path.exists() and not path.is_symlink():     # rerun could not even create it
+        try:
+            path.touch()
+        except OSError as exc:
+            return exc
+    try:
+        size = path.stat().st_size
+        regular = path.is_file() and not path.is_symlink()
+    except OSError as exc:
+        return exc
+    try:
+        with open(path, "ab", buffering=0) as f:
+            f.write(b"\0" * PROBE_BYTES)
+            os.fsync(f.fileno())
+    except OSError as exc:
+        return exc
+    finally:
+        if regular:
+            with contextlib.suppress(OSError):
+                os.truncate(path, size)
+    return None
+
+
+def is_complete_recording(path: Path) -> bool:
+    """Whether ``path`` ends as a recording that rerun finished does
+    (:data:`RRD_FOOTER_MAGIC` in its last 16 bytes)."""
+    try:
+        with open(path, "rb") as f:
+            f.seek(0, os.SEEK_END)
+            f.seek(max(0, f.tell() - 16))
+            return RRD_FOOTER_MAGIC in f.read()
+    except OSError:
+        return False
+
+
+def keep_cut_recording(cause: OSError | None, tmp: Path, rrd: Path, logged: int,
+                       total: int) -> str:
+    """Keep what was written of a recording that could not be finished as
+    ``SEQ.partial.rrd``, as Ctrl-C does (rerun's viewer opens a cut file up to the cut;
+    moving it takes no space), and return the one line that says what happened. ``--save``
+    is never written."""
+    partial = partial_path(rrd)
+    kept = ""
+    try:
+        if tmp.is_file() and tmp.stat().st_size > 0:
+            os.replace(tmp, partial)
+            kept = (f"what was written ({partial.stat().st_size / 1e6:.1f} MB, cut short) is "
+                    f"kept in {partial}; ")
+    except OSError:
+        pass
+    if cause is not None and cause.errno in (errno.ENOSPC, errno.EDQUOT):
+        what = "the disk is full" if cause.errno == errno.ENOSPC else "the disk quota is used up"
+        return (f"--save {rrd}: {what} ({cause.strerror}; noticed after logging {logged} of "
+                f"{total} frames): {kept}{rrd.name} was not written; free some space and run "
+                f"again")
+    reason = cause.strerror if cause is not None else "rerun's file writer stopped"
+    return (f"--save {rrd}: cannot write the recording ({reason}; noticed after logging "
+            f"{logged} of {total} frames): {kept}{rrd.name} was not written")
 
 
 def _keep_partial(rec, logger, tmp: Path, rrd: Path, logged: int, total: int) -> None:
     """After Ctrl-C: write out the rows still held (the logger's chunks, the SDK's batcher),
     close the recording and keep it as ``SEQ.partial.rrd``, saying so."""
     try:
-        if logger is not None:
-            logger.flush()
-        rec.flush()
+        with contextlib.suppress(RuntimeError):     # a file writer that died (disk full)
+            if logger is not None:
+                logger.flush()
+            rec.flush()
         rec.disconnect()
         if tmp.is_file():
             partial = partial_path(rrd)
@@ -326,11 +450,39 @@ def _keep_partial(rec, logger, tmp: Path, rrd: Path, logged: int, total: int) ->
         pass
 
 
+# ---------------------------------------------------------------------------- opening it
+def has_display() -> bool:
+    """Whether a native viewer can open here (an X11 or Wayland display is set)."""
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+#: The ports of the README's recipe for opening a recording without a display.
+SERVE_WEB_PORT, SERVE_WEB_VIEWER_PORT = 9877, 9090
+
+
+def open_hint(rrd: Path) -> str:
+    """The last lines of a replay: how to open the recording on this machine.
+
+    With a display: ``rerun FILE``. Without one (a server, a container, ssh) ``rerun FILE``
+    fails (exit 1: no window can open, after opening a gRPC port on 0.0.0.0), so the hint is
+    the README's recipe instead: rerun's own web viewer, served on this machine only, opened
+    in a browser (from another machine through an ssh tunnel of both ports)."""
+    path = shlex.quote(str(rrd))
+    if has_display():
+        return f"open it with: rerun {path}"
+    grpc, web = SERVE_WEB_PORT, SERVE_WEB_VIEWER_PORT
+    url = f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy"
+    return (f"no display here; serve it to a browser with: rerun --serve-web --bind 127.0.0.1 "
+            f"--port {grpc} --web-viewer-port {web} {path}\n"
+            f"then open {url} (from another machine: ssh -L {web}:127.0.0.1:{web} "
+            f"-L {grpc}:127.0.0.1:{grpc} THIS_HOST first)")
+
+
 def spawn_viewer(memory_limit: str) -> list:
     """Start a native viewer with a memory limit; returns the sink that streams to it."""
     import rerun as rr
 
-    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    if not has_display():
         print("--spawn: no display here; saving the recording only", file=sys.stderr)
         return []
     port = free_port()

@@ -34,6 +34,7 @@ from tracker.features import (
     pair_bev_occupancy,
 )
 from tracker.geometry import bev_corners, iou_2d, points_in_boxes, transform_points
+from tracker.metrics import mota
 from workbench.analysis.conditions import box_brightness, describe_conditions
 from workbench.analysis.events import frame_slices, running_counts, running_mota
 from workbench.analysis.explain import (
@@ -210,7 +211,7 @@ class ReplayLogger:
         ]
         if ev is not None:
             t = ev.total
-            lines.append(f"* MOTA **{100 * t.mota:.2f} %**, MOTP {100 * t.motp:.2f} %, "
+            lines.append(f"* MOTA **{format_percent(t.mota)}**, MOTP {format_percent(t.motp)}, "
                          f"IDS {t.ids}, FRAG {t.frag}, FP {t.fp}, FN {t.fn}")
         log_static_setup(self.rec, self.seq.calib, "\n".join(lines))
         if self.seq.sensors["velodyne"]:
@@ -239,18 +240,43 @@ class ReplayLogger:
         self.rec.log("lp/frame", rr.SeriesLines(
             names=["candidate links", "chosen links", "new", "end"]), static=True)
 
-    def headline(self) -> str | None:
+    def headline(self, frames: range | None = None) -> str | None:
         """One line for the terminal: the metrics, and where the errors are (None without
-        labels)."""
+        labels).
+
+        ``frames``: the frames replayed (``--frames A:B``); None or the whole sequence gives
+        the devkit's totals. A part of the sequence gives the counts of the events in those
+        frames (the rows of the recording's error log: an IDS at frame A against frame A - 1
+        counts), and MOTA over the labelled objects of those frames. Undefined ratios (no
+        labelled object of the class) read ``n/a``, as ``tracker.evaluate`` prints them.
+        """
         ev, ex = self.data.evaluation, self.explanations
         if ev is None or ex is None:
             return None
-        t, counts = ev.total, ex.counts("error")
+        n = self.seq.num_frames
+        if frames is None or (frames.start == 0 and frames.stop >= n):
+            t = ev.total
+            fn, fp, ids, frag, mota_value = t.fn, t.fp, t.ids, t.frag, t.mota
+            label, shown = f"{self.seq.name} {self.data.cls}", np.ones(len(ex), bool)
+        else:
+            records = self.records
+            inside = (records.frame >= frames.start) & (records.frame < frames.stop)
+            kinds = records.kind[inside]
+            fn, fp, ids, frag, tp = (int((kinds == k).sum())
+                                     for k in ("FN", "FP", "IDS", "FRAG", "TP"))
+            mota_value = mota(fn, fp, ids, tp + fn)
+            label = (f"{self.seq.name} {self.data.cls} frames {frames.start}-{frames.stop - 1}"
+                     f" of 0-{n - 1}")
+            shown = (ex.frame >= frames.start) & (ex.frame < frames.stop)
+        codes = ex.error[shown]
+        counts = {code: int((codes == code).sum()) for code in ERROR_CODES}
         kinds = ", ".join(f"{code} {counts[code]}" for code in ERROR_CODES if counts.get(code))
-        first = f"first error at frame {int(ex.frame.min())}" if len(ex) else "no errors"
-        tracker_errors = ex.frame[np.isin(ex.error, ("DROP", "FN", "IDS", "FRAG"))]
-        return (f"{self.seq.name} {self.data.cls}: MOTA {100 * t.mota:.2f} %, IDS {t.ids}, "
-                f"FRAG {t.frag}, FP {t.fp}, FN {t.fn} ({kinds or 'no errors'}); {first}; "
+        metrics = (f"{label}: MOTA {format_percent(mota_value)}, IDS {ids}, FRAG {frag}, "
+                   f"FP {fp}, FN {fn}")
+        if not shown.any():
+            return f"{metrics} (no errors)"
+        tracker_errors = ex.frame[shown & np.isin(ex.error, ("DROP", "FN", "IDS", "FRAG"))]
+        return (f"{metrics} ({kinds}); first error at frame {int(ex.frame[shown].min())}; "
                 f"tracker errors (DROP, FN, IDS, FRAG) at frames "
                 f"{_frame_summary(tracker_errors)}")
 
@@ -262,13 +288,13 @@ class ReplayLogger:
             return "\n".join(lines + ["", "No labels of this class: no metrics."])
         t, counts = ev.total, ex.counts("error")
         # The headline first, on one line, so that it shows in a short panel.
-        lines = [f"**MOTA {100 * t.mota:.2f} %** · MOTP {100 * t.motp:.2f} % · IDS {t.ids} · "
-                 f"FRAG {t.frag} · FP {t.fp} · FN {t.fn} (detector missed "
+        lines = [f"**MOTA {format_percent(t.mota)}** · MOTP {format_percent(t.motp)} · "
+                 f"IDS {t.ids} · FRAG {t.frag} · FP {t.fp} · FN {t.fn} (detector missed "
                  f"{counts.get('MISS', 0)}, tracker dropped {counts.get('DROP', 0)}, tracked "
                  f"elsewhere {counts.get('FN', 0)}) · {self.seq.name} {self.data.cls}",
                  "", "| MOTA | MOTP | IDS | FRAG | FP | FN |", "|---|---|---|---|---|---|",
-                 f"| **{100 * t.mota:.2f} %** | {100 * t.motp:.2f} % | {t.ids} | {t.frag} | "
-                 f"{t.fp} | {t.fn} |", "", "## Errors by kind", "",
+                 f"| **{format_percent(t.mota)}** | {format_percent(t.motp)} | {t.ids} | "
+                 f"{t.frag} | {t.fp} | {t.fn} |", "", "## Errors by kind", "",
                  "| kind | count | meaning |", "| --- | --- | --- |"]
         lines += [f"| {code} | {counts.get(code, 0)} | {ERROR_NAMES[code]} |"
                   for code in ERROR_CODES]
@@ -677,6 +703,12 @@ def _error_label(ex, i: int) -> str:
         return f"{code} gt {g}: " + (f"{track} resumes" if previous == track
                                      else f"{previous}->{track}")
     return f"{code} gt {g}"
+
+
+def format_percent(value: float) -> str:
+    """``67.48 %``, or ``n/a`` for an undefined ratio (MOTA -inf or MOTP NaN without labelled
+    objects of the class), as ``tracker.evaluate`` prints it."""
+    return f"{100 * value:.2f} %" if np.isfinite(value) else "n/a"
 
 
 def _frame_summary(frames: np.ndarray, limit: int = 12) -> str:

@@ -1,18 +1,21 @@
 """Write the error-analysis report of a run: index.html, metrics.json, errors.csv, PNGs.
 
-    python -m workbench.report                 # the sample data, all its sequences
-    python -m workbench.report --data ../shared/kitti --out report/kitti
+    python -m workbench.report                 # the sample data, all its sequences -> report/sample
+    python -m workbench.report --data ../shared/kitti    # -> report/kitti
 
 Options: ``--data ROOT`` (default: the bundled sample, rendered on first use), ``--seqs
 0000,0001`` (default: every sequence with labels), ``--dets DIR`` (default: the data's
 ``detections/{sim,pointrcnn}/CLS``), ``--cls Car``, ``--results DIR`` (report saved tracks
-instead of running the tracker: no blame or margins then), ``--model PATH``, ``--compare DIR2``
-(another report folder, or a folder of result files), ``--mode 2d|3d`` (CLEAR MOT and the
-errors; HOTA is given in both), ``--out DIR`` (default ``report/``; written whole or not at all:
-beside it, then renamed into place, replacing a previous report there, never another non-empty
-folder), ``--gallery N`` (items per
-failure group), ``--no-blame`` (skip the oracle re-solves), ``--no-images`` (skip reading
-images: no lighting conditions, BEV sketches only), ``--db PATH`` (the annotation database
+instead of running the tracker: no blame or margins then; the run's ``config.json`` gives the
+class and the sequences, and a ``--cls`` or ``--seqs`` that contradicts it is refused),
+``--model PATH``, ``--compare DIR2`` (another report folder, or a folder of result files),
+``--mode 2d|3d`` (CLEAR MOT and the errors; HOTA is given in both), ``--out DIR`` (default
+``report/sample`` for the sample, ``report/NAME`` for ``--data .../NAME``, so reports of two
+datasets never replace each other; written whole or not at all: beside it, then renamed into
+place, replacing a previous report there, never another non-empty folder nor a report that
+holds anything the report did not write), ``--gallery N`` (items per failure group),
+``--no-blame`` (skip the oracle re-solves), ``--no-images`` (skip reading images: no lighting
+conditions, BEV sketches only), ``--db PATH`` (the annotation database
 whose tags are shown; default: the data root's, :mod:`workbench.annotate`). Exit codes as in
 :mod:`tracker.cli.common`; the last line printed names the report.
 """
@@ -25,7 +28,7 @@ import sys
 import time
 from pathlib import Path
 
-from tracker.cli.common import run_command, split_names
+from tracker.cli.common import run_command, sequence_names, split_names
 from tracker.errors import DataError
 
 WRITER = "python -m workbench.report"   # a report replaces its own previous report
@@ -39,9 +42,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--data", type=Path, default=None,
                         help="dataset root holding training/ (default: the sample data)")
     parser.add_argument("--seqs", default=None,
-                        help="comma-separated sequences (default: every labelled one)")
+                        help="comma-separated sequences (default: every labelled one; with "
+                             "--results, every labelled one the run wrote)")
     parser.add_argument("--dets", type=Path, default=None, help="detections folder (00NN.txt)")
-    parser.add_argument("--cls", default="Car", help="class (default Car; any case)")
+    parser.add_argument("--cls", default=None,
+                        help="class (any case; default: with --results the class of the run, "
+                             "from its config.json, else Car)")
     parser.add_argument("--results", type=Path, default=None,
                         help="report saved result files instead of running the tracker")
     parser.add_argument("--model", type=Path, default=None, help="cost model JSON")
@@ -49,9 +55,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="a second run: its report folder or its result files")
     parser.add_argument("--mode", choices=("2d", "3d"), default="2d",
                         help="CLEAR MOT and error mode (default 2d; HOTA is given in both)")
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT,
-                        help=f"output folder (default {DEFAULT_OUT}/); a previous report there "
-                        "is replaced whole, another non-empty folder refused")
+    parser.add_argument("--out", type=Path, default=None,
+                        help=f"output folder (default {DEFAULT_OUT}/sample for the sample, "
+                             f"{DEFAULT_OUT}/NAME for --data .../NAME); a previous report "
+                             f"there is replaced whole, another non-empty folder refused")
     parser.add_argument("--gallery", type=int, default=8, help="gallery items per group")
     parser.add_argument("--no-blame", action="store_true", help="skip the oracle re-solves")
     parser.add_argument("--no-images", action="store_true",
@@ -67,40 +74,71 @@ def main(argv: list[str] | None = None) -> int:
     return run_command(build_parser(), run, argv)
 
 
+def default_out(data: Path | None) -> Path:
+    """The report folder when ``--out`` is not given: ``report/sample`` for the sample world,
+    ``report/NAME`` for ``--data .../NAME`` (``report/kitti`` for ``../shared/kitti``).
+
+    One folder per dataset, so the README's two report commands (the sample, then real KITTI)
+    write side by side and never replace each other; a report holding another report inside
+    it would be refused by the writer rule (:mod:`tracker.outputs`)."""
+    from workbench.sim.sample_data import default_root
+
+    if data is None:
+        return DEFAULT_OUT / "sample"
+    resolved = Path(os.path.abspath(data))
+    if resolved == Path(os.path.abspath(default_root())):
+        return DEFAULT_OUT / "sample"
+    return DEFAULT_OUT / (resolved.name or "data")
+
+
 def _resolve(args: argparse.Namespace):
-    from tracker.classes import kitti_class
+    from tracker.metrics.io import results_settings
     from tracker.sequence import list_sequences
+    from workbench.analysis.run import (
+        check_class_present,
+        check_data_root,
+        check_detections_folder,
+        check_results,
+        default_detections,
+    )
     from workbench.report.build import ReportOptions
 
-    cls = kitti_class(args.cls)
-    if cls is None:
-        raise DataError(f"--cls {args.cls!r}: not a KITTI class")
+    for path, option in ((args.results, "--results"), (args.compare, "--compare")):
+        if path is not None and not path.exists():
+            raise DataError(f"{option} {path}: no such file or folder")
+    # The class and sequences: the options, else the saved run's manifest; an option that
+    # contradicts it is refused (tracker.metrics.io.results_settings).
+    cls, run_seqs = results_settings(args.results, args.cls, split_names(args.seqs))
     root, default_root = args.data, args.data is None
     if default_root:
         from workbench.sim.sample_data import ensure_sample_data
 
         root = ensure_sample_data()
-    available = list_sequences(root)
-    if not available:
-        raise DataError(f"{root / 'training' / 'calib'}: no sequences")
-    seqs = split_names(args.seqs)
+        available = list_sequences(root)
+    else:
+        available = check_data_root(root)
+    seqs = sequence_names(args.seqs, available)
+    labelled = {p.stem for p in (root / "training" / "label_02").glob("*.txt")}
     if seqs is None:
-        labelled = {p.stem for p in (root / "training" / "label_02").glob("*.txt")}
-        seqs = [s for s in available if s in labelled] or available
+        # Every labelled sequence (of the run, with --results), else every sequence.
+        pool = run_seqs if run_seqs is not None else available
+        seqs = [s for s in pool if s in labelled] or list(pool)
     unknown = [s for s in seqs if s not in available]
     if unknown:
         raise DataError(f"sequence(s) {', '.join(unknown)} not found under "
                         f"{root / 'training'} (available: {', '.join(available)})")
-    from workbench.analysis.run import default_detections
-
+    check_detections_folder(args.dets, seqs if args.results is None else [])
+    check_results(args.results, seqs, cls)
     dets = args.dets if args.dets is not None else default_detections(root, cls)
     if dets is None and args.results is None:
         raise DataError(f"no detections of {cls} under {root / 'detections'}: pass --dets DIR "
                         f"or --results DIR")
-    for path, option in ((args.results, "--results"), (args.compare, "--compare"),
-                         (args.dets, "--dets")):
-        if path is not None and not path.exists():
-            raise DataError(f"{option} {path}: not found")
+    if args.results is None:
+        from tracker.sequence import Sequence
+
+        # A run with no detection of its class would report every object missed.
+        check_class_present({name: Sequence(root, name, dets).detections for name in seqs},
+                            cls, dets)
     if args.gallery < 0:
         raise DataError("--gallery must be >= 0")
     from workbench.annotate.store import default_db_path
@@ -121,7 +159,8 @@ def run(args: argparse.Namespace) -> int:
     from tracker.outputs import atomic_folder, check_output_folder
     from workbench.report.write import write_report
 
-    check_output_folder(args.out, overwrite=True, writer=WRITER)   # before the long work
+    out = args.out if args.out is not None else default_out(args.data)
+    check_output_folder(out, overwrite=True, writer=WRITER)   # before the long work
     options = _resolve(args)
     start = time.perf_counter()
     bar = tqdm(total=len(options.seqs), desc="report: track + analyse", unit="seq",
@@ -140,10 +179,10 @@ def run(args: argparse.Namespace) -> int:
 
     # Whole or absent: written beside the target and renamed into place; a previous report
     # there is replaced (tracker.outputs: the rule), any other non-empty folder refused.
-    with atomic_folder(args.out, overwrite=True, writer=WRITER) as tmp:
+    with atomic_folder(out, overwrite=True, writer=WRITER) as tmp:
         index, data = write_report(options, tmp, args.gallery, progress=step)
     bar.close()
-    index = Path(os.path.abspath(args.out)) / index.name
+    index = Path(os.path.abspath(out)) / index.name
     t = data.timings_s
     print(f"{len(options.seqs)} sequence(s), {len(data.errors)} error events in "
           f"{time.perf_counter() - start:.1f} s (blame re-solves {t.get('blame', 0.0):.1f} s)")

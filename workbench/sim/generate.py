@@ -23,8 +23,12 @@ component, frame); Open3D's per-ray results do not depend on its threads). Timin
 seconds for 3 x 100 frames at full LIDAR density, so about 30 s on two idle cores.
 
 The command writes into a temporary folder beside ``DIR`` and renames it into place when done
-(:mod:`tracker.outputs`): an existing non-empty ``DIR`` is refused unless ``--overwrite``, which
-replaces it whole (no stale sequence or frame survives). Worker processes ignore Ctrl-C (the
+(:mod:`tracker.outputs`): an existing non-empty ``DIR`` is refused, before any work, unless it
+is an earlier world of this command holding nothing else and ``--overwrite`` is given, which
+replaces it whole (no stale sequence or frame survives). ``--seed`` is an integer >= 0 (numpy
+seeds from non-negative integers); every option is checked, naming it, before anything is
+written. A complete world ends with ``.stamp`` (the config's hash), so one made with the
+default config at ``sample_data/rendered`` is the sample itself. Worker processes ignore Ctrl-C (the
 parent stops them at once and removes the temporary folder) and exit when their parent dies,
 even by SIGKILL.
 """
@@ -55,6 +59,8 @@ from tracker.oxts import poses_to_oxts, write_oxts
 
 #: Bump when the generator's output changes for the same config (invalidates rendered samples).
 GENERATOR_VERSION = "3"
+#: The file a complete world holds: :meth:`GenerateConfig.stamp` of the config that made it.
+VERSION_STAMP = ".stamp"
 DETECTOR_NAME = "sim"
 DETECTION_CLASSES = tuple(c.name for c in TRACKED_CLASSES.values())
 
@@ -412,6 +418,9 @@ def generate(out: str | Path, config: GenerateConfig = GenerateConfig(),
     (out / "generator_config.json").write_text(
         json.dumps({"version": GENERATOR_VERSION, **asdict(config)}, indent=1,
                    sort_keys=True) + "\n")
+    # Last: the version stamp that marks a complete world of this config and generator
+    # (workbench.sim.sample_data uses a world made by hand with the sample's config as it is).
+    (out / VERSION_STAMP).write_text(config.stamp() + "\n")
     return out
 
 
@@ -448,10 +457,16 @@ def _run(args: argparse.Namespace) -> int:
     from tracker.errors import DataError
     from tracker.outputs import atomic_folder
 
-    if args.seqs < 1 or args.seqs > 9999 or args.frames < 2 or args.workers < 1 \
-            or not 0 < args.lidar_density <= 4:
-        raise DataError("need 1 <= --seqs <= 9999, --frames >= 2, --workers >= 1 and "
-                        "0 < --lidar-density <= 4")
+    checks = (("--seqs", args.seqs, 1 <= args.seqs <= 9999, "an integer in 1..9999"),
+              ("--frames", args.frames, args.frames >= 2, "an integer >= 2"),
+              # numpy seeds its generators from non-negative integers only
+              ("--seed", args.seed, args.seed >= 0, "an integer >= 0"),
+              ("--workers", args.workers, args.workers >= 1, "an integer >= 1"),
+              ("--lidar-density", args.lidar_density, 0 < args.lidar_density <= 4,
+               "a number in (0, 4]"))
+    for option, value, ok, expected in checks:
+        if not ok:
+            raise DataError(f"{option} must be {expected}, got {value}")
     config = GenerateConfig(args.seqs, args.frames, args.seed, args.lidar_density, args.masks)
     start = time.perf_counter()
     with atomic_folder(args.out, args.overwrite, WRITER) as tmp:
