@@ -342,7 +342,17 @@ def test_ctrl_c_stops_the_whole_batch_within_seconds(executor, world_root, tmp_p
         assert Path(step["output"]).is_file()
     for rrd in (out / "recordings").glob("*.rrd"):
         assert RrdReader(rrd).store().schema().entity_paths()    # whole, readable
-    assert "interrupted" in stderr
+    # The last line says what OUT holds, as counted on disk.
+    line = next(x for x in stderr.splitlines() if x.startswith("interrupted: "))
+    assert f"{len(done)} of 16 tasks had completed" in line, line
+    recordings = len(list((out / "recordings").glob("*.rrd")))
+    results = len(list((out / "results").glob("*.txt")))
+    assert (f"recordings/ ({recordings} recording(s))" in line) == (recordings > 0), line
+    assert (f"results/ ({results} result file(s) and config.json)" in line) == (results > 0)
+    if results:     # the results written so far form a run: its manifest lists them all
+        manifest = json.loads((out / "results" / "config.json").read_text())
+        assert sorted(manifest["result_files"]) == sorted(
+            p.name for p in (out / "results").glob("*.txt"))
 
 
 # -------------------------------------------------------------------------- no Ray needed
@@ -646,3 +656,97 @@ def test_a_worker_plans_a_sequence_once_for_all_its_parts(world_root, tmp_path):
     path.write_text("".join(lines[: len(lines) // 2]))
     again = _sequence_plan(tracker, Sequence(root, "0000", dets))
     assert again is not first and len(again.detections) < len(first.detections)
+
+
+# ------------------------------------------------------- a newcomer's mistakes (issue 19)
+def test_the_printed_evaluate_command_runs_as_printed(world_root, tmp_path, capsys):
+    """A batch over some of the sequences (and a class other than Car) prints the
+    tracker.evaluate command of its combined metrics with --data, --seqs and --cls: run as
+    printed, it prints the same TOTAL row (without --seqs it failed on a result file the batch
+    never wrote)."""
+    import shlex
+
+    out = tmp_path / "batch"
+    assert run_batch("--data", world_root, "--out", out, "--seqs", "0001", "--cls",
+                     "pedestrian", "--dets", world_root / "detections/sim/Pedestrian") == 0
+    printed = capsys.readouterr().out.splitlines()
+    intro = next(line for line in printed if line.startswith("combined metrics"))
+    command = intro.split("the same as ", 1)[1].rstrip("):")
+    argv = shlex.split(command)
+    assert argv[:3] == ["python", "-m", "tracker.evaluate"]
+    assert argv[argv.index("--seqs") + 1] == "0001" and argv[argv.index("--cls") + 1] == \
+        "Pedestrian"
+    proc = subprocess.run([sys.executable, *argv[1:]], cwd=REPO, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    total = next(line for line in printed if line.startswith("TOTAL"))
+    assert total in proc.stdout.splitlines()
+
+
+def test_a_batch_of_another_classs_detections_is_refused_before_any_task(world_root, tmp_path):
+    """Pedestrian detection files with the default --cls Car (a batch that would track
+    nothing and report every car missed) and a misspelt --data: exit 2, one line, no OUT."""
+    out = tmp_path / "batch"
+    dets = world_root / "detections" / "sim" / "Pedestrian"
+    for args, expected in (
+            (["--data", world_root, "--dets", dets],
+             f"--dets {dets} (2 sequences): no Car detection (the files hold Pedestrian 52)"),
+            (["--data", tmp_path / "kiti"], f"--data {tmp_path / 'kiti'}: no such folder"),
+            (["--data", world_root, "--dets", tmp_path / "nowhere"],
+             f"--dets {tmp_path / 'nowhere'}: no such folder")):
+        proc = subprocess.run([sys.executable, "-m", "workbench.batch", *map(str, args),
+                               "--out", str(out)], cwd=REPO, capture_output=True, text=True,
+                              timeout=120)
+        assert proc.returncode == 2, proc.stderr[-2000:]
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith(f"error: {expected}"), proc.stderr
+    assert not out.exists()
+
+
+def test_after_ctrl_c_completed_parts_are_not_called_outputs(world_root, tmp_path):
+    """What the batch says after Ctrl-C is counted on disk: parts of a split sequence that
+    completed wrote nothing (their windows are stitched when all parts are done), so 'N tasks
+    had completed; their outputs are in OUT' was false there."""
+    from workbench.batch_tasks import TaskResult
+
+    args = batch.build_parser().parse_args(["--data", str(world_root), "--out",
+                                            str(tmp_path / "batch")])
+    plan = batch.resolve(args)
+    plan.out.mkdir()
+    run = batch.Batch(plan)
+    for part in ((0, 2), (2, 4), (4, 6)):
+        spec = plan.spec("track", "0000", part)
+        run.results[spec.key] = TaskResult("track", "0000")      # ok, and it wrote nothing
+    run._write_summary()
+    line = run._interrupted_line(12)
+    assert line.startswith("interrupted: 3 of 12 tasks had completed, but no output was "
+                           f"written: {plan.out} holds only summary.json"), line
+    assert "3 completed part(s) of split sequences are not kept" in line
+
+
+@pytest.mark.slow
+def test_ctrl_c_before_any_output_says_nothing_was_written(world_root, tmp_path):
+    """Ctrl-C while the first task (a replay) runs: nothing is written but summary.json, and
+    the batch says exactly that."""
+    out = tmp_path / "batch"
+    proc = subprocess.Popen([sys.executable, "-m", "workbench.batch", "--data", str(world_root),
+                             "--out", str(out), "--do", "replay"], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not list((out / "recordings").glob(".*.tmp-*.rrd")):
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "no replay started"
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, stderr[-3000:]
+    assert f"interrupted: 0 of 2 tasks had completed, but no output was written: {out} " \
+        f"holds only summary.json" in stderr, stderr[-3000:]
+    assert sorted(p.name for p in out.rglob("*") if p.is_file()) == [".written-by.json",
+                                                                     "summary.json"]

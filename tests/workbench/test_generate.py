@@ -411,3 +411,67 @@ def test_ensure_sample_data_renders_once_and_regenerates_when_stale(tmp_path: Pa
     ensure_sample_data(root, config, workers=1)
     assert "out of date" in capsys.readouterr().err
     assert stamp.read_text().strip() == config.stamp()
+
+
+# ------------------------------------------------------- a newcomer's mistakes (issue 19)
+def test_a_negative_seed_is_one_line(tmp_path: Path) -> None:
+    """``--seed -1`` was an internal error (numpy seeds from non-negative integers only)."""
+    import subprocess
+    import sys
+
+    repo = Path(__file__).resolve().parents[2]
+    proc = subprocess.run([sys.executable, "-m", "workbench.generate", "--out",
+                           str(tmp_path / "w"), "--seed", "-1"], cwd=repo, capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip().splitlines() == ["error: --seed must be an integer >= 0, got -1"]
+    assert not (tmp_path / "w").exists()
+
+
+SMALL = GenerateConfig(num_sequences=1, num_frames=2, lidar_density=0.1)
+SMALL_ARGS = ["--seqs", "1", "--frames", "2", "--lidar-density", "0.1", "--workers", "1",
+              "--quiet"]
+
+
+def test_a_world_generated_by_hand_with_the_samples_config_is_the_sample(tmp_path: Path,
+                                                                         capsys) -> None:
+    """``python -m workbench.generate --out sample_data/rendered`` (sample_data/README.md)
+    with the sample's config ends with the same version stamp, so the tools use it as it is
+    instead of rendering it again (and replacing it)."""
+    from workbench.sim.sample_data import ensure_sample_data
+
+    root = tmp_path / "rendered"
+    assert main(["--out", str(root), *SMALL_ARGS]) == 0
+    before = _digest(root)
+    capsys.readouterr()
+    assert ensure_sample_data(root, SMALL, workers=1) == root
+    assert capsys.readouterr().err == ""                     # nothing rendered
+    assert _digest(root) == before
+
+
+def test_an_out_of_date_sample_never_takes_what_it_did_not_write(tmp_path: Path,
+                                                                 capsys) -> None:
+    """The writer rule holds for the sample too: an out-of-date sample holding a file put
+    there by hand is not re-rendered over it (the file was deleted with the old sample); once
+    the file is moved out it is, and then carries the generator's stamp; a sample rendered
+    before worlds carried that stamp is recognised by its version stamp and replaced."""
+    from tracker.errors import DataError
+    from tracker.outputs import STAMP, read_stamp
+    from workbench.sim.sample_data import STAMP_NAME, ensure_sample_data
+
+    root = tmp_path / "rendered"
+    ensure_sample_data(root, SMALL, workers=1)
+    assert read_stamp(root)["written_by"] == "python -m workbench.generate"
+    (root / STAMP_NAME).write_text("stale\n")
+    (root / "my_notes.txt").write_text("keep")
+    with pytest.raises(DataError, match="my_notes.txt, which python -m workbench.generate did "
+                                        "not write"):
+        ensure_sample_data(root, SMALL, workers=1)
+    assert (root / "my_notes.txt").read_text() == "keep"
+    (root / "my_notes.txt").unlink()
+    (root / STAMP).unlink()                 # as a sample rendered before the stamps was
+    capsys.readouterr()
+    ensure_sample_data(root, SMALL, workers=1)
+    assert "out of date" in capsys.readouterr().err
+    assert (root / STAMP_NAME).read_text().strip() == SMALL.stamp()
+    assert read_stamp(root)["written_by"] == "python -m workbench.generate"

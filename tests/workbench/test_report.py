@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -242,3 +243,53 @@ def test_report_folder_is_whole_or_absent(world_root, tmp_path, monkeypatch, cap
     (out / "index.html").write_text("from an older report")
     _report(world_root, out, "--no-blame")
     assert (out / "index.html").read_text() != "from an older report"
+
+
+# ------------------------------------------------------- a newcomer's mistakes (issue 19)
+def test_the_runs_manifest_gives_the_class_and_the_sequences(world_root, tmp_path, capsys):
+    """--results of a Pedestrian run over 0001 only, without --cls or --seqs: reported as
+    Pedestrian over 0001 (it was scored as Car over every labelled sequence: every car
+    missed, or 'result file not found'); a --cls or --seqs contradicting the run is refused
+    naming both, before anything is written."""
+    from tracker.cli.track import main as track_main
+
+    run = tmp_path / "ped"
+    assert track_main(["--data", str(world_root), "--dets",
+                       str(world_root / "detections" / "sim" / "Pedestrian"), "--cls",
+                       "pedestrian", "--seqs", "0001", "--out", str(run)]) == 0
+    out = tmp_path / "report"
+    fast = ["--no-images", "--gallery", "0"]
+    assert main(["--data", str(world_root), "--results", str(run), "--out", str(out),
+                 *fast]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["class"] == "Pedestrian" and metrics["sequences"] == ["0001"]
+    expected = evaluate_dirs(world_root, run, ["0001"], EvalConfig("pedestrian")).total
+    assert metrics["total"]["fn"] == expected.fn and metrics["total"]["fp"] == expected.fp
+    capsys.readouterr()
+    for extra, words in ((["--cls", "Car"], ["--cls Car contradicts", "tracked Pedestrian"]),
+                         (["--seqs", "0000"], ["--seqs: 0000 not in the run", "lists 0001"])):
+        assert main(["--data", str(world_root), "--results", str(run), "--out",
+                     str(tmp_path / "refused"), *extra]) == 2
+        err = capsys.readouterr().err
+        assert all(w in err for w in words) and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "refused").exists()
+
+
+def test_detections_of_another_class_and_a_misspelt_data_folder_are_one_line(world_root,
+                                                                            tmp_path):
+    """Pedestrian detections with the default --cls Car listed every car as an FN event
+    (exit 0); ``--data ../shared/kiti`` said 'no sequences'. Both: exit 2, one line."""
+    env = {k: v for k, v in os.environ.items() if k != "RERUN"}
+    dets = world_root / "detections" / "sim" / "Pedestrian"
+    cases = ((["--data", str(world_root), "--dets", str(dets)],
+              f"--dets {dets} (2 sequences): no Car detection (the files hold Pedestrian 52); "
+              f"pass --cls Pedestrian"),
+             (["--data", str(tmp_path / "kiti")], f"--data {tmp_path / 'kiti'}: no such folder"))
+    for args, expected in cases:
+        proc = subprocess.run([sys.executable, "-m", "workbench.report", *args, "--out",
+                               str(tmp_path / "out")], cwd=REPO, env=env, capture_output=True,
+                              text=True, timeout=120)
+        assert proc.returncode == 2, proc.stderr[-2000:]
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith(f"error: {expected}"), proc.stderr
+    assert not (tmp_path / "out").exists()
