@@ -852,3 +852,20 @@ def test_a_recording_cut_short_is_told_from_a_finished_one(kitti_rrd, tmp_path):
     cut.write_bytes(data[: len(data) - 40])
     assert is_complete_recording(kitti_rrd) and not is_complete_recording(cut)
     assert not is_complete_recording(tmp_path / "absent.rrd")
+
+
+def test_an_empty_detection_file_is_replayed_as_every_object_missed(world_root, tmp_path,
+                                                                    capsys):
+    """No detection at all in a sequence is no class mismatch (a detector may find nothing;
+    a batch replays its sequences one by one): a note, then every object a MISS. It was an
+    internal error (the margins of a window without detections)."""
+    dets = tmp_path / "dets"
+    dets.mkdir()
+    (dets / "0001.txt").write_text("")
+    assert main(["--data", str(world_root), "--seq", "0001", "--dets", str(dets),
+                 "--frames", "0:5", "--max-points", "100",
+                 "--save", str(tmp_path / "e.rrd")]) == 0
+    out, err = capsys.readouterr()
+    assert f"note: {dets / '0001.txt'} holds no detections: nothing to track" in err
+    headline = next(line for line in out.splitlines() if " MOTA " in line)
+    assert ", FP 0, " in headline and "(MISS " in headline and headline.endswith("frames none")

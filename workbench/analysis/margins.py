@@ -155,7 +155,9 @@ def window_of(candidates: list[CandidateGraph], detection_rows: np.ndarray
     window = np.full(len(rows), -1, np.int64)
     local = np.full(len(rows), -1, np.int64)
     for c in candidates:
-        first = int(c.detection_index[0]) if len(c.detection_index) else 0
+        if len(c.detection_index) == 0:         # a window without detections outputs none
+            continue
+        first = int(c.detection_index[0])
         frames = c.graph.detections.frame
         inside = (rows >= first) & (rows < first + len(c.detection_index))
         pos = np.where(inside, rows - first, 0)

@@ -258,7 +258,13 @@ def run(args: argparse.Namespace) -> int:
         if not seq.sensors["detections"]:
             raise DataError(f"no detections of {cls} for sequence {args.seq}: pass --dets DIR "
                             f"(looked in {root / 'detections'}/{{sim,pointrcnn}}/{cls})")
-        check_class_present({seq.name: seq.detections}, cls, dets)
+        # Detections of other classes only: refused. An empty file is no contradiction (a
+        # detector may find nothing in a sequence, and a batch replays its sequences one by
+        # one): the recording then shows the ground truth, every object missed.
+        check_class_present({seq.name: seq.detections}, cls, dets, empty_ok=True)
+        if len(seq.detections) == 0:
+            print(f"note: {seq.detections_path} holds no detections: nothing to track",
+                  file=sys.stderr)
     missing = [name for name, present in seq.sensors.items() if not present]
     if missing:
         print(f"sequence {seq.name}: no {', '.join(missing)} (those layers are not logged)",
