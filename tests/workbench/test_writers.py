@@ -109,6 +109,7 @@ def rrd_frames(rrd: Path) -> list[int]:
     return sorted(rows_per_frame(rrd, "/world/ego/tracks"))
 
 
+@pytest.mark.slow
 def test_its_own_previous_output_is_replaced_as_documented(world_root, tmp_path, capsys,
                                                           monkeypatch):
     """The replay and the report replace their own output without asking (they are views
