@@ -3,6 +3,13 @@
 :func:`prepare_run` runs the tracker (or loads saved results), evaluates the tracks against the
 ground truth with the devkit's semantics and associates every detection with the label it
 shows (:mod:`tracker.association`). Only tables are read; sensors stay on disk.
+
+The checks the replay, the report and the batch make of a user's inputs before any work live
+here too, so the three say the same thing: a ``--data`` that does not exist or is not a dataset
+root (:func:`check_data_root`), a ``--dets`` or ``--results`` that does not exist or lacks a
+sequence's file (:func:`check_detections_folder`, :func:`check_results`), and a run with no
+detection (or result) of its class (:func:`check_class_present`), which would otherwise be
+scored as every object missed.
 """
 
 from __future__ import annotations
