@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from tracker.kitti import load_tracking_file
 from tracker.metrics import evaluate
@@ -62,8 +63,7 @@ def test_every_smoothed_track_box_is_traced_back_to_its_detection(kitti_root, tm
     the analysis takes the detection behind each box from the tracker's records, and for saved
     results from the best-overlapping detection of the frame."""
     from tracker.kitti import write_results
-    from workbench.analysis.errors import track_detection_rows
-    from workbench.analysis.explain import DetectionDecisions
+    from workbench.analysis.decisions import DetectionDecisions, track_detection_rows
     from workbench.analysis.run import prepare_run
 
     seq = Sequence(kitti_root, "0005", kitti_root / "detections" / "pointrcnn" / "Car")
@@ -85,3 +85,55 @@ def test_every_smoothed_track_box_is_traced_back_to_its_detection(kitti_root, tm
     fp = table.records.kind == "FP"
     np.testing.assert_array_equal(table.detection[fp], exact[table.records.result_index[fp]])
     assert (table.detection[fp] >= 0).mean() > 0.5
+
+
+def test_one_rule_names_the_detection_of_every_event(kitti_root):
+    """The detection an event is about, recomputed here from the tracker's own records: an
+    FN's associated detection (none for a detector miss, whose nearest detection is a column of
+    its own), the detection behind an FP's box, and for an IDS / FRAG the detection behind its
+    box or, for a box post-processing made, the track's next box with a detection."""
+    from workbench.analysis.decisions import DetectionDecisions
+    from workbench.analysis.pipeline import analyse_sequence
+    from workbench.analysis.run import prepare_run
+
+    seq = Sequence(kitti_root, "0020", kitti_root / "detections" / "pointrcnn" / "Car")
+    run = prepare_run(seq, "Car")
+    table = analyse_sequence(run, run.evaluation.config, blame=False, margins=False,
+                             images=False).errors
+    behind = DetectionDecisions.from_run(run).detection_of_track_rows(len(run.tracks))
+    tracks, r = run.tracks, table.records
+    made = 0
+    for i in range(len(table)):
+        t, kind = int(r.frame[i]), str(r.kind[i])
+        if kind == "FN":
+            own = np.flatnonzero((run.detections.frame == t)
+                                 & (run.detection_gt_id == r.gt_id[i]))
+            want = int(own[0]) if len(own) else -1
+            assert (table.error[i] == "MISS") == (want < 0)
+        else:
+            want = int(behind[r.result_index[i]])
+            if want < 0 and kind in ("IDS", "FRAG"):
+                later = np.flatnonzero((tracks.track_id == r.track_id[i]) & (tracks.frame >= t)
+                                       & (behind >= 0))
+                want = int(behind[later[np.argmin(tracks.frame[later])]]) if len(later) else -1
+                made += want >= 0
+        assert table.detection[i] == want, table.event_id[i]
+        if table.error[i] != "MISS":
+            assert table.nearest_det[i] == -1
+    assert made > 0                        # boxes post-processing made, named by their track
+    misses = table.error == "MISS"
+    assert (table.nearest_det[misses] >= 0).sum() > 0.5 * misses.sum()
+
+
+def test_the_table_takes_its_columns_absent_or_typed():
+    from tracker.metrics import ErrorRecords
+    from workbench.analysis.errors import ErrorTable
+    from workbench.analysis.histograms import ConditionValues
+
+    empty = ErrorTable.build(ErrorRecords.empty(), np.zeros(0, str), np.zeros((0, 4)),
+                             ConditionValues.concatenate([]), cause=np.zeros(0, str))
+    assert len(empty) == 0 and empty.detection.dtype == np.int64
+    with pytest.raises(ValueError, match="not columns of the error table"):
+        empty.with_columns(nonsense=np.zeros(0))
+    both = ErrorTable.concatenate([empty, empty])
+    assert len(both) == 0 and both.text.dtype.kind == "U"

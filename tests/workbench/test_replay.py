@@ -26,7 +26,8 @@ import pytest
 from rerun.chunk import RrdReader
 
 from tests.workbench.rrd import column, entity_paths, rows_per_frame, scalar_series
-from workbench.analysis.explain import CAUSES, ERROR_CODES
+from workbench.analysis.events import ERROR_CODES
+from workbench.analysis.explain import CAUSES
 from workbench.replay.cli import main
 from workbench.replay.rerun_log import GT_COLOUR, PALETTE, pack_rgba
 
@@ -53,12 +54,13 @@ def kitti_rrd(tmp_path_factory, kitti_root) -> Path:
 def kitti_run(kitti_root):
     """The same run, prepared independently of the replay (the expected values)."""
     from tracker.sequence import Sequence
-    from workbench.analysis.explain import explain_errors
+    from workbench.analysis.pipeline import analyse_sequence
     from workbench.analysis.run import prepare_run
 
     seq = Sequence(kitti_root, "0020", kitti_root / "detections" / "pointrcnn" / "Car")
     run = prepare_run(seq, "Car")
-    return run, explain_errors(run)
+    return run, analyse_sequence(run, run.evaluation.config, blame=False, margins=False,
+                                 images=False).errors
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +94,8 @@ def test_the_error_log_has_its_temporal_rows_and_nothing_static_shadows_them(nam
 
 def test_detections_only_log_matches_the_explained_errors(kitti_rrd, kitti_run):
     run, ex = kitti_run
-    in_range = (ex.frame >= KITTI_FRAMES.start) & (ex.frame < KITTI_FRAMES.stop)
+    frame = ex.records.frame
+    in_range = (frame >= KITTI_FRAMES.start) & (frame < KITTI_FRAMES.stop)
     logged = [(f, t) for f, cell in column(kitti_rrd, "/errors/log", "TextLog:text")
               for t in cell]
     notices = [t for _, t in logged if "has no" in t]
@@ -100,7 +103,7 @@ def test_detections_only_log_matches_the_explained_errors(kitti_rrd, kitti_run):
     errors = [(f, t) for f, t in logged if "has no" not in t]
     assert len(errors) == in_range.sum()
     assert sorted(t.split(" | ")[0] for _, t in errors) == sorted(ex.text[in_range])
-    assert {f for f, _ in errors} == set(ex.frame[in_range].tolist())
+    assert {f for f, _ in errors} == set(frame[in_range].tolist())
 
 
 def test_every_fn_ids_frag_row_names_its_cause_and_ids(kitti_rrd, sample_rrd):
@@ -496,7 +499,7 @@ def test_the_web_viewer_shows_the_error_log_of_a_detections_only_recording(kitti
     assert rows > 40, f"the error log view shows {rows} rows of text pixels"
     # The 0.41 blueprint cannot place the cursor; the viewer opens at the first frame or (seen
     # with this recording) at the first error frame, never past it.
-    errors = kitti_run[1].frame
+    errors = kitti_run[1].records.frame
     first_error = int(errors[errors >= KITTI_FRAMES.start].min())
     assert start is None or KITTI_FRAMES.start <= start <= first_error
 

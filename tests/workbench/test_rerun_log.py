@@ -6,7 +6,7 @@ import numpy as np
 
 from tracker.boxes import BoxesCam
 from tracker.geometry import corners_cam
-from workbench.analysis.explain import ERROR_CODES
+from workbench.analysis.events import ERROR_CODES
 from workbench.replay.rerun_log import (
     ERROR_COLOURS,
     GT_COLOUR,
@@ -83,3 +83,39 @@ def test_the_legend_names_every_colour():
     text = legend_markdown()
     for name, rgb in PALETTE.items():
         assert name in text and hex_colour(rgb) in text
+
+
+def test_the_replay_logs_the_analysis_table_as_it_is(world_root, tmp_path, monkeypatch):
+    """The recording's error table and error boxes, read back with rerun's reader, are the
+    rows of the analysis' one per-event table: the same events, detections (a MISS names none;
+    its nearest detection has its own column), causes and explanations."""
+    from tests.workbench.rrd import column
+    from tracker.sequence import Sequence
+    from workbench.analysis.run import prepare_run
+    from workbench.replay.cli import main
+    from workbench.replay.logger import replay_analysis
+
+    monkeypatch.delenv("RERUN", raising=False)
+    rrd = tmp_path / "table.rrd"
+    frames = range(0, 12)
+    assert main(["--data", str(world_root), "--seq", "0000", "--frames",
+                 f"{frames.start}:{frames.stop}", "--save", str(rrd), "--max-points",
+                 "500"]) == 0
+    seq = Sequence(world_root, "0000", world_root / "detections" / "sim" / "Car")
+    table = replay_analysis(prepare_run(seq, "Car")).errors
+    table = table[(table.records.frame >= frames.start) & (table.records.frame < frames.stop)]
+    assert len(table) > 10
+
+    def cells(entity: str, name: str) -> list:
+        return [v for _, cell in column(rrd, entity, name) for v in cell]
+
+    for entity in ("/errors/table", "/world/ego/errors"):
+        logged = dict(zip(cells(entity, "event_id"), zip(
+            cells(entity, "det_id"), cells(entity, "nearest_det_id"), cells(entity, "cause"),
+            cells(entity, "explanation"), strict=True), strict=True))
+        assert sorted(logged) == sorted(table.event_id.tolist())
+        for i, event in enumerate(table.event_id.tolist()):
+            assert logged[event] == (table.detection[i], table.nearest_det[i], table.cause[i],
+                                     table.text[i])
+    misses = table.error == "MISS"
+    assert misses.any() and (table.detection[misses] == -1).all()

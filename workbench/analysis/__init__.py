@@ -2,10 +2,15 @@
 
 - :mod:`.run`: one sequence's run: tracks, the tracker's debug records, the evaluation and the
   ground-truth association of the detections (:func:`prepare_run`).
-- :mod:`.conditions`: the conditions of an error (occlusion, truncation, distance, brightness),
-  their bins and histograms.
+- :mod:`.pipeline`: :func:`analyse_sequence`, the one call that builds a sequence's analysis
+  and its one per-event table (:class:`.errors.ErrorTable`).
+- :mod:`.errors`: the per-event table, the rule that decides the detection an event is about,
+  event matching across runs, ``errors.csv``.
+- :mod:`.events`: the error vocabulary (kinds, finer error codes), event ids, running counts.
+- :mod:`.decisions`: the tracker's decision on each detection, the detection behind each box.
+- :mod:`.explain` (FN, FP) and :mod:`.switches` (IDS, FRAG): why each error happened, as
+  columns of the table (over the lookups of :mod:`.run_index`, in the words of :mod:`.words`).
+- :mod:`.conditions`, :mod:`.histograms`: the conditions of an error, their bins and tables.
 - :mod:`.links`: the candidate links of the final solves as one table, judged against the GT.
-- :mod:`.events`: error events in words and running counts.
-- :mod:`.explain`: one causal explanation per error event (why it happened: the detection,
-  the tracker's decision, the causing link), for the replay and the report.
+- :mod:`.blame`, :mod:`.margins`: oracle re-solves and decision margins.
 """

@@ -1,20 +1,23 @@
-"""The error table: one row per FP / FN / IDS / FRAG event with its conditions, blame and margin.
+"""The error table: one row per FP / FN / IDS / FRAG event, everything the analysis knows of it.
 
-This is what the report writes as ``errors.csv`` (:data:`CSV_COLUMNS`, one row per event in
-the evaluation's order: sequence, frame, kind) and what a second run is compared with, event by
-event (:func:`same_events`). The ``event_id`` column is :func:`workbench.analysis.events.event_ids`
-(``SEQ:FRAME:KIND:GT_ID:TRACK_ID``), the key the annotation store and the replay use too.
+:class:`ErrorTable` is the one per-event table of a sequence (built by
+:func:`workbench.analysis.pipeline.analyse_sequence`): the event's records row, its box and
+conditions, the detection it is about, its explanation (error kind, cause, text, the link ends:
+:mod:`workbench.analysis.explain`), its blame and its margin. The replay indexes it by frame, the
+report writes it as ``errors.csv`` (:data:`CSV_COLUMNS`, one row per event in the evaluation's
+order: sequence, frame, kind), and a second run is compared with it event by event
+(:func:`same_events`). ``event_id`` is :func:`workbench.analysis.events.event_ids`
+(``SEQ:FRAME:KIND:GT_ID:TRACK_ID``), the key the annotation store uses too.
 
 Each event's box (``x1 y1 x2 y2``, image pixels) is its GT box, or the result box for a false
-positive; its detection (``detection``: a row of the run's class-filtered detections) is the
-detection the event is about (the FP's track box, the FN's GT box, the box where an IDS / FRAG
-happens), -1 when there is none (a GT box no detection shows, an interpolated track box).
+positive; its detection (``detection``, a row of the run's class-filtered detections) is decided
+by one rule, :func:`event_detection_rows`.
 """
 
 from __future__ import annotations
 
 import csv
-from dataclasses import dataclass, field
+from dataclasses import Field, dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -23,60 +26,158 @@ from tracker.boxes import BoxesCam
 from tracker.geometry import pairwise_iou_2d
 from tracker.metrics import ErrorRecords
 from tracker.metrics.matching import frame_pairs
-from workbench.analysis.events import ERROR_KINDS, event_ids
+from workbench.analysis.events import ERROR_KINDS
 from workbench.analysis.histograms import CONDITIONS, ConditionValues
 
 #: An FP of one run is the same as an FP of another in the same frame overlapping it this much.
 SAME_FP_IOU = 0.5
 
 
+def _column(fill, dtype) -> Field:
+    """A per-event column of :class:`ErrorTable` with its 'absent' value and dtype."""
+    return field(metadata={"fill": fill, "dtype": dtype})
+
+
 @dataclass(frozen=True, eq=False)
 class ErrorTable:
-    """K error events (see the module docstring).
+    """K error events, one row each: the one per-event table of a sequence (or of a report).
 
-    records: the events' :class:`ErrorRecords` rows; event_id: (K,) str; box2d_px: (K, 4);
-    detection: (K,) int64; conditions: their :class:`ConditionValues`; blame: (K,) str failure
-    mode ("" when not computed); removed_by: oracle run -> (K,) bool (empty when not
-    computed); margin, reduced_cost: (K,) float64 (NaN without a decision, +inf beyond the
-    search bound); decision: (K,) str, the variable the margin is of.
+    Identity: ``records`` (the events' :class:`ErrorRecords` rows: sequence, frame, kind,
+    gt_id, track_id, previous_track_id, conditions, gt_index / result_index), ``event_id``
+    (K,) str, ``box2d_px`` (K, 4) the event's box, ``conditions`` their
+    :class:`ConditionValues`.
+
+    The detection the event is about (one rule, :func:`event_detection_rows`): ``detection``
+    (K,) int64, a row of the run's detections, -1 when none. ``nearest_det``: a MISS's
+    best-overlapping detection (IoU > 0 but below the association's threshold), else -1.
+
+    The explanation (:mod:`workbench.analysis.explain`; columns of the 'absent' value where not
+    computed): ``error`` (str, :data:`~workbench.analysis.events.ERROR_CODES`), ``cause`` (str,
+    :data:`~workbench.analysis.explain.CAUSES`), ``text`` (str, the whole explanation);
+    ``det_score``, ``det_iou`` (2D IoU with the object; FP: the best with any object),
+    ``det_theta``, ``det_lp``, ``det_reduced_cost`` (float64) of ``detection`` (of
+    ``nearest_det`` for a MISS), ``det_track_id``, ``other_gt_id`` (int64: the object the FN's
+    detection's track is matched to instead, the object an IDS / FRAG's causing link came
+    from, the object an FP's detection shows); ``track_length`` (int64), ``track_mean_score``
+    (float64) of ``track_id``; ``last_track_id`` (int64: IDS the track before the switch, FRAG
+    the track the object had before its gap), ``gap_frames`` (int64, FRAG: untracked frames
+    before it), ``counted_as_frag`` (bool: a track change the devkit counts as FN + FRAG, not
+    IDS). The causing link of an IDS / FRAG (the chosen link into ``detection``):
+    ``link_src``, ``link_dst``, ``link_src_frame``, ``link_dst_frame``, ``link_src_gt_id``,
+    ``link_dst_gt_id``, ``link_src_track_id``, ``link_dst_track_id`` (int64), ``link_score``
+    (theta_link), ``link_lp``, ``link_reduced_cost`` (float64); the link the object needed:
+    ``needed_src``, ``needed_dst``, ``needed_src_frame`` (int64), ``needed_is_candidate``
+    (bool), ``needed_score``, ``needed_lp``, ``needed_reduced_cost`` (float64).
+
+    The oracle runs and margins (:mod:`.blame`, :mod:`.margins`): ``blame`` (str failure mode,
+    "" when not computed), ``margin`` and ``reduced_cost`` (float64 of the event's decision;
+    NaN without one, +inf beyond the search bound), ``decision`` (str, the variable they are
+    of: ``det``, ``link``, ``new``), ``removed_by`` (oracle run -> (K,) bool; empty when not
+    computed).
     """
 
     records: ErrorRecords
     event_id: np.ndarray
     box2d_px: np.ndarray
-    detection: np.ndarray
     conditions: ConditionValues
-    blame: np.ndarray
-    margin: np.ndarray
-    reduced_cost: np.ndarray
-    decision: np.ndarray
+    detection: np.ndarray = _column(-1, np.int64)
+    nearest_det: np.ndarray = _column(-1, np.int64)
+    error: np.ndarray = _column("", str)
+    cause: np.ndarray = _column("", str)
+    text: np.ndarray = _column("", str)
+    det_score: np.ndarray = _column(np.nan, np.float64)
+    det_iou: np.ndarray = _column(np.nan, np.float64)
+    det_theta: np.ndarray = _column(np.nan, np.float64)
+    det_lp: np.ndarray = _column(np.nan, np.float64)
+    det_reduced_cost: np.ndarray = _column(np.nan, np.float64)
+    det_track_id: np.ndarray = _column(-1, np.int64)
+    other_gt_id: np.ndarray = _column(-1, np.int64)
+    track_length: np.ndarray = _column(0, np.int64)
+    track_mean_score: np.ndarray = _column(np.nan, np.float64)
+    last_track_id: np.ndarray = _column(-1, np.int64)
+    gap_frames: np.ndarray = _column(0, np.int64)
+    counted_as_frag: np.ndarray = _column(False, bool)
+    link_src: np.ndarray = _column(-1, np.int64)
+    link_dst: np.ndarray = _column(-1, np.int64)
+    link_src_frame: np.ndarray = _column(-1, np.int64)
+    link_dst_frame: np.ndarray = _column(-1, np.int64)
+    link_src_gt_id: np.ndarray = _column(-1, np.int64)
+    link_dst_gt_id: np.ndarray = _column(-1, np.int64)
+    link_src_track_id: np.ndarray = _column(-1, np.int64)
+    link_dst_track_id: np.ndarray = _column(-1, np.int64)
+    link_score: np.ndarray = _column(np.nan, np.float64)
+    link_lp: np.ndarray = _column(np.nan, np.float64)
+    link_reduced_cost: np.ndarray = _column(np.nan, np.float64)
+    needed_src: np.ndarray = _column(-1, np.int64)
+    needed_dst: np.ndarray = _column(-1, np.int64)
+    needed_src_frame: np.ndarray = _column(-1, np.int64)
+    needed_is_candidate: np.ndarray = _column(False, bool)
+    needed_score: np.ndarray = _column(np.nan, np.float64)
+    needed_lp: np.ndarray = _column(np.nan, np.float64)
+    needed_reduced_cost: np.ndarray = _column(np.nan, np.float64)
+    blame: np.ndarray = _column("", str)
+    margin: np.ndarray = _column(np.nan, np.float64)
+    reduced_cost: np.ndarray = _column(np.nan, np.float64)
+    decision: np.ndarray = _column("", str)
     removed_by: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @classmethod
+    def build(cls, records: ErrorRecords, event_id: np.ndarray, box2d_px: np.ndarray,
+              conditions: ConditionValues, **columns: np.ndarray) -> ErrorTable:
+        """A table of K events; the per-event ``columns`` not given are 'absent'."""
+        k = len(records)
+        absent = {f.name: np.full(k, f.metadata["fill"], f.metadata["dtype"])
+                  for f in per_event_columns()}
+        return cls(records, event_id, box2d_px, conditions, **absent).with_columns(**columns)
+
+    def with_columns(self, **columns: np.ndarray) -> ErrorTable:
+        """The table with the given per-event columns replaced, each made (K,) of its dtype."""
+        dtypes = {f.name: f.metadata["dtype"] for f in per_event_columns()}
+        unknown = set(columns) - set(dtypes)
+        if unknown:
+            raise ValueError(f"not columns of the error table: {sorted(unknown)}")
+        typed = {name: np.asarray(v, dtypes[name]).reshape(len(self)) for name, v in
+                 columns.items()}
+        return replace(self, **typed)
 
     def __len__(self) -> int:
         return len(self.records)
 
     def __getitem__(self, index) -> ErrorTable:
-        return ErrorTable(self.records[index], self.event_id[index], self.box2d_px[index],
-                          self.detection[index], self.conditions[index], self.blame[index],
-                          self.margin[index], self.reduced_cost[index], self.decision[index],
-                          {k: v[index] for k, v in self.removed_by.items()})
+        """Rows selected by a boolean mask, an index array or a slice."""
+        return replace(self, records=self.records[index], event_id=self.event_id[index],
+                       box2d_px=self.box2d_px[index], conditions=self.conditions[index],
+                       removed_by={k: v[index] for k, v in self.removed_by.items()},
+                       **{f.name: getattr(self, f.name)[index] for f in per_event_columns()})
 
     @classmethod
     def concatenate(cls, parts: list[ErrorTable]) -> ErrorTable:
         names = sorted(set().union(*(p.removed_by for p in parts))) if parts else []
         if any(set(p.removed_by) != set(names) for p in parts if len(p)):
             names = []                   # blame of some sequences only: drop the columns
+        empty = cls.build(ErrorRecords.empty(), np.zeros(0, str), np.zeros((0, 4)),
+                          ConditionValues.concatenate([]))
+        parts = [empty, *parts]
         return cls(
             ErrorRecords.concatenate([p.records for p in parts]),
-            np.concatenate([np.zeros(0, "<U40")] + [p.event_id for p in parts]),
-            np.concatenate([np.zeros((0, 4))] + [p.box2d_px for p in parts]),
-            np.concatenate([np.zeros(0, np.int64)] + [p.detection for p in parts]),
-            ConditionValues.concatenate([p.conditions for p in parts]),
-            np.concatenate([np.zeros(0, "<U16")] + [p.blame for p in parts]),
-            np.concatenate([np.zeros(0)] + [p.margin for p in parts]),
-            np.concatenate([np.zeros(0)] + [p.reduced_cost for p in parts]),
-            np.concatenate([np.zeros(0, "<U4")] + [p.decision for p in parts]),
-            {n: np.concatenate([p.removed_by[n] for p in parts]) for n in names})
+            np.concatenate([p.event_id.astype(str) for p in parts]),
+            np.concatenate([p.box2d_px for p in parts]),
+            ConditionValues.concatenate([p.conditions for p in parts[1:]]),
+            **{f.name: np.concatenate([getattr(p, f.name) for p in parts])
+               for f in per_event_columns()},
+            removed_by={n: np.concatenate([p.removed_by[n] for p in parts[1:]])
+                        for n in names})
+
+    def counts(self, column: str = "error") -> dict[str, int]:
+        """Events per value of a column (``error`` or ``cause``), most frequent first."""
+        values, n = np.unique(getattr(self, column), return_counts=True)
+        order = np.argsort(-n, kind="stable")
+        return {str(values[i]): int(n[i]) for i in order}
+
+
+def per_event_columns() -> tuple[Field, ...]:
+    """The fields of :class:`ErrorTable` that are plain (K,) columns with an 'absent' value."""
+    return tuple(f for f in fields(ErrorTable) if "fill" in f.metadata)
 
 
 def error_events(records: ErrorRecords) -> ErrorRecords:
@@ -93,37 +194,21 @@ def event_boxes(events: ErrorRecords, gt: BoxesCam, tracks: BoxesCam) -> BoxesCa
     return boxes[np.argsort(order)]
 
 
-#: Saved results: a track box comes from the same-frame detection it overlaps most when their
-#: 2D IoU is at least this (the output smoothing moves a box by a few pixels, a large part of a
-#: far car's box: IoU 0.6-0.8 is common below 25 px).
-SAME_BOX_IOU = 0.5
-
-
-def track_detection_rows(tracks: BoxesCam, detections: BoxesCam) -> np.ndarray:
-    """(T,) the detection row each box of saved results was output from, -1 for boxes the
-    post-processing made (interpolated, extended): the same-frame row of the frame-sorted
-    ``detections`` it overlaps most, by 2D IoU >= :data:`SAME_BOX_IOU`. (A tracker run knows
-    the answer exactly: :meth:`workbench.analysis.explain.DetectionDecisions.
-    detection_of_track_rows`.)
-    """
-    out = np.full(len(tracks), -1, np.int64)
-    if len(tracks) == 0 or len(detections) == 0:
-        return out
-    n_frames = int(max(tracks.frame.max(), detections.frame.max())) + 1
-    pair_t, pair_d = frame_pairs(tracks.frame, detections.frame, n_frames)
-    iou = pairwise_iou_2d(tracks.box2d_px[pair_t], detections.box2d_px[pair_d])
-    good = iou >= SAME_BOX_IOU
-    pair_t, pair_d, iou = pair_t[good], pair_d[good], iou[good]
-    best = np.lexsort((-iou, pair_t))                   # per track row, its best pair first
-    first = np.r_[True, pair_t[best][1:] != pair_t[best][:-1]]
-    out[pair_t[best][first]] = pair_d[best][first]
-    return out
-
-
-def event_detection_rows(events: ErrorRecords, track_rows: np.ndarray,
+def event_detection_rows(events: ErrorRecords, track_rows: np.ndarray, tracks: BoxesCam,
                          detection_gt_id: np.ndarray, detection_frame: np.ndarray
                          ) -> np.ndarray:
-    """(K,) the detection each event is about (module docstring), -1 when none."""
+    """(K,) the detection each event is about, -1 when none: the one rule of the analysis.
+
+    - FN: the detection the association gives the GT object in that frame (``detection_gt_id``);
+      none for a detector miss (its nearest detection is the table's ``nearest_det``);
+    - FP: the detection behind the track box (none for a box post-processing made);
+    - IDS, FRAG: the detection behind the track box, or, for a box post-processing made
+      (interpolated or extrapolated), the track's first detection after it: the one whose
+      link or start is the tracker's decision that put the track there.
+
+    ``track_rows``: (T,) the detection behind each row of ``tracks`` (-1 for a made box);
+    ``detection_gt_id``, ``detection_frame``: (N,) of the frame-sorted detections.
+    """
     out = np.full(len(events), -1, np.int64)
     has_result = events.result_index >= 0
     out[has_result] = track_rows[events.result_index[has_result]]
@@ -136,6 +221,19 @@ def event_detection_rows(events: ErrorRecords, track_rows: np.ndarray,
         pos = np.clip(np.searchsorted(keys[order], wanted), 0, len(keys) - 1)
         found = keys[order][pos] == wanted
         out[np.flatnonzero(fn)[found]] = order[pos[found]]
+    made = np.flatnonzero(np.isin(events.kind, ["IDS", "FRAG"]) & has_result & (out < 0))
+    backed = np.flatnonzero(track_rows >= 0)
+    if len(made) and len(backed):
+        # The track's boxes with a detection, by (track, frame); the first at or after t.
+        span = int(max(tracks.frame.max(), events.frame.max())) + 1
+        keys = tracks.track_id[backed].astype(np.int64) * span + tracks.frame[backed]
+        order = np.argsort(keys)
+        wanted = events.track_id[made] * span + events.frame[made]
+        pos = np.searchsorted(keys[order], wanted)
+        ok = pos < len(keys)
+        pos = np.minimum(pos, len(keys) - 1)
+        ok &= tracks.track_id[backed[order[pos]]] == events.track_id[made]
+        out[made[ok]] = track_rows[backed[order[pos[ok]]]]
     return out
 
 
@@ -190,7 +288,8 @@ _RECORD_COLUMNS = ("sequence", "frame", "kind", "gt_id", "track_id", "previous_t
 #: The columns of errors.csv, in order (``bin_<condition>``: the bin label of each condition).
 CSV_COLUMNS = ("event_id", *_RECORD_COLUMNS, "x1", "y1", "x2", "y2", "detection",
                *(c.name for c in CONDITIONS), *(f"bin_{c.name}" for c in CONDITIONS),
-               "blame", "removed_by", "margin", "reduced_cost", "decision")
+               "blame", "removed_by", "margin", "reduced_cost", "decision", "error", "cause",
+               "explanation")
 
 
 def _number(value: float) -> str:
@@ -223,6 +322,9 @@ def csv_rows(table: ErrorTable) -> list[dict[str, str]]:
         row["margin"] = _number(float(table.margin[i]))
         row["reduced_cost"] = _number(float(table.reduced_cost[i]))
         row["decision"] = str(table.decision[i])
+        row["error"] = str(table.error[i])
+        row["cause"] = str(table.cause[i])
+        row["explanation"] = str(table.text[i])
         rows.append(row)
     return rows
 
@@ -237,25 +339,3 @@ def write_csv(path: str | Path, table: ErrorTable) -> None:
 def read_csv(path: str | Path) -> list[dict[str, str]]:
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
-
-
-def build_error_table(events: ErrorRecords, gt: BoxesCam, tracks: BoxesCam,
-                      detection: np.ndarray, conditions: ConditionValues) -> ErrorTable:
-    """An error table without blame or margins (filled in by :func:`with_analysis`)."""
-    k = len(events)
-    return ErrorTable(events, event_ids(events), event_boxes(events, gt, tracks).box2d_px,
-                      detection, conditions, np.full(k, "", "<U16"), np.full(k, np.nan),
-                      np.full(k, np.nan), np.full(k, "", "<U4"))
-
-
-def with_analysis(table: ErrorTable, blame: np.ndarray | None = None,
-                  removed_by: dict[str, np.ndarray] | None = None,
-                  margins: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-                  ) -> ErrorTable:
-    """The table with blame and / or margins set."""
-    margin, reduced, decision = margins if margins is not None else \
-        (table.margin, table.reduced_cost, table.decision)
-    return ErrorTable(table.records, table.event_id, table.box2d_px, table.detection,
-                      table.conditions, blame if blame is not None else table.blame, margin,
-                      reduced, decision, removed_by if removed_by is not None else
-                      table.removed_by)

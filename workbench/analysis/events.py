@@ -1,4 +1,15 @@
-"""Error events in words, and the running counts behind the per-frame metrics."""
+"""The error vocabulary, event ids, error events in words, and the running counts behind the
+per-frame metrics.
+
+Vocabulary (one definition each, shared by the analysis, the replay and the report):
+
+- :data:`ERROR_KINDS`: the devkit's kinds of error rows (``FP``, ``FN``, ``IDS``, ``FRAG``);
+- :data:`ERROR_CODES`: the finer kinds (``error`` column of the error table): ``FN`` splits into
+  ``MISS`` (the detector missed the object), ``DROP`` (a detection existed and the tracker
+  dropped it: the LP left it out, or post-processing removed its track) and ``FN`` (a
+  detection existed and was tracked, but the evaluator matched its track elsewhere);
+- :data:`MATCHED`: the kinds of a matched (GT, result) pair.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +18,18 @@ import numpy as np
 from tracker.metrics import ErrorRecords, mota
 
 ERROR_KINDS = ("FP", "FN", "IDS", "FRAG")
+#: The finer error kinds, in display order (module docstring).
+ERROR_CODES = ("FP", "MISS", "DROP", "FN", "IDS", "FRAG")
+#: What each error code means, for legends.
+ERROR_NAMES = {
+    "FP": "false positive (a track box on no object)",
+    "MISS": "missed object: the detector missed it",
+    "DROP": "missed object: a detection existed, the tracker dropped it",
+    "FN": "missed object: its detection was tracked, the track matched elsewhere",
+    "IDS": "identity switch",
+    "FRAG": "fragmentation (tracking resumes after a gap)",
+}
+MATCHED = ("TP", "TP_IGNORED")
 
 
 def frame_slices(frames: np.ndarray, num_frames: int) -> np.ndarray:
@@ -44,11 +67,11 @@ def running_counts(records: ErrorRecords, num_frames: int) -> dict[str, np.ndarr
     """Per frame, the counts of each record kind up to and including that frame, and the
     running sum of matched IoUs (``iou_sum``)."""
     counts = {}
-    for kind in (*ERROR_KINDS, "TP", "TP_IGNORED"):
+    for kind in (*ERROR_KINDS, *MATCHED):
         rows = records.kind == kind
         counts[kind] = np.cumsum(np.bincount(records.frame[rows], minlength=num_frames)
                                  [:num_frames])
-    matched = np.isin(records.kind, ["TP", "TP_IGNORED"])
+    matched = np.isin(records.kind, MATCHED)
     counts["iou_sum"] = np.cumsum(np.bincount(records.frame[matched],
                                               weights=records.iou[matched],
                                               minlength=num_frames)[:num_frames])

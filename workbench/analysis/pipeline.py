@@ -26,17 +26,16 @@ from workbench.analysis.blame import (
     blame_sequence,
     candidate_graphs,
 )
+from workbench.analysis.decisions import DetectionDecisions, detection_of_track_rows
 from workbench.analysis.errors import (
     ErrorTable,
-    build_error_table,
     error_events,
     event_boxes,
     event_detection_rows,
     persisting_in,
-    track_detection_rows,
-    with_analysis,
 )
-from workbench.analysis.explain import DetectionDecisions
+from workbench.analysis.events import event_ids
+from workbench.analysis.explain import explain_events
 from workbench.analysis.histograms import (
     ConditionValues,
     box_lighting,
@@ -61,21 +60,29 @@ def association_3d(detections: BoxesCam, gt: BoxesCam, cls: str, iou_min: float
 
 @dataclass(frozen=True, eq=False)
 class SequenceAnalysis:
-    """Everything the report shows about one sequence.
+    """Everything the report and the replay show about one sequence.
 
+    run: the run analysed (for a 3D evaluation, its ``detection_gt_id`` is the 3D association).
     evaluation: in the requested mode (None without labels of the class). errors: the error
-    table. detections: conditions of the run's detections. link_dst, link_wrong: (L,) the later
-    end of every candidate link and whether its decision is wrong (for the link error rate).
-    blame: the oracle runs (or None). decisions: every detection and link decision with its
-    margin (or None). timings_s: wall time per step (``conditions``, ``candidates``, ``blame``,
-    ``margins``). The rebuilt windows the blame and the margins were computed on are not kept
-    (they are the largest part of an analysis, and a report holds every sequence's).
+    table, one row per event (:class:`ErrorTable`). detections: conditions of the run's
+    detections. detection_decisions: the tracker's decision on each detection (all absent for
+    saved results); links: the candidate links of the final solves (empty for saved
+    results); track_rows: (T,) the detection behind each track box (-1 for a box
+    post-processing made). link_dst, link_wrong: (L,) the later end of every candidate link
+    and whether its decision is wrong (for the link error rate). blame: the oracle runs (or
+    None). decisions: every detection and link decision with its margin (or None).
+    timings_s: wall time per step (``conditions``, ``candidates``, ``blame``, ``margins``,
+    ``explanations``). The rebuilt windows the blame and the margins were computed on are not
+    kept (they are the largest part of an analysis, and a report holds every sequence's).
     """
 
     run: RunData
     evaluation: Evaluation | None
     errors: ErrorTable
     detections: ConditionValues
+    detection_decisions: DetectionDecisions
+    links: LinkTable
+    track_rows: np.ndarray
     link_dst: np.ndarray
     link_wrong: np.ndarray
     blame: SequenceBlame | None
@@ -85,8 +92,7 @@ class SequenceAnalysis:
 
 def analyse_sequence(run: RunData, config: EvalConfig | None, model: CostModel | None = None,
                      blame: bool = True, margins: bool = True, images: bool = True,
-                     decision_margins: bool = True,
-                     detection_decisions: DetectionDecisions | None = None) -> SequenceAnalysis:
+                     decision_margins: bool = True) -> SequenceAnalysis:
     """Analyse one prepared run.
 
     Args:
@@ -97,8 +103,6 @@ def analyse_sequence(run: RunData, config: EvalConfig | None, model: CostModel |
         decision_margins: with ``margins``, also the margin of every decision (the report's
             ranking), not only of the errors' decisions (the replay needs those alone).
         images: read the sequence's images for the lighting conditions (when it has them).
-        detection_decisions: the run's :class:`DetectionDecisions`, when the caller has them
-            (built here otherwise, for a tracker run).
     """
     seq = run.sequence
     timings: dict[str, float] = {}
@@ -128,15 +132,13 @@ def analyse_sequence(run: RunData, config: EvalConfig | None, model: CostModel |
     det_conditions = detection_conditions(run.detections, seq.gt, run.detection_gt_id,
                                           run.cls, det_lighting)
     conditions = event_conditions(events, event_lighting)
-    if run.tracking is not None:
-        decided = (detection_decisions if detection_decisions is not None
-                   else DetectionDecisions.from_run(run))
-        track_rows = decided.detection_of_track_rows(len(run.tracks))
-    else:
-        track_rows = track_detection_rows(run.tracks, run.detections)
-    detection = event_detection_rows(events, track_rows, run.detection_gt_id,
+    decided = DetectionDecisions.from_run(run)
+    links = LinkTable.from_tracking(run.tracking)
+    track_rows = detection_of_track_rows(run, decided)
+    detection = event_detection_rows(events, track_rows, run.tracks, run.detection_gt_id,
                                      run.detections.frame)
-    table = build_error_table(events, seq.gt, run.tracks, detection, conditions)
+    table = ErrorTable.build(events, event_ids(events), boxes.box2d_px, conditions,
+                             detection=detection)
     timings["conditions"] = time.perf_counter() - start
 
     candidates: list[CandidateGraph] = []
@@ -155,7 +157,7 @@ def analyse_sequence(run: RunData, config: EvalConfig | None, model: CostModel |
             removed_by[name] = ~persisting_in(
                 table, other, event_boxes(other, seq.gt, sequence_blame.tracks[name]))
         modes = assign_blame(events.kind, removed_by, detection < 0)
-        table = with_analysis(table, blame=modes, removed_by=removed_by)
+        table = replace(table.with_columns(blame=modes), removed_by=removed_by)
         timings["blame"] = time.perf_counter() - start
 
     decisions = None
@@ -163,15 +165,23 @@ def analyse_sequence(run: RunData, config: EvalConfig | None, model: CostModel |
         start = time.perf_counter()
         decisions = decision_table(seq.name, candidates, run.detections.frame,
                                    with_margins=decision_margins)
-        table = with_analysis(table, margins=error_margins(candidates, events.kind, detection))
+        margin, reduced, decision = error_margins(candidates, events.kind, detection)
+        table = table.with_columns(margin=margin, reduced_cost=reduced, decision=decision)
         timings["margins"] = time.perf_counter() - start
 
+    if evaluation is not None:
+        start = time.perf_counter()
+        columns = explain_events(run, evaluation.records, events, detection, decided, links,
+                                 track_rows)
+        table = table.with_columns(**columns)
+        timings["explanations"] = time.perf_counter() - start
+
     if decisions is not None:
-        links = decisions.kind == "link"
-        link_dst, link_wrong = decisions.dst[links], ~decisions.correct[links]
+        link_rows = decisions.kind == "link"
+        link_dst, link_wrong = decisions.dst[link_rows], ~decisions.correct[link_rows]
     else:
-        links = LinkTable.from_tracking(run.tracking)
         truth = link_truth(links.src, links.dst, run.detection_gt_id, run.detections.frame)
         link_dst, link_wrong = links.dst, (links.lp_value > 0.5) != truth
-    return SequenceAnalysis(run, evaluation, table, det_conditions, link_dst, link_wrong,
-                            sequence_blame, decisions, timings)
+    return SequenceAnalysis(run, evaluation, table, det_conditions, decided, links, track_rows,
+                            link_dst, link_wrong, sequence_blame, decisions, timings)
+
