@@ -9,16 +9,21 @@ advance; a third replays saved results with a gap, which the devkit counts as FN
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
+from tests.workbench.tiny_runs import PLAIN, TinyWorld, event, explained, with_tracks
 from tracker.association import match_to_ground_truth
 from tracker.costs import CostModel, Costs
 from tracker.geometry import iou_2d
 from tracker.graph import GraphConfig
 from tracker.metrics import EvalConfig, evaluate
 from tracker.sequence import Sequence
+from tracker.solve import solve_theta
 from tracker.track import Tracker, TrackerConfig
+from workbench.analysis.blame import candidate_graphs
 from workbench.analysis.decisions import DetectionDecisions
 from workbench.analysis.errors import ErrorTable
 from workbench.analysis.events import ERROR_CODES, event_ids
@@ -114,8 +119,6 @@ def test_false_positives_name_their_track_its_length_and_mean_score(shipped):
 def test_a_true_detection_whose_output_box_moved_off_its_object_is_a_smoothed_box(shipped, seq):
     """Move one matched track box (as the output smoothing might) until it misses its object:
     the FP it becomes names the detection's IoU and the box's, cause ``smoothed_box``."""
-    from dataclasses import replace
-
     run, _ = shipped
     tp = run.evaluation.records[run.evaluation.records.kind == "TP"]
     decisions = DetectionDecisions.from_run(run)
@@ -219,3 +222,377 @@ def test_a_track_change_across_a_gap_is_worded_as_fn_plus_frag(seq, tmp_path):
     assert "counted as FN + FRAG, not IDS" in frag.text[0]
     fn = ex[(r.kind == "FN") & (r.gt_id == CAR_A)]
     assert list(fn.records.frame) == [gap]
+
+
+# ---------------------------------------------------------------- one hand-built run per cause
+# Each test builds the situation its cause names in a tiny world (tests/workbench/tiny_runs.py:
+# cars in lanes, hand-picked detections, every theta scripted), runs the real tracker,
+# evaluation and analysis, and reads the event's short line (the replay's log) and full text.
+def one_line(e: ErrorTable, cause: str) -> str:
+    """The event's line, checked to name its cause and stay short."""
+    assert e.cause[0] == cause, (e.cause[0], e.text[0])
+    line = str(e.line[0])
+    assert f"[{cause}]" in line and len(line) <= 180, line
+    return line
+
+
+def lanes(tmp_path, n: int = 8) -> TinyWorld:
+    """Cars A (left lane) and B (right lane) in every frame, 15 m ahead, 2.4 m apart."""
+    world = TinyWorld(tmp_path, n)
+    world.car("A", -1.2, 15.0)
+    world.car("B", 1.2, 15.0)
+    return world
+
+
+def test_cause_detector_missed_and_gap(tmp_path):
+    """No detection of A at frame 3; a skip link carries its track over the frame (no
+    interpolation): an FN the detector missed, then a FRAG of the same track resuming."""
+    world = lanes(tmp_path)
+    world.detect("A", skip=(3,))
+    world.detect("B")
+    run = world.run(config=replace(PLAIN, graph=GraphConfig(max_gap=2)))
+    table = explained(run)
+    miss = event(table, "FN", 3, gt_id=1)
+    line = one_line(miss, "detector_missed")
+    assert miss.error[0] == "MISS" and miss.detection[0] == -1
+    # The nearest detection is B's (its box lies 2.4 m to the side: no overlap).
+    assert miss.nearest_det[0] == -1 and "no detection overlaps it" in line
+    frag = event(table, "FRAG", 4, gt_id=1)
+    line = one_line(frag, "gap")
+    assert frag.records.track_id[0] == frag.last_track_id[0]
+    assert f"det {world.det(run, 'A2')} -> det {world.det(run, 'A4')}" in line
+    assert "no box at frame 3" in line and "had no box at frame 3" in frag.text[0]
+
+
+def test_cause_detector_missed_names_the_nearest_detection(tmp_path):
+    world = lanes(tmp_path)
+    world.detect("A", skip=(3,))
+    world.detect("A", frames=[3], label="loose", dx_m=1.1)      # overlaps A below 0.5
+    world.detect("B")
+    run = world.run({"loose3": -5.0})
+    miss = event(explained(run), "FN", 3, gt_id=1)
+    line = one_line(miss, "detector_missed")
+    loose = world.det(run, "loose3")
+    iou = float(iou_2d(run.detections.box2d_px[loose], world.gt_box("A", 3).box2d_px)[0, 0])
+    assert 0.1 < iou < 0.5 and miss.nearest_det[0] == loose and miss.detection[0] == -1
+    assert f"nearest det {loose}, IoU {iou:.2f}" in line
+
+
+def test_cause_dropped_by_tracker_with_its_flip_margin(tmp_path):
+    """A's detection at frame 3 scores -6: the LP leaves it out and bridges the frame with a
+    skip link. The line names the detection and how far theta_det must rise to keep it; the
+    amount is checked by re-solving with theta_det raised a little less and a little more."""
+    world = lanes(tmp_path)
+    world.detect("A")
+    world.detect("B")
+    run = world.run({"A3": -6.0}, replace(PLAIN, graph=GraphConfig(max_gap=2)))
+    drop = event(explained(run), "FN", 3, gt_id=1)
+    line = one_line(drop, "dropped_by_tracker")
+    d = world.det(run, "A3")
+    assert drop.error[0] == "DROP" and drop.detection[0] == d and drop.det_lp[0] == 0
+    margin = float(drop.margin[0])
+    assert f"det {d} dropped by the tracker (theta_det -6.00, needs +{margin:.2f})" in line
+    window = candidate_graphs(run, run.model)[0]
+    g, theta = window.graph, window.theta.copy()
+    j = int(np.flatnonzero(window.detection_index == d)[0])
+    for delta, kept in ((margin - 0.05, False), (margin + 0.05, True)):
+        moved = theta.copy()
+        moved[g.det_slice.start + j] += delta
+        assert (solve_theta(g, moved, "lp").y[g.det_slice][j] > 0.5) == kept, delta
+
+
+def test_cause_dropped_by_postprocess(tmp_path):
+    world = lanes(tmp_path)
+    world.detect("A")
+    world.detect("B", frames=[0, 1])
+    run = world.run(config=replace(PLAIN, min_track_length=3))
+    drop = event(explained(run), "FN", 1, gt_id=2)
+    line = one_line(drop, "dropped_by_postprocess")
+    assert drop.error[0] == "DROP" and f"det {world.det(run, 'B1')} was in track" in line
+
+
+def test_cause_no_candidate_link(tmp_path):
+    """A unseen for 3 frames, links at most 2 frames long: its new track's FRAG is FN + FRAG
+    and the link it needed was no candidate (too long)."""
+    world = lanes(tmp_path, 10)
+    world.detect("A", skip=(3, 4, 5))
+    world.detect("B")
+    run = world.run(config=replace(PLAIN, graph=GraphConfig(max_gap=2)))
+    frag = event(explained(run), "FRAG", 6, gt_id=1)
+    line = one_line(frag, "no_candidate_link")
+    a2, a6 = world.det(run, "A2"), world.det(run, "A6")
+    assert f"the link det {a2} -> det {a6} was no candidate" in line
+    assert "spans 4 frames, more than the maximum gap of 2" in frag.text[0]
+    assert frag.counted_as_frag[0] and not frag.needed_is_candidate[0]
+
+
+def test_cause_rejected_link_with_its_flip_margin(tmp_path):
+    """A's own link 2 -> 3 scores -2 (a candidate), while A's track is paid more to go on to a
+    false detection beside it: the LP starts a new track on A at frame 3, an IDS and its FRAG
+    twin, both ``rejected_link`` with the rise the link needed (checked by re-solving)."""
+    world = lanes(tmp_path)
+    world.detect("A")
+    world.detect("B")
+    world.false_detections("x", -4.2, 15.0 + 0.5 * 3, [3])
+    run = world.run({"x3": 3.0, ("A2", "x3"): 4.0, ("A2", "A3"): -2.0})
+    table = explained(run)
+    a2, a3 = world.det(run, "A2"), world.det(run, "A3")
+    for kind in ("IDS", "FRAG"):
+        e = event(table, kind, 3, gt_id=1)
+        line = one_line(e, "rejected_link")
+        assert (e.needed_src[0], e.needed_dst[0]) == (a2, a3) and e.needed_lp[0] == 0
+        margin = float(e.needed_margin[0])
+        assert 0 < margin < 10
+        assert f"track {e.records.track_id[0]} starts at det {a3}; the link det {a2} -> det " \
+               f"{a3} was rejected (score -2.00, needs +{margin:.2f})" in line
+    # The margin is the rise that makes the LP take the link.
+    window = candidate_graphs(run, run.model)[0]
+    g = window.graph
+    local = {int(r): i for i, r in enumerate(window.detection_index)}
+    k = int(np.flatnonzero((g.link_src == local[a2]) & (g.link_dst == local[a3]))[0])
+    for delta, taken in ((margin - 0.05, False), (margin + 0.05, True)):
+        theta = window.theta.copy()
+        theta[g.link_slice.start + k] += delta
+        assert (solve_theta(g, theta, "lp").y[g.link_slice][k] > 0.5) == taken, delta
+
+
+def test_cause_wrong_link(tmp_path):
+    """The cars' tracks swap at frame 3: each IDS names the chosen link from the other car."""
+    world = lanes(tmp_path)
+    world.detect("A")
+    world.detect("B")
+    run = world.run({("A2", "B3"): 6.0, ("B2", "A3"): 6.0, ("A2", "A3"): -4.0,
+                     ("B2", "B3"): -4.0})
+    table = explained(run)
+    for victim, other in (("A", "B"), ("B", "A")):
+        e = event(table, "IDS", 3, gt_id=world.cars[victim][0])
+        line = one_line(e, "wrong_link")
+        src, dst = world.det(run, f"{other}2"), world.det(run, f"{victim}3")
+        assert f"chosen link det {src} (gt {world.cars[other][0]}) -> det {dst}, score 6.00" \
+            in line
+        assert np.isfinite(e.margin[0]) and f"flip margin {e.margin[0]:.2f}" in e.text[0]
+
+
+def test_cause_competing_track_tells_both_tracks_and_the_flip(tmp_path):
+    """A has a second, shifted detection at frames 2-5 that forms a second track beside A's.
+    At frame 4 the LP swaps them (A's own detection goes to the second track): the IDS and its
+    FRAG twin are ``competing_track``; the text names both tracks' boxes at frame 3, both links
+    into A's detection at frame 4 with their scores, what the first track took instead, and how
+    far the rejected link's score must rise (checked by re-solving)."""
+    world = lanes(tmp_path)
+    world.detect("A")
+    world.detect("A", frames=range(2, 6), label="a", dx_m=0.3)
+    world.detect("B")
+    theta = {f"a{f}": 3.0 for f in range(2, 6)}
+    theta.update({("a2", "a3"): 3.0, ("a3", "a4"): 1.0, ("a4", "a5"): 3.0,
+                  ("A3", "a4"): 5.0, ("a3", "A4"): 5.0})
+    run = world.run(theta)
+    table = explained(run)
+    ids = event(table, "IDS", 4, gt_id=1)
+    first, second = int(ids.last_track_id[0]), int(ids.records.track_id[0])
+    a3, a4, big3, big4 = (world.det(run, n) for n in ("a3", "a4", "A3", "A4"))
+    margin = float(ids.needed_margin[0])
+    for kind in ("IDS", "FRAG"):
+        e = event(table, kind, 4, gt_id=1)
+        line = one_line(e, "competing_track")
+        assert f"tracks {first}, {second} both on gt 1 at frame 3" in line
+        assert f"link det {a3} -> det {big4} (5.00) chosen over {big3} -> {big4} (3.00); " \
+               f"flips at {margin:.2f}" in line
+        text = e.text[0]
+        assert f"at frame 3 gt 1 had track {first} (det {big3}, IoU 1.00, matched)" in text
+        assert f"track {second} (det {a3}, IoU " in text and "unmatched" in text
+        assert f"not to track {first} by det {big3} (frame 3) -> det {big4} (score 3.00" in text
+        assert f"track {first} went on from det {big3} to det {a4} (a second detection of " \
+               f"gt 1, IoU " in text
+        assert (e.last_track_det[0], e.track_det_at_last[0]) == (big3, a3)
+    window = candidate_graphs(run, run.model)[0]
+    g = window.graph
+    local = {int(r): i for i, r in enumerate(window.detection_index)}
+    k = int(np.flatnonzero((g.link_src == local[big3]) & (g.link_dst == local[big4]))[0])
+    for delta, taken in ((margin - 0.05, False), (margin + 0.05, True)):
+        theta_k = window.theta.copy()
+        theta_k[g.link_slice.start + k] += delta
+        assert (solve_theta(g, theta_k, "lp").y[g.link_slice][k] > 0.5) == taken, delta
+
+
+def test_cause_false_detection_and_loose_box(tmp_path):
+    world = lanes(tmp_path)
+    world.detect("A")
+    world.detect("B")
+    world.false_detections("F", 6.0, 30.0, range(1, 5))
+    world.detect("A", frames=range(1, 5), label="l", dx_m=1.1)
+    theta = {name: 3.0 for name in world.names if name[0] in "Fl"}
+    theta.update({(f"{c}{f}", f"{c}{f + 1}"): 3.0 for c in "Fl" for f in range(1, 4)})
+    run = world.run(theta)
+    table = explained(run)
+    fp = table[table.records.kind == "FP"]
+    false = fp[np.isin(fp.detection, [world.det(run, f"F{f}") for f in range(1, 5)])]
+    loose = fp[np.isin(fp.detection, [world.det(run, f"l{f}") for f in range(1, 5)])]
+    assert len(false) == len(loose) == 4
+    for i in range(4):
+        line = one_line(false[i:i + 1], "false_detection")
+        assert f"follows det {false.detection[i]}, which shows no object" in line
+        line = one_line(loose[i:i + 1], "loose_box")
+        assert f"det {loose.detection[i]} overlaps gt 1 at IoU " in line
+        assert loose.other_gt_id[i] == 1 and 0.1 < loose.det_iou[i] < 0.5
+
+
+def test_cause_duplicate_track(tmp_path):
+    """A's track skips its detection at frame 3 (a skip link, interpolated), and that slightly
+    shifted detection makes a track of its own: the evaluator matches the interpolated box, so
+    the lone track's box is a duplicate of A's."""
+    world = lanes(tmp_path)
+    world.detect("A", skip=(3,))
+    world.detect("A", frames=[3], dx_m=0.15)
+    world.detect("B")
+    run = world.run({"A3": 6.0, ("A2", "A3"): -4.5, ("A3", "A4"): -4.5, ("A2", "A4"): 3.0},
+                    replace(PLAIN, graph=GraphConfig(max_gap=2), interpolate_max_gap=2))
+    table = explained(run)
+    a3 = world.det(run, "A3")
+    fp = table[(table.records.kind == "FP") & (table.detection == a3)]
+    line = one_line(fp, "duplicate_track")
+    owner = int(run.evaluation.records.track_id[
+        (run.evaluation.records.kind == "TP") & (run.evaluation.records.frame == 3)
+        & (run.evaluation.records.gt_id == 1)][0])
+    assert f"det {a3} shows gt 1, matched to track {owner}" in line
+
+
+def test_cause_filled_box(tmp_path):
+    """A long track's start is extended one frame back, where its car is not yet: an FP on a
+    box post-processing made (no detection behind it)."""
+    world = TinyWorld(tmp_path, 10)
+    world.car("A", -1.2, 15.0)
+    world.car("C", 1.2, 20.0, frames=range(3, 10))
+    world.detect("A")
+    world.detect("C")
+    run = world.run(config=replace(PLAIN, extend_start_frames=1))
+    fp = event(explained(run), "FP", 2)
+    line = one_line(fp, "filled_box")
+    assert fp.detection[0] == -1 and "a box post-processing made" in line
+
+
+def test_causes_smoothed_box_and_track_unmatched(tmp_path):
+    """A's track box at frame 3 moved off its object (as the smoothing might): its FP still
+    has A's detection behind it (``smoothed_box``), and A's FN names that detection's track,
+    matched to nothing (``track_unmatched``)."""
+    world = lanes(tmp_path)
+    world.detect("A")
+    world.detect("B")
+    run = world.run()
+    row = int(np.flatnonzero((run.tracks.frame == 3) & (run.tracks.track_id == run.tracks.track_id[
+        run.tracks.frame == 0][0]))[0])
+    box = run.tracks.box2d_px.copy()
+    box[row] += 0.45 * (box[row, 2] - box[row, 0]) * np.array([-1.0, 0.0, -1.0, 0.0])
+    moved = with_tracks(run, run.tracks.replace(box2d_px=box))
+    table = explained(moved)
+    a3 = world.det(run, "A3")
+    fp = event(table, "FP", 3)
+    line = one_line(fp, "smoothed_box")
+    assert fp.detection[0] == a3 and f"det {a3} shows gt 1 (IoU 1.00), the smoothed box" in line
+    fn = event(table, "FN", 3, gt_id=1)
+    line = one_line(fn, "track_unmatched")
+    assert f"det {a3} is in track {run.tracks.track_id[row]}, matched to no object" in line
+
+
+def test_cause_tracked_as_other_gt(tmp_path):
+    """B has no detection at frame 3; A's track box there is moved onto B (by hand): the
+    evaluator matches it to B, so A's FN names its detection's track, matched to B."""
+    world = lanes(tmp_path)
+    world.detect("A")
+    world.detect("B", skip=(3,))
+    run = world.run()
+    a3 = world.det(run, "A3")
+    row = int(np.flatnonzero((run.tracks.frame == 3)
+                             & (np.abs(run.tracks.box2d_px - run.detections.box2d_px[a3])
+                                .max(axis=1) < 1e-6))[0])
+    box = run.tracks.box2d_px.copy()
+    box[row] = world.gt_box("B", 3).box2d_px[0]
+    table = explained(with_tracks(run, run.tracks.replace(box2d_px=box)))
+    fn = event(table, "FN", 3, gt_id=1)
+    line = one_line(fn, "tracked_as_other_gt")
+    assert f"det {a3} is in track {run.tracks.track_id[row]}, matched to gt 2 here" in line
+
+
+def test_cause_unmatched_box(tmp_path):
+    """A 3D evaluation: A's track box at frame 3 pushed 4 m deeper keeps its image box, so its
+    detection still shows A (3D association) and the 2D box overlaps A, but the 3D evaluator
+    matches it to nothing."""
+    world = lanes(tmp_path)
+    world.detect("A")
+    world.detect("B")
+    run = world.run()
+    a3 = world.det(run, "A3")
+    row = int(np.flatnonzero((run.tracks.frame == 3)
+                             & (np.abs(run.tracks.box2d_px - run.detections.box2d_px[a3])
+                                .max(axis=1) < 1e-6))[0])
+    xyz = run.tracks.xyz_cam_m.copy()
+    xyz[row, 2] += 4.0
+    table = explained(with_tracks(run, run.tracks.replace(xyz_cam_m=xyz), mode="3d"))
+    fp = event(table, "FP", 3)
+    line = one_line(fp, "unmatched_box")
+    assert fp.detection[0] == a3 and f"det {a3} shows gt 1, the evaluator did not match it" \
+        in line
+
+
+def test_cause_no_tracker_record(tmp_path):
+    """Saved results (no tracker run): A's boxes with frame 3 missing."""
+    world = lanes(tmp_path)
+    world.detect("A")
+    world.detect("B")
+    seq = world.sequence()
+    results = seq.gt[(seq.gt.track_id == 1) & (seq.gt.frame != 3)]
+    results = results.replace(score=np.ones(len(results)))
+    evaluation = evaluate({seq.name: seq.gt}, {seq.name: results}, {seq.name: seq.num_frames})
+    gt_ids, _ = match_to_ground_truth(seq.detections, seq.gt, "Car")
+    run = RunData(seq, "Car", results, seq.detections, None, None, evaluation, gt_ids)
+    table = explained(run, margins=False)
+    assert set(table.cause) == {"no_tracker_record"}
+    fn = event(table, "FN", 3, gt_id=1)
+    assert f"det {world.det(run, 'A3')} existed" in one_line(fn, "no_tracker_record")
+    one_line(event(table, "FRAG", 4, gt_id=1), "no_tracker_record")
+
+
+def test_every_cause_has_a_hand_built_test():
+    import inspect
+    import sys
+
+    source = inspect.getsource(sys.modules[__name__])
+    tested = {c for c in CAUSES if f'"{c}")' in source}
+    assert tested == set(CAUSES), sorted(set(CAUSES) - tested)
+
+
+@pytest.fixture(scope="module")
+def simulated():
+    """The sample world's sequence 0000 with its shipped model (interpolation, smoothing,
+    start extension on): tens of IDS and FRAG of every kind."""
+    from workbench.analysis.run import default_detections
+    from workbench.sim.sample_data import ensure_sample_data
+
+    root = ensure_sample_data()
+    run = prepare_run(Sequence(root, "0000", default_detections(root, "Car")), "Car")
+    return run, explained(run)
+
+
+@pytest.mark.parametrize("name", ["shipped", "simulated"])
+def test_every_cause_agrees_with_its_text_and_its_twin(name, request):
+    """On real runs: every line names its cause; a rejected link was a candidate the LP left
+    out, a missing candidate was none, a competing track's link stayed on the object; and a
+    FRAG counted with an IDS (same frame and object, no gap) has that IDS's cause."""
+    run, ex = request.getfixturevalue(name)
+    r = ex.records
+    assert all(f"[{c}]" in line for c, line in zip(ex.cause, ex.line, strict=True))
+    switches = np.isin(r.kind, ["IDS", "FRAG"])
+    rejected = switches & (ex.cause == "rejected_link")
+    assert (ex.needed_is_candidate[rejected] & (ex.needed_lp[rejected] == 0)).all()
+    assert not ex.needed_is_candidate[switches & (ex.cause == "no_candidate_link")].any()
+    competing = ex.cause == "competing_track"
+    assert (ex.other_gt_id[competing] == r.gt_id[competing]).all()
+    assert not any("(chosen)" in t for t in ex.text[rejected])
+    ids = {(int(f), int(g)): str(c) for f, g, c, k in zip(r.frame, r.gt_id, ex.cause, r.kind,
+                                                          strict=True) if k == "IDS"}
+    twins = np.flatnonzero((r.kind == "FRAG") & (ex.gap_frames == 0)
+                           & (ex.last_track_id != r.track_id))
+    for i in twins:
+        assert ex.cause[i] == ids[(int(r.frame[i]), int(r.gt_id[i]))], ex.text[i]
+    if name == "simulated":
+        assert competing.sum() > 0 and len(twins) > 0

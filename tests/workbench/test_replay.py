@@ -59,8 +59,8 @@ def kitti_run(kitti_root):
 
     seq = Sequence(kitti_root, "0020", kitti_root / "detections" / "pointrcnn" / "Car")
     run = prepare_run(seq, "Car")
-    return run, analyse_sequence(run, run.evaluation.config, blame=False, margins=False,
-                                 images=False).errors
+    return run, analyse_sequence(run, run.evaluation.config, run.model, blame=False,
+                                 images=False, decision_margins=False).errors
 
 
 @pytest.fixture(scope="module")
@@ -102,7 +102,7 @@ def test_detections_only_log_matches_the_explained_errors(kitti_rrd, kitti_run):
     assert len(notices) == 1 and "velodyne" in notices[0] and "image_02" in notices[0]
     errors = [(f, t) for f, t in logged if "has no" not in t]
     assert len(errors) == in_range.sum()
-    assert sorted(t.split(" | ")[0] for _, t in errors) == sorted(ex.text[in_range])
+    assert sorted(t.split(" | ")[0] for _, t in errors) == sorted(ex.line[in_range])
     assert {f for f, _ in errors} == set(frame[in_range].tolist())
 
 

@@ -53,7 +53,9 @@ class ErrorTable:
 
     The explanation (:mod:`workbench.analysis.explain`; columns of the 'absent' value where not
     computed): ``error`` (str, :data:`~workbench.analysis.events.ERROR_CODES`), ``cause`` (str,
-    :data:`~workbench.analysis.explain.CAUSES`), ``text`` (str, the whole explanation);
+    :data:`~workbench.analysis.explain.CAUSES`), ``line`` (str, the explanation in one short
+    line that names the cause: the replay's log), ``text`` (str, the whole explanation: the
+    error box, the table, ``errors.csv``);
     ``det_score``, ``det_iou`` (2D IoU with the object; FP: the best with any object),
     ``det_theta``, ``det_lp``, ``det_reduced_cost`` (float64) of ``detection`` (of
     ``nearest_det`` for a MISS), ``det_track_id``, ``other_gt_id`` (int64: the object the FN's
@@ -62,12 +64,17 @@ class ErrorTable:
     (float64) of ``track_id``; ``last_track_id`` (int64: IDS the track before the switch, FRAG
     the track the object had before its gap), ``gap_frames`` (int64, FRAG: untracked frames
     before it), ``counted_as_frag`` (bool: a track change the devkit counts as FN + FRAG, not
-    IDS). The causing link of an IDS / FRAG (the chosen link into ``detection``):
+    IDS); at the object's last tracked frame ``last_frame`` (int64): the detection behind the
+    last track's box ``last_track_det`` (int64, -1 for a box post-processing made) and its IoU
+    with the object ``last_track_iou``, the event track's detection ``track_det_at_last`` and
+    IoU ``track_iou_at_last`` (-1 / NaN when it had no box there). The causing link of an
+    IDS / FRAG (the chosen link into ``detection``):
     ``link_src``, ``link_dst``, ``link_src_frame``, ``link_dst_frame``, ``link_src_gt_id``,
     ``link_dst_gt_id``, ``link_src_track_id``, ``link_dst_track_id`` (int64), ``link_score``
     (theta_link), ``link_lp``, ``link_reduced_cost`` (float64); the link the object needed:
     ``needed_src``, ``needed_dst``, ``needed_src_frame`` (int64), ``needed_is_candidate``
-    (bool), ``needed_score``, ``needed_lp``, ``needed_reduced_cost`` (float64).
+    (bool), ``needed_score``, ``needed_lp``, ``needed_reduced_cost``, ``needed_margin``
+    (float64, its exact flip margin when the margins were computed).
 
     The oracle runs and margins (:mod:`.blame`, :mod:`.margins`): ``blame`` (str failure mode,
     "" when not computed), ``margin`` and ``reduced_cost`` (float64 of the event's decision;
@@ -84,6 +91,7 @@ class ErrorTable:
     nearest_det: np.ndarray = _column(-1, np.int64)
     error: np.ndarray = _column("", str)
     cause: np.ndarray = _column("", str)
+    line: np.ndarray = _column("", str)
     text: np.ndarray = _column("", str)
     det_score: np.ndarray = _column(np.nan, np.float64)
     det_iou: np.ndarray = _column(np.nan, np.float64)
@@ -97,6 +105,11 @@ class ErrorTable:
     last_track_id: np.ndarray = _column(-1, np.int64)
     gap_frames: np.ndarray = _column(0, np.int64)
     counted_as_frag: np.ndarray = _column(False, bool)
+    last_frame: np.ndarray = _column(-1, np.int64)
+    last_track_det: np.ndarray = _column(-1, np.int64)
+    last_track_iou: np.ndarray = _column(np.nan, np.float64)
+    track_det_at_last: np.ndarray = _column(-1, np.int64)
+    track_iou_at_last: np.ndarray = _column(np.nan, np.float64)
     link_src: np.ndarray = _column(-1, np.int64)
     link_dst: np.ndarray = _column(-1, np.int64)
     link_src_frame: np.ndarray = _column(-1, np.int64)
@@ -115,6 +128,7 @@ class ErrorTable:
     needed_score: np.ndarray = _column(np.nan, np.float64)
     needed_lp: np.ndarray = _column(np.nan, np.float64)
     needed_reduced_cost: np.ndarray = _column(np.nan, np.float64)
+    needed_margin: np.ndarray = _column(np.nan, np.float64)
     blame: np.ndarray = _column("", str)
     margin: np.ndarray = _column(np.nan, np.float64)
     reduced_cost: np.ndarray = _column(np.nan, np.float64)

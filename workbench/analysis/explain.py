@@ -35,15 +35,19 @@ The causal chain, per kind (the detection in question is the table's ``detection
 - FP of track T at frame t: its length (boxes) and mean score, and its box's detection: none
   (``filled_box``: interpolated or extrapolated by post-processing), of no GT object
   (``false_detection``, or ``loose_box`` when it overlaps one below the IoU threshold), or of a GT
-  object that another track is matched to (``duplicate_track``), or of a GT object whose box
-  the output smoothing moved below the IoU threshold (``smoothed_box``: the detection matches
-  it, the track's box does not).
+  object (associated, or overlapping it at the threshold: a second detection of it) that another
+  track is matched to (``duplicate_track``), or whose box the output smoothing moved below the
+  IoU threshold (``smoothed_box``: the detection matches it, the track's box does not), or that
+  the evaluator left unmatched all the same (``unmatched_box``: a 3D evaluation, whose IoU is
+  not the image boxes').
 
 With saved results (``--results``: no tracker run) the tracker's side is unknown:
 ``no_tracker_record``.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 
@@ -55,7 +59,7 @@ from workbench.analysis.errors import per_event_columns
 from workbench.analysis.links import LinkTable
 from workbench.analysis.run import RunData
 from workbench.analysis.run_index import RunIndex
-from workbench.analysis.words import iou_words, rejected_words, theta_det_words
+from workbench.analysis.words import flip_words, iou_words, rejected_words, theta_det_words
 
 #: Cause key -> meaning.
 CAUSES = {
@@ -89,7 +93,9 @@ EXPLANATION_COLUMNS = tuple(f.name for f in per_event_columns() if f.name not in
 
 def explain_events(run: RunData, records: ErrorRecords, events: ErrorRecords,
                    detection: np.ndarray, decisions: DetectionDecisions | None = None,
-                   links: LinkTable | None = None, track_rows: np.ndarray | None = None
+                   links: LinkTable | None = None, track_rows: np.ndarray | None = None,
+                   margin: np.ndarray | None = None,
+                   link_margin: Callable[[int, int], float] | None = None
                    ) -> dict[str, np.ndarray]:
     """The explanation columns (:data:`EXPLANATION_COLUMNS`, each (K,) object, typed by
     :meth:`ErrorTable.build <workbench.analysis.errors.ErrorTable.build>`) of K error events.
@@ -103,6 +109,10 @@ def explain_events(run: RunData, records: ErrorRecords, events: ErrorRecords,
         decisions, links, track_rows: the run's :class:`DetectionDecisions`, candidate links
             and the detection behind each track box, when the caller has them (built here
             otherwise).
+        margin: (K,) the exact flip margin of each event's decision
+            (:func:`workbench.analysis.margins.error_margins`), NaN where unknown.
+        link_margin: ``(src, dst) -> flip margin`` of a candidate link
+            (:class:`workbench.analysis.margins.LinkMargins`), or None without margins.
     """
     from workbench.analysis.switches import explain_switch
 
@@ -110,7 +120,8 @@ def explain_events(run: RunData, records: ErrorRecords, events: ErrorRecords,
     links = links if links is not None else LinkTable.from_tracking(run.tracking)
     if track_rows is None:
         track_rows = detection_of_track_rows(run, decisions)
-    index = RunIndex(run, records, decisions, links, track_rows)
+    index = RunIndex(run, records, decisions, links, track_rows, link_margin)
+    margin = np.full(len(events), np.nan) if margin is None else np.asarray(margin, float)
     fill = {f.name: f.metadata["fill"] for f in per_event_columns()}
     columns = {name: np.full(len(events), fill[name], object) for name in EXPLANATION_COLUMNS}
     for i in range(len(events)):
@@ -119,7 +130,8 @@ def explain_events(run: RunData, records: ErrorRecords, events: ErrorRecords,
                "track_id": int(events.track_id[i]),
                "previous_track_id": int(events.previous_track_id[i]),
                "gt_row": int(events.gt_index[i]), "result_row": int(events.result_index[i]),
-               "detection": int(detection[i])}
+               "detection": int(detection[i]), "iou": float(events.iou[i]),
+               "margin": float(margin[i])}
         explain = {"FN": _explain_fn, "FP": _explain_fp}.get(kind, explain_switch)
         values = explain(index, out)
         track = out["track_id"]
@@ -144,12 +156,16 @@ def _explain_fn(index: RunIndex, event: dict) -> dict:
     t, g, d = event["frame"], event["gt_id"], event["detection"]
     if d < 0:
         best, which = index.best_detection(event["gt_row"], t)
+        found = which >= 0 and best > 0
         near = (f"best detection IoU {iou_words(best)} (det {which}, score "
-                f"{index.dets.score[which]:.2f}), below 0.5" if which >= 0 and best > 0
+                f"{index.dets.score[which]:.2f}), below 0.5" if found
                 else "no detection overlaps it")
         return {"error": "MISS", "cause": "detector_missed", "nearest_det": which,
                 "det_iou": best,
                 "det_score": float(index.dets.score[which]) if which >= 0 else np.nan,
+                "line": f"FN gt {g} [detector_missed]: the detector missed it " + (
+                    f"(nearest det {which}, IoU {iou_words(best)})" if found
+                    else "(no detection overlaps it)"),
                 "text": f"FN gt {g}: the detector missed it ({near})"}
     out = detection_fields(index, d)
     out["det_iou"] = float(iou_2d(index.dets.box2d_px[d], index.gt.box2d_px[event["gt_row"]])
@@ -157,16 +173,25 @@ def _explain_fn(index: RunIndex, event: dict) -> dict:
     seen = f"det {d} (score {index.dets.score[d]:.2f}, IoU {iou_words(out['det_iou'])})"
     if not index.tracked:
         return {**out, "error": "FN", "cause": "no_tracker_record",
+                "line": f"FN gt {g} [no_tracker_record]: det {d} existed, no track on it "
+                        f"(saved results)",
                 "text": f"FN gt {g}: {seen} existed; the saved results have no track on it"}
     dec = index.dec
     if dec.lp_value[d] < 0.5:
+        flip = event["margin"]
         return {**out, "error": "DROP", "cause": "dropped_by_tracker",
+                "line": f"FN gt {g} [dropped_by_tracker]: det {d} dropped by the tracker "
+                        f"(theta_det {dec.theta[d]:.2f}"
+                        + (f", needs +{flip:.2f}" if np.isfinite(flip) else "") + ")",
                 "text": f"FN gt {g}: {seen} dropped by the tracker: theta_det "
                         f"{dec.theta[d]:.2f}{theta_det_words(dec.theta[d])}, LP y_det 0, "
-                        f"{rejected_words(dec.reduced_cost[d], 'theta_det')}"}
+                        f"{rejected_words(dec.reduced_cost[d], 'theta_det')}"
+                        + flip_words(flip, "theta_det must rise by")}
     if dec.track_id[d] < 0:
         w = int(dec.window_track_id[d])
         return {**out, "error": "DROP", "cause": "dropped_by_postprocess",
+                "line": f"FN gt {g} [dropped_by_postprocess]: det {d} was in track {w}, which "
+                        f"post-processing removed",
                 "text": f"FN gt {g}: {seen} was tracked (LP y_det 1, track {w}) but "
                         f"post-processing removed track {w} (too short or too weak)"}
     track = int(dec.track_id[d])
@@ -174,9 +199,13 @@ def _explain_fn(index: RunIndex, event: dict) -> dict:
     out["other_gt_id"] = other
     if other >= 0:
         return {**out, "error": "FN", "cause": "tracked_as_other_gt",
+                "line": f"FN gt {g} [tracked_as_other_gt]: det {d} is in track {track}, "
+                        f"matched to gt {other} here",
                 "text": f"FN gt {g}: {seen} is in track {track}, which the evaluator "
                         f"matched to gt {other} in this frame"}
     return {**out, "error": "FN", "cause": "track_unmatched",
+            "line": f"FN gt {g} [track_unmatched]: det {d} is in track {track}, matched to "
+                    f"no object here",
             "text": f"FN gt {g}: {seen} is in track {track}, but the evaluator matched "
                     f"track {track} to no object here"}
 
@@ -187,49 +216,63 @@ def _explain_fp(index: RunIndex, event: dict) -> dict:
     length = index.track_length.get(track, 0)
     mean = index.track_score.get(track, np.nan)
     head = f"FP track {track} ({length} boxes, mean score {mean:.2f})"
+
+    def result(cause: str, gist: str, text: str, **values) -> dict:
+        return {**values, "error": "FP", "cause": cause,
+                "line": f"FP track {track} [{cause}]: {gist}", "text": f"{head}: {text}"}
+
     if not index.tracked:
-        return {"error": "FP", "cause": "no_tracker_record",
-                "text": f"{head}: its box matches no object (saved results)"}
+        return result("no_tracker_record", "its box matches no object (saved results)",
+                      "its box matches no object (saved results)")
     if d < 0:
-        return {"error": "FP", "cause": "filled_box",
-                "text": f"{head}: its box here was interpolated or extrapolated by "
-                        f"post-processing and matches no object"}
+        return result("filled_box", "a box post-processing made, on no object",
+                      "its box here was interpolated or extrapolated by post-processing and "
+                      "matches no object")
     out = detection_fields(index, d)
     seen = f"det {d} (score {index.dets.score[d]:.2f}, theta_det {index.dec.theta[d]:.2f})"
-    g = int(index.det_gt[d])
-    if g >= 0:
-        out["other_gt_id"] = g
-        owner = index.track_of_gt.get((t, g), (-1, -1))[0]
-        out["det_iou"] = index.iou_with_gt(index.dets.box2d_px[d], t, g)
-        if owner >= 0:
-            return {**out, "error": "FP", "cause": "duplicate_track",
-                    "text": f"{head}: {seen} shows gt {g}, which the evaluator matched to "
-                            f"track {owner}: a duplicate track"}
-        box_iou = index.iou_with_gt(index.tracks.box2d_px[event["result_row"]], t, g)
-        if box_iou < ASSOCIATION_IOU <= out["det_iou"]:
-            return {**out, "error": "FP", "cause": "smoothed_box",
-                    "text": f"{head}: {seen} shows gt {g} (IoU {iou_words(out['det_iou'])}), "
-                            f"but the output smoothing moved the track's box to IoU "
-                            f"{iou_words(box_iou)}"}
-        return {**out, "error": "FP", "cause": "unmatched_box",
-                "text": f"{head}: {seen} shows gt {g} but the evaluator did not match it"}
-    best, which_gt = index.best_object(index.dets.box2d_px[d], t)
-    out["det_iou"], out["other_gt_id"] = best, which_gt
-    if best > LOOSE_IOU:
-        return {**out, "error": "FP", "cause": "loose_box",
-                "text": f"{head}: {seen} overlaps gt {which_gt} with IoU {iou_words(best)} "
-                        f"only (below 0.5)"}
-    return {**out, "error": "FP", "cause": "false_detection",
-            "text": f"{head}: follows {seen}, which shows no object"}
+    g, second = int(index.det_gt[d]), ""
+    if g < 0:
+        best, which_gt = index.best_object(index.dets.box2d_px[d], t)
+        out["det_iou"], out["other_gt_id"] = best, which_gt
+        if best >= ASSOCIATION_IOU:
+            # It shows an object whose association took another detection: a second one.
+            g, second = which_gt, " (a second detection of it)"
+        elif best > LOOSE_IOU:
+            return result("loose_box", f"det {d} overlaps gt {which_gt} at IoU "
+                                       f"{iou_words(best)} only",
+                          f"{seen} overlaps gt {which_gt} with IoU {iou_words(best)} only "
+                          f"(below 0.5)", **out)
+        else:
+            return result("false_detection", f"follows det {d}, which shows no object",
+                          f"follows {seen}, which shows no object", **out)
+    out["other_gt_id"] = g
+    owner = index.track_of_gt.get((t, g), (-1, -1))[0]
+    out["det_iou"] = det_iou = index.iou_with_gt(index.dets.box2d_px[d], t, g)
+    if owner >= 0:
+        return result("duplicate_track", f"det {d} shows gt {g}{second}, matched to track "
+                                         f"{owner}",
+                      f"{seen} shows gt {g}{second}, which the evaluator matched to track "
+                      f"{owner}: a duplicate track", **out)
+    box_iou = index.iou_with_gt(index.tracks.box2d_px[event["result_row"]], t, g)
+    if box_iou < ASSOCIATION_IOU <= det_iou:
+        return result("smoothed_box", f"det {d} shows gt {g} (IoU {iou_words(det_iou)}), the "
+                                      f"smoothed box IoU {iou_words(box_iou)}",
+                      f"{seen} shows gt {g}{second} (IoU {iou_words(det_iou)}), but the output "
+                      f"smoothing moved the track's box to IoU {iou_words(box_iou)}", **out)
+    return result("unmatched_box", f"det {d} shows gt {g}, the evaluator did not match it",
+                  f"{seen} shows gt {g}{second} but the evaluator did not match it", **out)
 
 
 def object_of(index: RunIndex, d: int) -> tuple[int, str]:
-    """The object detection d shows (its associated gt, else the object it overlaps with IoU
-    > :data:`LOOSE_IOU`: a loose box), and words for it."""
+    """The object detection d shows (its associated gt; else the object it overlaps at the
+    association's IoU, whose association took another detection: a second detection of it;
+    else the object it overlaps with IoU > :data:`LOOSE_IOU`: a loose box), and words for it."""
     g = int(index.det_gt[d])
     if g >= 0:
         return g, f"gt {g}"
     best, which = index.best_object(index.dets.box2d_px[d], int(index.dets.frame[d]))
+    if best >= ASSOCIATION_IOU:
+        return which, f"a second detection of gt {which}, IoU {iou_words(best)}"
     if best > LOOSE_IOU:
         return which, f"loose box on gt {which}, IoU {iou_words(best)}"
     return -1, "no object: a false detection"

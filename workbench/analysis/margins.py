@@ -200,3 +200,31 @@ def error_margins(candidates: list[CandidateGraph], kind: np.ndarray,
         margin[rows] = flip_margins(g, sol.y, sol.reduced_cost, variable, limit)
         reduced[rows] = sol.reduced_cost[variable]
     return margin, reduced, decision
+
+
+class LinkMargins:
+    """Flip margins of single links, for the explanations (a few searches per sequence).
+
+    ``margins(src, dst)``: the exact flip margin of the candidate link from detection row
+    ``src`` to detection row ``dst`` in the window that output ``dst`` (how far its theta must
+    move against its decision before it flips; +inf beyond ``|rc| + limit``), NaN when the
+    link is no candidate there.
+    """
+
+    def __init__(self, candidates: list[CandidateGraph], limit: float = ERROR_LIMIT):
+        self.candidates, self.limit = candidates, limit
+
+    def __call__(self, src: int, dst: int) -> float:
+        window, local = window_of(self.candidates, np.array([dst]))
+        if window[0] < 0:
+            return np.nan
+        c = self.candidates[int(window[0])]
+        g = c.graph
+        local_src = np.flatnonzero(c.detection_index == src)
+        if len(local_src) == 0:
+            return np.nan
+        link = np.flatnonzero((g.link_src == local_src[0]) & (g.link_dst == local[0]))
+        if len(link) == 0:
+            return np.nan
+        return float(flip_margins(g, c.baseline.y, c.baseline.reduced_cost,
+                                  np.array([g.n_det + link[0]]), self.limit)[0])

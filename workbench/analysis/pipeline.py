@@ -43,7 +43,12 @@ from workbench.analysis.histograms import (
     event_conditions,
 )
 from workbench.analysis.links import LinkTable, link_truth
-from workbench.analysis.margins import DecisionTable, decision_table, error_margins
+from workbench.analysis.margins import (
+    DecisionTable,
+    LinkMargins,
+    decision_table,
+    error_margins,
+)
 from workbench.analysis.run import RunData
 
 
@@ -172,7 +177,8 @@ def analyse_sequence(run: RunData, config: EvalConfig | None, model: CostModel |
     if evaluation is not None:
         start = time.perf_counter()
         columns = explain_events(run, evaluation.records, events, detection, decided, links,
-                                 track_rows)
+                                 track_rows, table.margin,
+                                 LinkMargins(candidates) if decisions is not None else None)
         table = table.with_columns(**columns)
         timings["explanations"] = time.perf_counter() - start
 

@@ -10,6 +10,8 @@ detection, which candidate joins two detections, and the best overlaps of a box.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from tracker.geometry import iou_2d
@@ -31,11 +33,14 @@ class RunIndex:
         links: the candidate links of the final solves (empty for saved results).
         track_rows: (T,) the detection behind each track box, -1 for a box post-processing
             made (:func:`workbench.analysis.decisions.detection_of_track_rows`).
+        link_margin: ``(src, dst) -> flip margin`` of a candidate link, or None (unknown).
     """
 
     def __init__(self, run: RunData, records: ErrorRecords, decisions: DetectionDecisions,
-                 links: LinkTable, track_rows: np.ndarray):
+                 links: LinkTable, track_rows: np.ndarray,
+                 link_margin: Callable[[int, int], float] | None = None):
         self.run, self.dec, self.links, self.records = run, decisions, links, records
+        self.link_margin = link_margin if link_margin is not None else _unknown_margin
         self.gt, self.dets, self.tracks = run.sequence.gt, run.detections, run.tracks
         self.det_gt = run.detection_gt_id
         self.tracked = run.tracking is not None
@@ -146,3 +151,7 @@ class RunIndex:
                 after = d
                 break
         return before, after
+
+
+def _unknown_margin(src: int, dst: int) -> float:
+    return np.nan

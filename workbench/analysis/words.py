@@ -32,3 +32,13 @@ def iou_words(value: float) -> str:
 
 def frame_list(frames: list[int]) -> str:
     return f"{frames[0]}-{frames[-1]}" if len(frames) > 2 else ", ".join(map(str, frames))
+
+
+def flip_words(margin: float, what: str) -> str:
+    """``; flip margin 0.42 (WHAT 0.42)``: an exact margin (:mod:`workbench.analysis.margins`)
+    in words, or nothing when it is unknown (NaN) and ``beyond the search bound`` for +inf."""
+    if np.isnan(margin):
+        return ""
+    if np.isinf(margin):
+        return "; flip margin beyond the search bound"
+    return f"; flip margin {margin:.2f} ({what} {margin:.2f})"

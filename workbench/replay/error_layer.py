@@ -93,11 +93,13 @@ class ErrorLayer:
         events, boxes = self.at(t)
         r = events.records
         brightness = box_brightness(integral, boxes.box2d_px)
-        lines = [f"{text} | " + describe_conditions(
-            int(r.occlusion[i]), float(r.truncation[i]), float(r.distance_m[i]),
-            float(brightness[i]), float(r.iou[i]))
-            + _blame_text(str(events.blame[i]), float(events.margin[i]))
-            for i, text in enumerate(events.text.tolist())]
+        conditions = [describe_conditions(int(r.occlusion[i]), float(r.truncation[i]),
+                                          float(r.distance_m[i]), float(brightness[i]),
+                                          float(r.iou[i])) for i in range(len(events))]
+        # The short line (kind, ids, cause, why) and what the report says of the event; the
+        # whole explanation and the conditions are the box's and the table's columns.
+        lines = [line + _blame_text(str(events.blame[i]), float(events.margin[i]))
+                 for i, line in enumerate(events.line.tolist())]
         colours = np.array([ERROR_COLOURS[c] for c in events.error], np.uint8).reshape(-1, 3)
         if lines:       # one row per error; a chunk holds many frames' rows
             frames = [t] * len(lines)
@@ -105,14 +107,14 @@ class ErrorLayer:
             self.heavy.add("errors/log", frames,
                            (lines, events.error.tolist(), pack_rgba(colours)), size,
                            _log_columns, max_frames=ROWS_MAX_FRAMES)
-            self.heavy.add("errors/table", frames, events, size, _table_columns,
-                           max_frames=ROWS_MAX_FRAMES)
+            self.heavy.add("errors/table", frames, (events, conditions), size,
+                           _table_columns, max_frames=ROWS_MAX_FRAMES)
         labels = [_error_label(events, i) for i in range(len(events))]
         log_boxes(self.rec, "errors", boxes, colours, labels, margin_m=ERROR_BOX_MARGIN_M,
                   event_id=events.event_id, kind=r.kind, error=events.error,
                   cause=events.cause, gt_id=r.gt_id, track_id=r.track_id,
                   det_id=events.detection, nearest_det_id=events.nearest_det,
-                  explanation=events.text,
+                  explanation=events.text, conditions=np.array(conditions, str),
                   blame=events.blame, margin=np.round(events.margin.astype(np.float64), 3),
                   **({} if integral is None else {"brightness": brightness}))
 
@@ -197,14 +199,15 @@ def _log_columns(rows: list[tuple[list[str], list[str], np.ndarray]]):
                               color=np.concatenate([r[2] for r in rows]))
 
 
-def _table_columns(rows: list[ErrorTable]):
+def _table_columns(rows: list[tuple[ErrorTable, list[str]]]):
     """AnyValues columns of the error table, one row per error event."""
-    events = ErrorTable.concatenate(rows)
+    events = ErrorTable.concatenate([events for events, _ in rows])
     return rr.AnyValues.columns(
         event_id=events.event_id.astype(str), error=events.error.astype(str),
         cause=events.cause.astype(str), gt_id=events.records.gt_id,
         track_id=events.records.track_id, det_id=events.detection,
-        nearest_det_id=events.nearest_det, explanation=events.text.astype(str))
+        nearest_det_id=events.nearest_det, explanation=events.text.astype(str),
+        conditions=np.array([c for _, conditions in rows for c in conditions], str))
 
 
 def _blame_text(blame: str, margin: float) -> str:
