@@ -596,3 +596,18 @@ def test_every_cause_agrees_with_its_text_and_its_twin(name, request):
         assert ex.cause[i] == ids[(int(r.frame[i]), int(r.gt_id[i]))], ex.text[i]
     if name == "simulated":
         assert competing.sum() > 0 and len(twins) > 0
+
+
+def test_cause_other_class(tmp_path):
+    """A Car detection on a labelled Misc object (KITTI 0020 has a trailer like it): the FP
+    shows an object the Car evaluation does not count."""
+    world = lanes(tmp_path)
+    world.car("M", 5.0, 25.0, cls="Misc")
+    world.detect("A")
+    world.detect("M")
+    theta = {f"M{f}": 3.0 for f in range(8)}
+    theta.update({(f"M{f}", f"M{f + 1}"): 3.0 for f in range(7)})
+    run = world.run(theta)
+    fp = event(explained(run), "FP", 3)
+    line = one_line(fp, "other_class")
+    assert f"det {world.det(run, 'M3')} shows gt 3, a Misc (IoU 1.00)" in line

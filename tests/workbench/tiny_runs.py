@@ -63,21 +63,24 @@ class TinyWorld:
     def __init__(self, root: Path, num_frames: int = 8):
         self.root, self.num_frames = Path(root), num_frames
         self.cars: dict[str, tuple[int, float, float, float, range]] = {}
+        self.classes: dict[str, str] = {}
         self.names: list[str] = []
         self.boxes: list[BoxesCam] = []
 
     def car(self, name: str, x_m: float, z_m: float, frames: range | None = None,
-            vz_mpf: float = 0.5) -> int:
-        """Add a car; returns its GT id (1, 2, ... in order)."""
+            vz_mpf: float = 0.5, cls: str = "Car") -> int:
+        """Add a car (or an object of another label class); returns its GT id (1, 2, ...)."""
         gid = len(self.cars) + 1
         self.cars[name] = (gid, x_m, z_m, vz_mpf, frames or range(self.num_frames))
+        self.classes[name] = cls
         return gid
 
     def gt_box(self, name: str, frame: int, dx_m: float = 0.0, dz_m: float = 0.0) -> BoxesCam:
         gid, x, z, vz, _ = self.cars[name]
         box = BoxesCam.create(xyz_cam_m=[[x + dx_m, 1.6, z + vz * frame + dz_m]], hwl_m=[HWL_M],
                               rotation_y_rad=[-np.pi / 2], frame=frame, track_id=gid,
-                              truncation=0.0, occlusion=0, alpha_rad=0.0)
+                              cls_name=self.classes[name], truncation=0.0, occlusion=0,
+                              alpha_rad=0.0)
         box2d, _ = project_boxes_to_image(box, kitti_reference_calib().P2)
         return box.replace(box2d_px=box2d)
 
@@ -90,7 +93,8 @@ class TinyWorld:
         for f in frames:
             if f in skip:
                 continue
-            out.append(self._add(f"{label or name}{f}", self.gt_box(name, f, dx_m, dz_m)))
+            box = self.gt_box(name, f, dx_m, dz_m).replace(cls=np.array(["Car"], "<U16"))
+            out.append(self._add(f"{label or name}{f}", box))
         return out
 
     def false_detections(self, label: str, x_m: float, z_m: float, frames) -> None:

@@ -34,7 +34,8 @@ The causal chain, per kind (the detection in question is the table's ``detection
 - IDS / FRAG of GT g at frame t: :mod:`workbench.analysis.switches`.
 - FP of track T at frame t: its length (boxes) and mean score, and its box's detection: none
   (``filled_box``: interpolated or extrapolated by post-processing), of no GT object
-  (``false_detection``, or ``loose_box`` when it overlaps one below the IoU threshold), or of a GT
+  (``false_detection``, or ``loose_box`` when it overlaps one below the IoU threshold), of an
+  object of a class the evaluation does not count (``other_class``: Misc, Truck ...), of a GT
   object (associated, or overlapping it at the threshold: a second detection of it) that another
   track is matched to (``duplicate_track``), or whose box the output smoothing moved below the
   IoU threshold (``smoothed_box``: the detection matches it, the track's box does not), or that
@@ -78,6 +79,8 @@ CAUSES = {
     "duplicate_track": "the track's detection shows an object another track is matched to",
     "filled_box": "the box was interpolated or extrapolated by post-processing",
     "unmatched_box": "the track's box matched no object for the evaluator",
+    "other_class": "the track's detection shows an object of a class the evaluation does not "
+                   "count (Misc, Truck, ...)",
     "smoothed_box": "the track's detection shows an object; smoothing moved its box below the "
                     "IoU threshold",
     "no_tracker_record": "saved results: no tracker decisions to inspect",
@@ -234,6 +237,13 @@ def _explain_fp(index: RunIndex, event: dict) -> dict:
     if g < 0:
         best, which_gt = index.best_object(index.dets.box2d_px[d], t)
         out["det_iou"], out["other_gt_id"] = best, which_gt
+        other_class = index.class_of(which_gt, t) if best >= ASSOCIATION_IOU else ""
+        if other_class and other_class not in index.counted_classes:
+            return result("other_class", f"det {d} shows gt {which_gt}, a {other_class} "
+                                         f"(IoU {iou_words(best)})",
+                          f"{seen} shows gt {which_gt} (IoU {iou_words(best)}), a "
+                          f"{other_class}: a class the evaluation of {index.run.cls} does not "
+                          f"count", **out)
         if best >= ASSOCIATION_IOU:
             # It shows an object whose association took another detection: a second one.
             g, second = which_gt, " (a second detection of it)"

@@ -14,6 +14,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from tracker.classes import tracked_class
 from tracker.geometry import iou_2d
 from tracker.metrics import ErrorRecords
 from workbench.analysis.decisions import DetectionDecisions
@@ -46,6 +47,9 @@ class RunIndex:
         self.tracked = run.tracking is not None
         self.track_det = track_rows
         self.max_gap = run.config.graph.max_gap if run.config is not None else None
+        tracked = tracked_class(run.cls)
+        #: Label classes the evaluation of ``run.cls`` counts (the class and its neutral one).
+        self.counted_classes = (tracked.name, *tracked.neutral)
         n_frames = run.sequence.num_frames
         self.det_start = frame_slices(self.dets.frame, n_frames)
         objects = np.flatnonzero(~self.gt.is_dontcare)
@@ -111,6 +115,12 @@ class RunIndex:
         iou = iou_2d(box2d_px, self.gt.box2d_px[rows])[0]
         best = int(np.argmax(iou))
         return float(iou[best]), int(self.gt.track_id[rows[best]])
+
+    def class_of(self, g: int, t: int) -> str:
+        """The label class of GT object g at frame t ('' when it is not there)."""
+        rows = self.objects[self.object_start[t]:self.object_start[t + 1]]
+        rows = rows[self.gt.track_id[rows] == g]
+        return str(self.gt.cls[rows[0]]) if len(rows) else ""
 
     def iou_with_gt(self, box2d_px: np.ndarray, t: int, g: int) -> float:
         """2D IoU of an image box with GT object g at frame t (NaN if g is not there)."""
