@@ -151,3 +151,47 @@ def test_flip_margins_equal_forced_resolves(run, model):
         assert other[i] != y[i]
         assert margin == pytest.approx(optimum - float(c.theta @ other), abs=1e-5)
         assert margin >= abs(c.baseline.reduced_cost[i]) - 1e-9   # rc: a lower bound
+
+
+def test_error_sources_split_the_false_positives_as_the_explanations_do(run, model):
+    """Each oracle run's FP split adds up to its FP count; the run's own (``none``) FP on boxes
+    post-processing made are its explained ``filled_box`` FPs (an independent path: the
+    explanation reads the detection behind each box from the run's records)."""
+    blame = blame_sequence(run, model[0], CONFIG, candidate_graphs(run, model[0]))
+    for name, sources in blame.sources.items():
+        t = blame.evaluations[name].total
+        assert sources["fp_made_box"] + sources["fp_duplicate"] + sources["fp_other"] == t.fp
+        assert (sources["fn"], sources["ids"]) == (t.fn, t.ids)
+    table = analyse_sequence(run, CONFIG, blame=False, margins=False, images=False).errors
+    assert blame.sources["none"]["fp_made_box"] == int(np.sum(table.cause == "filled_box"))
+
+
+def test_a_combination_below_a_single_oracle_is_said_with_its_sources():
+    """Hand-made oracle runs: all three together lose two boxes the detector oracle alone
+    kept, on boxes post-processing made: the note names both MOTAs and the grown source."""
+    from tracker.boxes import BoxesCam
+    from workbench.analysis.blame import SequenceBlame, combination_notes
+
+    gt = BoxesCam.create(xyz_cam_m=np.zeros((10, 3)) + [0, 1.6, 20], hwl_m=np.ones((10, 3)),
+                         rotation_y_rad=np.zeros(10), frame=np.arange(10), track_id=1,
+                         box2d_px=np.tile([100.0, 100, 200, 200], (10, 1)))
+    results = gt.replace(score=np.ones(10))
+    def evaluation(n_boxes):
+        return evaluate({"s": gt}, {"s": results[:n_boxes]}, {"s": 10}, CONFIG)
+    zero = {"fp_made_box": 0, "fp_duplicate": 0, "fp_other": 0, "fn": 0, "ids": 0}
+    runs = {"none": 6, "detector": 10, "matching": 7, "entry_exit": 7, "all": 8}
+    sources = {name: dict(zero, fn=10 - n) for name, n in runs.items()}
+    sources["all"]["fp_made_box"] = 3
+    blame = SequenceBlame("s", {name: evaluation(n) for name, n in runs.items()}, {}, True, 0.0,
+                          sources)
+    notes = combination_notes([blame])
+    assert len(notes) == 1
+    assert notes[0].startswith("all (detector scoring, matching, entry/exit) scores 80.00 % "
+                               "MOTA, below the detector scoring oracle alone (100.00 %)")
+    assert "FP on boxes post-processing made (interpolated or extrapolated) 3 against 0" in \
+        notes[0] and "FN 2 against 0" in notes[0] and "skip links" in notes[0]
+    sources["all"] = dict(sources["detector"])
+    runs["all"] = 10
+    blame = SequenceBlame("s", {name: evaluation(n) for name, n in runs.items()}, {}, True, 0.0,
+                          sources)
+    assert combination_notes([blame]) == []

@@ -1,5 +1,6 @@
-"""Devkit-exact CLEAR MOT (:mod:`.clear`), per-event records (:mod:`.records`) and result-folder
-evaluation (:mod:`.io`)."""
+"""Devkit-exact CLEAR MOT (:mod:`.clear`), per-event records (:mod:`.records`), result-folder
+evaluation (:mod:`.io`), HOTA (:mod:`.hota`) and the identity metrics IDF1 / IDP / IDR
+(:mod:`.identity`)."""
 
 from tracker.metrics.clear import (
     DEFAULT_CONFIG,
@@ -14,9 +15,11 @@ from tracker.metrics.clear import (
     finite_values,
     mota,
 )
+from tracker.metrics.identity import Identity, IdentityEvaluation, evaluate_identity
 from tracker.metrics.io import evaluate_dirs, load_result_dirs
 from tracker.metrics.records import KINDS, ErrorRecords
 
 __all__ = ["DEFAULT_CONFIG", "KINDS", "MODES", "ClearMot", "ErrorRecords", "EvalConfig",
-           "Evaluation", "MotCounts", "clear_mot", "evaluate", "evaluate_dirs", "finite_or_none",
-           "finite_values", "load_result_dirs", "mota"]
+           "Evaluation", "Identity", "IdentityEvaluation", "MotCounts", "clear_mot", "evaluate",
+           "evaluate_dirs", "evaluate_identity", "finite_or_none", "finite_values",
+           "load_result_dirs", "mota"]

@@ -38,14 +38,25 @@ applies:
    detector);
 3. ``interaction``: only all oracles together remove it;
 4. ``not removed``: it persists even then (post-processing, localisation or the evaluation's
-   matching). The MOTA of each oracle run is an upper bound on what improving that part alone
-   can give.
+   matching).
+
+The MOTA of an oracle run is what the tracker scores with that part perfect and the rest as it
+is, post-processing included: an estimate of what improving the part can give, not a bound. A
+combination can score below one of its parts alone (the sample world: all three 67.51 %, the
+detector alone 68.36 %), because the ground-truth assignment is the truth for the LP, not the
+best input for the post-processing and the evaluator: it bridges every detector miss it can with
+a skip link, and where the interpolated box misses the object (a turn, a long gap) the evaluator
+counts an FP beside the FN that was there anyway; and it keeps a true detection that the
+candidate graph cannot link into its object's trajectory as a trajectory of its own, a
+duplicate of the bridged one (and its extended start a second). :attr:`SequenceBlame.sources`
+counts where each run's errors come from, and :func:`combination_notes` says, with those counts,
+when and why a combination scores below a single oracle.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -217,7 +228,7 @@ class SequenceBlame:
     """The oracle runs of one sequence.
 
     evaluations: oracle run name (:data:`ORACLE_RUNS` and ``none``) -> its evaluation; tracks:
-    name -> its tracks.
+    name -> its tracks; sources: name -> its errors by source (:func:`error_sources`).
     baseline_reproduced: the ``none`` run gave exactly the run's tracks. time_s: wall time of
     all of it (graphs, costs, solves, evaluations).
     """
@@ -227,6 +238,7 @@ class SequenceBlame:
     tracks: dict[str, BoxesCam]
     baseline_reproduced: bool
     time_s: float
+    sources: dict[str, dict[str, int]] = field(default_factory=dict)
 
 
 def blame_sequence(run: RunData, model: CostModel, config: EvalConfig,
@@ -237,15 +249,82 @@ def blame_sequence(run: RunData, model: CostModel, config: EvalConfig,
     seq = run.sequence
     if candidates is None:
         candidates = candidate_graphs(run, model)
-    evaluations, tracks = {}, {}
+    evaluations, tracks, sources = {}, {}, {}
     for name, oracles in {"none": (), **ORACLE_RUNS}.items():
         out = replay_tracks(run, model, candidates, oracles)
         tracks[name] = out.tracks
         evaluations[name] = evaluate({seq.name: seq.gt}, {seq.name: out.tracks},
                                      {seq.name: seq.num_frames}, config)
+        sources[name] = error_sources(run, out, evaluations[name])
     reproduced = _same_boxes(tracks["none"], run.tracks)
     return SequenceBlame(seq.name, evaluations, tracks, reproduced,
-                         time.perf_counter() - start)
+                         time.perf_counter() - start, sources)
+
+
+#: The sources of :func:`error_sources`, in display order, with words for them.
+SOURCES = {"fp_made_box": "FP on boxes post-processing made (interpolated or extrapolated)",
+           "fp_duplicate": "FP on a detection of an object another track is matched to",
+           "fp_other": "other FP", "fn": "FN", "ids": "IDS"}
+
+
+def error_sources(run: RunData, output: TrackingOutput, evaluation: Evaluation
+                  ) -> dict[str, int]:
+    """Where one run's errors come from (:data:`SOURCES`): its FP split by the box they are on
+    (made by post-processing; on a detection that the association gives an object the
+    evaluator matched to another track: a duplicate; the rest), and its FN and IDS.
+
+    ``output``: the run's tracker output (its window records tell which detection is behind
+    each box); ``evaluation``: of its tracks.
+    """
+    from workbench.analysis.decisions import DetectionDecisions
+    from workbench.analysis.events import MATCHED
+
+    decided = DetectionDecisions.from_run(replace(run, tracks=output.tracks, tracking=output))
+    behind = decided.detection_of_track_rows(len(output.tracks))
+    r = evaluation.records
+    fp = r[r.kind == "FP"]
+    det = behind[fp.result_index]
+    gt = np.where(det >= 0, run.detection_gt_id[np.maximum(det, 0)], -1)
+    matched = r[np.isin(r.kind, MATCHED)]
+    span = int(max(gt.max(initial=0), matched.gt_id.max(initial=0))) + 1
+    duplicate = (gt >= 0) & np.isin(fp.frame * span + gt, matched.frame * span + matched.gt_id)
+    t = next(iter(evaluation.counts.values()))
+    made = det < 0
+    return {"fp_made_box": int(made.sum()), "fp_duplicate": int(duplicate.sum()),
+            "fp_other": int((~made & ~duplicate).sum()), "fn": int(t.fn), "ids": int(t.ids)}
+
+
+def combination_notes(blames: list[SequenceBlame]) -> list[str]:
+    """One sentence per oracle combination that scores below one of its single oracles over
+    these sequences: the two MOTAs and the error sources that grew (module docstring)."""
+    mota = oracle_mota(blames)
+    totals = {name: {k: sum(b.sources.get(name, {}).get(k, 0) for b in blames)
+                     for k in SOURCES} for name in mota}
+    notes = []
+    for name, parts in ORACLE_RUNS.items():
+        if len(parts) < 2:
+            continue
+        best = max(parts, key=lambda p: mota[p])
+        if not mota[name] < mota[best]:
+            continue
+        grew = [f"{SOURCES[k]} {totals[name][k]} against {totals[best][k]}" for k in SOURCES
+                if totals[name][k] > totals[best][k]]
+        why = []
+        if totals[name]["fp_made_box"] > totals[best]["fp_made_box"]:
+            why.append("the ground-truth links bridge detector misses with skip links, and "
+                       "where the interpolated box misses its object the evaluator counts an FP "
+                       "beside the FN that was there anyway")
+        if totals[name]["fp_duplicate"] > totals[best]["fp_duplicate"]:
+            why.append("the ground-truth assignment keeps true detections the candidate graph "
+                       "cannot link into their object's trajectory as trajectories of their own, "
+                       "duplicates of the bridged one")
+        notes.append(f"{name} ({', '.join(PART_NAMES[p] for p in parts)}) scores "
+                     f"{100 * mota[name]:.2f} % MOTA, below the {PART_NAMES[best]} oracle alone "
+                     f"({100 * mota[best]:.2f} %): "
+                     + ("; ".join(grew) if grew else "the same error counts by source")
+                     + (": " + "; ".join(why) if why else "")
+                     + ". Oracle MOTAs are scores after post-processing, not bounds.")
+    return notes
 
 
 def _same_boxes(a: BoxesCam, b: BoxesCam) -> bool:
@@ -264,19 +343,6 @@ def oracle_mota(blames: list[SequenceBlame]) -> dict[str, float]:
                                    for b in blames)
         out[name] = clear_mot(counts).mota
     return out
-
-
-@dataclass(frozen=True, eq=False)
-class Blame:
-    """Blame of K error events.
-
-    removed_by: oracle run name -> (K,) bool, the event is gone under that oracle run.
-    mode: (K,) str, one of :data:`FAILURE_MODES`; "" where no blame was computed (a sequence
-    of saved results, without window records).
-    """
-
-    removed_by: dict[str, np.ndarray]
-    mode: np.ndarray
 
 
 def assign_blame(kind: np.ndarray, removed_by: dict[str, np.ndarray],

@@ -26,7 +26,7 @@ histograms.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -122,7 +122,8 @@ class ConditionHistogram:
 
     detections: (B,) int64, detections per bin; links: (B,) candidate links per bin (by their
     later end); link_errors: (B,) of them wrongly decided; errors: kind -> (B,) error events
-    per bin (FP, FN, IDS, FRAG).
+    per bin (FP, FN, IDS, FRAG); codes: the same by the finer error code (FP, MISS, DROP, FN,
+    IDS, FRAG: :data:`workbench.analysis.events.ERROR_CODES`), empty when not given.
     """
 
     condition: Condition
@@ -130,6 +131,7 @@ class ConditionHistogram:
     links: np.ndarray
     link_errors: np.ndarray
     errors: dict[str, np.ndarray]
+    codes: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def detection_share(self) -> np.ndarray:
@@ -149,13 +151,14 @@ class ConditionHistogram:
                 "link_errors": self.link_errors.tolist(),
                 "link_error_rate": [None if np.isnan(x) else float(x)
                                     for x in self.link_error_rate],
-                "errors": {k: v.tolist() for k, v in self.errors.items()}}
+                "errors": {k: v.tolist() for k, v in self.errors.items()},
+                **({"error_codes": {k: v.tolist() for k, v in self.codes.items()}}
+                   if self.codes else {})}
 
 
 def condition_histograms(detections: ConditionValues, link_dst: np.ndarray,
                          link_wrong: np.ndarray, events: ConditionValues,
-                         event_kind: np.ndarray, kinds: tuple[str, ...] = ("FP", "FN", "IDS",
-                                                                            "FRAG")
+                         event_kind: np.ndarray, event_code: np.ndarray | None = None
                          ) -> list[ConditionHistogram]:
     """The table of every condition.
 
@@ -163,8 +166,11 @@ def condition_histograms(detections: ConditionValues, link_dst: np.ndarray,
         detections: conditions of the run's N detections.
         link_dst: (L,) detection row of each candidate link's later end.
         link_wrong: (L,) bool, the link's decision differs from the ground truth.
-        events: conditions of K error events; event_kind: (K,) their kind.
+        events: conditions of K error events; event_kind: (K,) their devkit kind (FP, FN,
+            IDS, FRAG); event_code: (K,) their finer error code, or None.
     """
+    from workbench.analysis.events import ERROR_CODES, ERROR_KINDS
+
     det_bins, event_bins = detections.bins(), events.bins()
     out = []
     for c in CONDITIONS:
@@ -176,7 +182,10 @@ def condition_histograms(detections: ConditionValues, link_dst: np.ndarray,
             links=np.bincount(link_bins, minlength=c.n_bins),
             link_errors=np.bincount(link_bins[link_wrong], minlength=c.n_bins),
             errors={k: np.bincount(event_bins[c.name][event_kind == k], minlength=c.n_bins)
-                    for k in kinds},
+                    for k in ERROR_KINDS},
+            codes={} if event_code is None else {
+                k: np.bincount(event_bins[c.name][event_code == k], minlength=c.n_bins)
+                for k in ERROR_CODES},
         ))
     return out
 

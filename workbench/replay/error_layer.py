@@ -125,13 +125,13 @@ class ErrorLayer:
         a, table = self.analysis, self.table
         records = a.evaluation.records
         tables = {h.condition.name: h for h in condition_histograms(
-            a.detections, a.link_dst, a.link_wrong, table.conditions, table.error,
-            kinds=ERROR_CODES)}
+            a.detections, a.link_dst, a.link_wrong, table.conditions, table.records.kind,
+            table.error)}
         objects = event_conditions(records[np.isin(records.kind, ["TP", "FN"])])
         boxes = event_conditions(records[np.isin(records.kind, ["TP", "FP"])])
         for name, picked, condition in ERROR_HISTOGRAMS:
             c = BY_NAME[condition]
-            counts = sum(tables[condition].errors[code] for code in picked)[:-1]    # no n/a
+            counts = sum(tables[condition].codes[code] for code in picked)[:-1]    # no n/a
             base = boxes if picked == ("FP",) else objects
             denominator = np.bincount(c.bin_index(base.values[condition]),
                                       minlength=c.n_bins)[:-1]

@@ -25,15 +25,22 @@ from tracker.metrics import (
     finite_values,
 )
 from tracker.metrics.hota import HotaEvaluation, evaluate_hota
+from tracker.metrics.identity import IdentityEvaluation, evaluate_identity
 from tracker.sequence import Sequence
-from workbench.analysis.blame import FAILURE_MODES, ORACLE_RUNS, oracle_mota
+from workbench.analysis.blame import (
+    FAILURE_MODES,
+    ORACLE_RUNS,
+    SOURCES,
+    combination_notes,
+    oracle_mota,
+)
 from workbench.analysis.errors import (
     ErrorTable,
     read_csv,
     same_events,
     write_csv,
 )
-from workbench.analysis.events import ERROR_KINDS
+from workbench.analysis.events import ERROR_CODES, ERROR_KINDS
 from workbench.analysis.histograms import (
     ConditionHistogram,
     ConditionValues,
@@ -94,10 +101,25 @@ class Comparison:
 
 
 @dataclass(frozen=True, eq=False)
+class MatchingReport:
+    """The paper's matching table on the report's sequences (:mod:`tracker.learn.matching`):
+    ``table`` method -> :class:`~tracker.learn.matching.MatchingResult` (empty when it could
+    not be made), ``counts`` of the candidate pairs, ``notes`` (why not, which methods are
+    missing, a training error)."""
+
+    table: dict
+    counts: dict[str, int]
+    notes: list[str]
+
+
+@dataclass(frozen=True, eq=False)
 class ReportData:
-    """Everything the page shows (see the attributes' names); ``timings_s``: wall time per
-    stage, with the blame re-solves (``blame``) apart; ``tags``: per event id, the reviewers'
-    and automatic tags that apply (:func:`workbench.annotate.summary.tags_by_event`)."""
+    """Everything the page shows (see the attributes' names); ``identity``: IDF1 / IDP / IDR in
+    the report's mode (None without labels); ``oracle_sources``: per oracle run, its errors by
+    source (:func:`workbench.analysis.blame.error_sources`), ``oracle_notes`` the combinations
+    that score below a single oracle and why; ``timings_s``: wall time per stage, with the
+    blame re-solves (``blame``) apart; ``tags``: per event id, the reviewers' and automatic
+    tags that apply (:func:`workbench.annotate.summary.tags_by_event`)."""
 
     options: ReportOptions
     analyses: list[SequenceAnalysis]
@@ -113,6 +135,10 @@ class ReportData:
     comparison: Comparison | None
     timings_s: dict[str, float] = field(default_factory=dict)
     tags: dict[str, list] = field(default_factory=dict)
+    identity: IdentityEvaluation | None = None
+    matching: MatchingReport | None = None
+    oracle_sources: dict[str, dict[str, int]] = field(default_factory=dict)
+    oracle_notes: list[str] = field(default_factory=list)
 
     @property
     def has_blame(self) -> bool:
@@ -146,7 +172,7 @@ def collect(options: ReportOptions, progress: Callable[[str], None] | None = Non
     total = clear_mot(MotCounts.combine(next(iter(a.evaluation.counts.values()))
                                         for a in evaluated)) if evaluated else None
     per_sequence = {a.run.sequence.name: a.evaluation.total for a in evaluated}
-    hota = {}
+    hota, identity = {}, None
     for mode in ("2d", "3d"):
         if not evaluated:
             break
@@ -155,15 +181,23 @@ def collect(options: ReportOptions, progress: Callable[[str], None] | None = Non
         frames = {a.run.sequence.name: a.run.sequence.num_frames for a in evaluated}
         evaluation = evaluate(gt, tracks, frames, EvalConfig(cls=config.cls, mode=mode))
         hota[mode] = evaluate_hota(evaluation, gt, tracks)
+        if mode == config.mode:
+            identity = evaluate_identity(evaluation, gt, tracks)
     timings["hota"] = time.perf_counter() - start
+    start = time.perf_counter()
+    matching = matching_report(options, evaluated)
+    timings["matching"] = time.perf_counter() - start
 
     errors = ErrorTable.concatenate([a.errors for a in analyses])
     histograms = condition_histograms(
         _concatenated_conditions(analyses), _offset_links(analyses),
         np.concatenate([np.zeros(0, bool)] + [a.link_wrong for a in analyses]),
-        errors.conditions, errors.records.kind)
+        errors.conditions, errors.records.kind, errors.error)
     blames = [a.blame for a in analyses if a.blame is not None]
-    mota_by_oracle = oracle_mota(blames) if blames and len(blames) == len(evaluated) else {}
+    complete = bool(blames) and len(blames) == len(evaluated)
+    mota_by_oracle = oracle_mota(blames) if complete else {}
+    sources = {name: {k: sum(b.sources[name][k] for b in blames) for k in SOURCES}
+               for name in mota_by_oracle}
     reproduced = all(b.baseline_reproduced for b in blames) if blames else None
     decisions = [a.decisions for a in analyses if a.decisions is not None]
     tags = {}
@@ -173,12 +207,60 @@ def collect(options: ReportOptions, progress: Callable[[str], None] | None = Non
         tags = tags_by_event(options.db, errors.event_id.tolist(), data_root=options.root,
                              results=options.results)
     data = ReportData(options, analyses, config, total, per_sequence, hota, errors, histograms,
-                      mota_by_oracle, reproduced, decisions, None, timings, tags)
+                      mota_by_oracle, reproduced, decisions, None, timings, tags, identity,
+                      matching, sources, combination_notes(blames) if complete else [])
     if options.compare is not None:
         start = time.perf_counter()
         data = _with_comparison(data, compare_runs(data, options.compare))
         timings["compare"] = time.perf_counter() - start
     return data
+
+
+def matching_report(options: ReportOptions, analyses: list[SequenceAnalysis]
+                    ) -> MatchingReport:
+    """The matching table (:func:`tracker.learn.matching.matching_table`) on the labelled
+    sequences of the report, their detections and the run's gate; the match net is the run's
+    learned model where it has one (else classic affinities only), appearance affinities come
+    with images."""
+    from tracker.costs.learned import LearnedCostModel
+    from tracker.graph import GraphConfig
+    from tracker.learn.data import load_sequences
+    from tracker.learn.matching import matching_table
+    from tracker.nets.inputs import DEFAULT_CROP_PX
+
+    names = [a.run.sequence.name for a in analyses]
+    if len(names) < 2:
+        return MatchingReport({}, {}, ["the matching table needs at least two labelled "
+                                       "sequences (each one's thresholds are chosen on the "
+                                       "others)"])
+    if options.dets is None:
+        return MatchingReport({}, {}, ["no detections folder: no candidate pairs"])
+    sequences = load_sequences(options.root, options.dets, names, options.cls,
+                               DEFAULT_CROP_PX if options.images else None)
+    models = {a.run.sequence.name: a.run.model for a in analyses}
+    learned = all(isinstance(m, LearnedCostModel) for m in models.values())
+    gate = next((a.run.config.graph for a in analyses if a.run.config is not None),
+                GraphConfig())
+
+    def net_scores(seq, pairs) -> np.ndarray:
+        if len(pairs) == 0:
+            return np.zeros(0)
+        return models[seq.name].link_theta(pairs.detections, pairs.links).astype(np.float64)
+
+    notes = []
+    if not learned:
+        notes.append("the run's cost model has no match net: classic affinities only")
+    else:
+        trained = sorted(set().union(*(set(m.notes.get("trained_on", []))
+                                       for m in models.values())) & set(names))
+        if trained:
+            notes.append(f"the match net was trained on {', '.join(trained)}: its error there "
+                         f"is a training error (a cross-validation fold's model gives held-out "
+                         f"errors: python -m tracker.evaluate_matching --model CV_DIR)")
+    if not all(s.has_images for s in sequences):
+        notes.append("no images: no appearance affinities")
+    table, counts = matching_table(sequences, gate, net_scores if learned else None)
+    return MatchingReport(table, counts, notes)
 
 
 def _concatenated_conditions(analyses: list[SequenceAnalysis]) -> ConditionValues:
@@ -265,13 +347,16 @@ def compare_runs(data: ReportData, other: Path) -> Comparison:
 
 
 # ------------------------------------------------------------------------------ data files
-def blame_counts(errors: ErrorTable) -> dict[str, dict[str, int]]:
-    """failure mode -> kind -> number of events (only modes that occur)."""
+def blame_counts(errors: ErrorTable, by_code: bool = False) -> dict[str, dict[str, int]]:
+    """failure mode -> kind (the devkit's, or with ``by_code`` the finer error code) -> number
+    of events (only modes that occur)."""
+    column, names = (errors.error, ERROR_CODES) if by_code else (errors.records.kind,
+                                                                   ERROR_KINDS)
     out = {}
     for mode in FAILURE_MODES:
         rows = errors.blame == mode
         if rows.any():
-            out[mode] = {k: int((rows & (errors.records.kind == k)).sum()) for k in ERROR_KINDS}
+            out[mode] = {k: int((rows & (column == k)).sum()) for k in names}
     return out
 
 
@@ -291,9 +376,17 @@ def metrics_payload(data: ReportData) -> dict:
                                          for k, v in h.per_sequence.items()}}
                  for mode, h in data.hota.items()},
         "errors": {k: int((data.errors.records.kind == k).sum()) for k in ERROR_KINDS},
+        "error_codes": {k: int((data.errors.error == k).sum()) for k in ERROR_CODES},
+        "identity": ({"mode": data.identity.mode, "total": data.identity.total.as_dict(),
+                      "per_sequence": {k: v.as_dict()
+                                       for k, v in data.identity.per_sequence.items()}}
+                     if data.identity is not None else None),
+        "matching": _matching_payload(data.matching),
         "histograms": [h.as_dict() for h in data.histograms],
         "oracle_mota": {k: finite_or_none(v) for k, v in data.oracle_mota.items()},
         "oracle_runs": {k: list(v) for k, v in ORACLE_RUNS.items()},
+        "oracle_sources": data.oracle_sources,
+        "oracle_notes": data.oracle_notes,
         "baseline_reproduced": data.baseline_reproduced,
         "blame": blame_counts(data.errors) if data.has_blame else None,
         "timings_s": {k: round(v, 3) for k, v in data.timings_s.items()},
@@ -307,6 +400,16 @@ def metrics_payload(data: ReportData) -> dict:
                                          for k, (a, b) in c.deltas.items()},
                               "fixed": len(c.fixed), "introduced": int(len(c.introduced))}
     return payload
+
+
+def _matching_payload(matching: MatchingReport | None) -> dict | None:
+    if matching is None:
+        return None
+    return {"methods": {m: {"error_rate": finite_or_none(r.error_rate),
+                            "positive_error_rate": finite_or_none(r.positive_error_rate),
+                            "negative_error_rate": finite_or_none(r.negative_error_rate),
+                            "errors": r.errors} for m, r in matching.table.items()},
+            "counts": matching.counts, "notes": matching.notes}
 
 
 def _annotations_payload(data: ReportData) -> dict | None:

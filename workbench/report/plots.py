@@ -4,9 +4,10 @@ The Agg backend is chosen here, inside :func:`pyplot`, never at import: importin
 does not touch matplotlib, and a program that already chose a backend keeps it.
 
 - ``hist_<condition>.png``: the paper's error histogram: bars = share of the detections in each
-  bin (left axis), line = link error rate of the bin on a log scale (right axis), markers = FP,
-  FN, IDS per bin (counts, second panel).
-- ``blame.png``: errors by failure mode and kind; ``oracles.png``: MOTA of each oracle run;
+  bin (left axis), line = link error rate of the bin on a log scale (right axis), errors per
+  bin by error code (FP, MISS, DROP, FN, IDS, FRAG; second panel).
+- ``blame.png``: errors by failure mode and error code; ``oracles.png``: MOTA of each oracle
+  run;
 - ``hota_<mode>.png``: HOTA, DetA, AssA against the localisation threshold alpha;
 - ``margins.png``: the distribution of the decision margins, correct against wrong decisions.
 """
@@ -18,10 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from workbench.analysis.blame import FAILURE_MODES
-from workbench.analysis.events import ERROR_KINDS
+from workbench.analysis.events import ERROR_CODES
 from workbench.analysis.histograms import ConditionHistogram
 
-KIND_COLOURS = {"FP": "#d62728", "FN": "#1f77b4", "IDS": "#9467bd", "FRAG": "#ff7f0e"}
+#: One colour per error code (MISS, DROP and FN split the devkit's FN, once drawn blue).
+CODE_COLOURS = {"FP": "#d62728", "MISS": "#1f77b4", "DROP": "#17becf", "FN": "#8c564b",
+                "IDS": "#9467bd", "FRAG": "#ff7f0e"}
 DPI = 100
 
 
@@ -63,37 +66,39 @@ def histogram_figure(h: ConditionHistogram, path: Path) -> str:
         right.yaxis.set_minor_formatter(plain)
     right.set_ylabel("link error rate (%, log)")
     top.set_title(f"{h.condition.label}: detections and link errors")
-    width = 0.8 / len(ERROR_KINDS)
-    for i, kind in enumerate(ERROR_KINDS):
-        bottom.bar(x - 0.4 + width * (i + 0.5), h.errors[kind], width,
-                   color=KIND_COLOURS[kind], label=kind)
+    width = 0.8 / len(ERROR_CODES)
+    for i, code in enumerate(ERROR_CODES):
+        bottom.bar(x - 0.4 + width * (i + 0.5), h.codes.get(code, np.zeros(len(x))), width,
+                   color=CODE_COLOURS[code], label=code)
     bottom.set_ylabel("errors")
-    bottom.legend(ncol=4, fontsize=8, loc="upper right")
+    bottom.legend(ncol=6, fontsize=8, loc="upper right")
     bottom.set_xticks(x, labels, rotation=30, ha="right", fontsize=8)
     fig.tight_layout()
     return _save(fig, path)
 
 
 def blame_figure(counts: dict[str, dict[str, int]], path: Path) -> str:
-    """Stacked bars: errors per failure mode, by kind."""
+    """Stacked bars: errors per failure mode, by error code (``counts``: mode -> code -> n,
+    :func:`workbench.report.build.blame_counts` with ``by_code``)."""
     plt = pyplot()
     modes = [m for m in FAILURE_MODES if m in counts]
     fig, ax = plt.subplots(figsize=(7.0, 3.2))
     left = np.zeros(len(modes))
-    for kind in ERROR_KINDS:
-        values = np.array([counts[m][kind] for m in modes], np.float64)
-        ax.barh(modes, values, left=left, color=KIND_COLOURS[kind], label=kind)
+    for code in ERROR_CODES:
+        values = np.array([counts[m][code] for m in modes], np.float64)
+        ax.barh(modes, values, left=left, color=CODE_COLOURS[code], label=code)
         left += values
     ax.invert_yaxis()
     ax.set_xlabel("errors")
     ax.set_title("error blame by failure mode")
-    ax.legend(ncol=4, fontsize=8)
+    ax.legend(ncol=6, fontsize=8)
     fig.tight_layout()
     return _save(fig, path)
 
 
 def oracle_figure(mota_by_run: dict[str, float], path: Path) -> str:
-    """MOTA of the run and of each oracle run (upper bounds for improving that part)."""
+    """MOTA of the run and of each oracle run (what the tracker scores with that part perfect,
+    post-processing as it is: estimates, not bounds)."""
     plt = pyplot()
     names = list(mota_by_run)
     values = [100 * mota_by_run[n] for n in names]

@@ -33,7 +33,7 @@ def write_report(options: ReportOptions, out: Path, per_group: int = 8,
         figures[f"hist_{h.condition.name}"] = plots.histogram_figure(
             h, out / f"hist_{h.condition.name}.png")
     if data.has_blame:
-        counts = blame_counts(data.errors)
+        counts = blame_counts(data.errors, by_code=True)
         if counts:
             figures["blame"] = plots.blame_figure(counts, out / "blame.png")
         figures["oracles"] = plots.oracle_figure(data.oracle_mota, out / "oracles.png")
