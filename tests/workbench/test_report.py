@@ -293,3 +293,15 @@ def test_detections_of_another_class_and_a_misspelt_data_folder_are_one_line(wor
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith(f"error: {expected}"), proc.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_a_report_without_any_labelled_object_of_the_class_says_n_a(kitti_root, tmp_path,
+                                                                     capsys):
+    """KITTI 0017 has Car detections and no Car label: the oracle runs' MOTA is undefined,
+    and the page says so instead of the command failing while it draws (it did, exit 1)."""
+    out = tmp_path / "r17"
+    assert main(["--data", str(kitti_root), "--seqs", "0017", "--out", str(out),
+                 "--no-images"]) == 0, capsys.readouterr().err
+    assert (out / "oracles.png").is_file()
+    oracles = json.loads((out / "metrics.json").read_text())["oracle_mota"]
+    assert oracles and all(value is None for value in oracles.values())

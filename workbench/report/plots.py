@@ -101,15 +101,17 @@ def oracle_figure(mota_by_run: dict[str, float], path: Path) -> str:
     post-processing as it is: estimates, not bounds)."""
     plt = pyplot()
     names = list(mota_by_run)
-    values = [100 * mota_by_run[n] for n in names]
+    values = np.array([100 * mota_by_run[n] for n in names], dtype=float)
+    defined = np.isfinite(values)            # MOTA is undefined without labelled objects
     fig, ax = plt.subplots(figsize=(7.0, 2.8))
     colours = ["#7f7f7f"] + ["#2ca02c"] * (len(names) - 1)
-    ax.barh(names, values, color=colours)
+    ax.barh(names, np.where(defined, values, 0.0), color=colours)
     for i, v in enumerate(values):
-        ax.text(v, i, f" {v:.2f} %", va="center", fontsize=8)
+        ax.text(v if defined[i] else 0.0, i, f" {v:.2f} %" if defined[i] else " n/a",
+                va="center", fontsize=8)
     ax.invert_yaxis()
     ax.set_xlabel("MOTA (%)")
-    ax.set_xlim(min(0.0, min(values)), 105)
+    ax.set_xlim(min(0.0, values[defined].min(initial=0.0)), 105)
     ax.set_title("MOTA with one oracle at a time (none = the run)")
     fig.tight_layout()
     return _save(fig, path)
@@ -144,6 +146,7 @@ def margin_figure(correct: np.ndarray, wrong: np.ndarray, limit: float, path: Pa
     ax.set_yscale("log")
     ax.set_xlabel(f"flip margin (decisions below {limit:g})")
     ax.set_ylabel("decisions")
-    ax.legend(fontsize=8)
+    if ax.get_legend_handles_labels()[0]:          # (no decision below the bound: no legend)
+        ax.legend(fontsize=8)
     fig.tight_layout()
     return _save(fig, path)
