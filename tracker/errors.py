@@ -21,18 +21,21 @@ class ConfigError(DataError):
     """A setting of the wrong type or outside its range (the message names the setting)."""
 
 
-def check_int(name: str, value: Any, minimum: int | None = None) -> None:
-    """ConfigError unless ``value`` is an int (not a bool) and ``>= minimum``."""
+def check_int(name: str, value: Any, minimum: int | None = None,
+              maximum: int | None = None) -> None:
+    """ConfigError unless ``value`` is an int (not a bool) in ``[minimum, maximum]``."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise ConfigError(f"{name} must be an integer, got {value!r}")
     if minimum is not None and value < minimum:
         raise ConfigError(f"{name} must be >= {minimum}, got {value}")
+    if maximum is not None and value > maximum:
+        raise ConfigError(f"{name} must be <= {maximum}, got {value}")
 
 
 def check_number(name: str, value: Any, minimum: float | None = None,
-                 positive: bool = False) -> None:
-    """ConfigError unless ``value`` is a finite int or float (not a bool), ``>= minimum`` and,
-    with ``positive``, ``> 0``."""
+                 positive: bool = False, maximum: float | None = None) -> None:
+    """ConfigError unless ``value`` is a finite int or float (not a bool), ``>= minimum``,
+    ``<= maximum`` and, with ``positive``, ``> 0``."""
     if (isinstance(value, bool) or not isinstance(value, numbers.Real)
             or not math.isfinite(value)):
         raise ConfigError(f"{name} must be a finite number, got {value!r}")
@@ -40,6 +43,8 @@ def check_number(name: str, value: Any, minimum: float | None = None,
         raise ConfigError(f"{name} must be >= {minimum:g}, got {value:g}")
     if positive and value <= 0:
         raise ConfigError(f"{name} must be > 0, got {value:g}")
+    if maximum is not None and value > maximum:
+        raise ConfigError(f"{name} must be <= {maximum:g}, got {value:g}")
 
 
 def check_bool(name: str, value: Any) -> None:

@@ -41,20 +41,28 @@ if TYPE_CHECKING:
     import scipy.sparse as sp
 
 
+#: The longest link any setting may ask for, frames (10 s at KITTI's 10 Hz; the shipped models
+#: use 8): a window's candidate links grow linearly with the longest gap.
+MAX_GAP_FRAMES = 100
+
+
 @dataclass(frozen=True)
 class GraphConfig:
-    """How candidate links are generated.
+    """How candidate links are generated. Each setting has a range, checked when the config is
+    made (a ConfigError names the setting), wide around every value a fit has chosen and narrow
+    enough that no value makes the graph absurdly large.
 
-    max_gap:        longest link in frames (1 = consecutive frames only; K > 1 adds skip links).
+    max_gap:        longest link in frames (1 = consecutive frames only; K > 1 adds skip links);
+                    1..:data:`MAX_GAP_FRAMES`.
     max_speed_mps:  speed bound of the gate, metres per second (relative to the ego car when no
-                    poses are given).
-    gate_base_m:    slack added to the gate radius, metres (detector noise).
-    frame_dt_s:     time between frames (KITTI: 0.1 s).
+                    poses are given); (0, 150] (two cars passing at 270 km/h each way).
+    gate_base_m:    slack added to the gate radius, metres (detector noise); [0, 50].
+    frame_dt_s:     time between frames (KITTI: 0.1 s); (0, 10].
     match_class:    only link detections of the same class.
     max_residual_mpf: when velocity estimates are given, a link with a prediction must land
                     within ``gate_base_m + max_residual_mpf * gap`` metres of the predicted
                     position (on the train split 99 % of true links land within 0.55 m after
-                    one frame and 1.5 m after eight).
+                    one frame and 1.5 m after eight); (0, 50].
     """
 
     max_gap: int = 1
@@ -65,12 +73,13 @@ class GraphConfig:
     max_residual_mpf: float = 0.5
 
     def __post_init__(self) -> None:
-        check_int("graph.max_gap", self.max_gap, 1)
-        check_number("graph.max_speed_mps", self.max_speed_mps, positive=True)
-        check_number("graph.gate_base_m", self.gate_base_m, 0)
-        check_number("graph.frame_dt_s", self.frame_dt_s, positive=True)
+        check_int("graph.max_gap", self.max_gap, 1, MAX_GAP_FRAMES)
+        check_number("graph.max_speed_mps", self.max_speed_mps, positive=True, maximum=150)
+        check_number("graph.gate_base_m", self.gate_base_m, 0, maximum=50)
+        check_number("graph.frame_dt_s", self.frame_dt_s, positive=True, maximum=10)
         check_bool("graph.match_class", self.match_class)
-        check_number("graph.max_residual_mpf", self.max_residual_mpf, positive=True)
+        check_number("graph.max_residual_mpf", self.max_residual_mpf, positive=True,
+                     maximum=50)
 
     def gate_radius_m(self, gap: np.ndarray | int) -> np.ndarray:
         """Gate radius in metres for a link spanning ``gap`` frames."""

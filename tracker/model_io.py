@@ -10,8 +10,15 @@ Two kinds, told apart by their content (not their name):
   (the tracker part and the notes are optional);
 - a learned model file is a numpy ``.npz`` archive (:mod:`tracker.costs.learned`), read with
   ``np.load(allow_pickle=False)`` and run in numpy unless it has appearance branches (then
-  torch is imported); the legacy torch archive of the same model (``torch.load(weights_only=
-  True)``) is still read, with torch.
+  torch is imported).
+
+Anything else is "not a model file", one line naming it: a pickle (a torch ``.pt`` included:
+pickles are never loaded), other binary data, text that is not JSON or nests too deep
+(:func:`tracker.textfile.parse_json`). Every setting has a range, checked when the file is read
+(:class:`~tracker.track.TrackerConfig`, :class:`~tracker.graph.GraphConfig`,
+:class:`~tracker.costs.SpatialCostModel`, :class:`~tracker.nets.NetConfig`), so a model file
+can never make the tracker do something absurd (``extend_start_frames: 1000000`` extrapolated
+every track over the whole sequence).
 
 The shipped defaults are listed per class in :mod:`tracker.classes`: the learned model when
 one is shipped for the class, else the spatial one. :func:`choose_model` is the one place
@@ -31,10 +38,11 @@ from tracker.boxes import BoxesCam
 from tracker.classes import tracked_class
 from tracker.costs import CostModel, SequenceSensors, SpatialCostModel
 from tracker.errors import DataError, check_keys
-from tracker.textfile import iter_lines
+from tracker.textfile import iter_lines, parse_json
 from tracker.track import TrackerConfig
 
-ZIP_MAGIC = b"PK\x03\x04"             # both learned formats are zip archives
+ZIP_MAGIC = b"PK\x03\x04"             # a learned model file is a zip archive
+PICKLE_PROTOCOL = 0x80                # the first byte of a pickle of protocol 2 and later
 
 
 def default_model_path(cls: str, learned: bool = True) -> Path | None:
@@ -64,7 +72,7 @@ def _is_binary(path: Path) -> bool:
 
 
 def is_learned_file(path: str | Path) -> bool:
-    """True for a zip archive: a learned model file of either format (or a stranger that
+    """True for a zip archive: a learned model file (or a stranger that
     :func:`~tracker.costs.learned.read_learned_file` refuses, naming it)."""
     with open(path, "rb") as f:
         return f.read(4) == ZIP_MAGIC
@@ -82,13 +90,13 @@ def load_model(path: str | Path) -> tuple[CostModel, TrackerConfig | None]:
         except (ValueError, TypeError) as exc:
             raise DataError(f"{path}: invalid tracker settings ({exc})") from None
     if path.is_file() and _is_binary(path):
-        raise DataError(f"{path}: not a model file (neither a JSON model nor a learned model "
-                        f"archive)")
+        with open(path, "rb") as f:
+            pickled = f.read(1) == bytes([PICKLE_PROTOCOL])
+        what = "a pickle, which is never loaded" if pickled else "binary data"
+        raise DataError(f"{path}: not a model file: {what} (model files are .npz archives or "
+                        f"JSON)")
     text = "\n".join(line for _, line in iter_lines(path, "model file"))
-    try:
-        data = json.loads(text)
-    except ValueError as exc:
-        raise DataError(f"{path}: not JSON nor a learned model ({exc})") from None
+    data = parse_json(text, path, "JSON")
     if not isinstance(data, dict):
         raise DataError(f"{path}: not a valid model file (expected an object {{...}}, got "
                         f"{type(data).__name__})")
@@ -109,8 +117,8 @@ def is_model_file(path: str | Path) -> bool:
     """Whether ``path`` is a spatial model file (JSON with ``cost_model`` and ``tracker``),
     the kind of file ``python -m tracker.fit`` may replace."""
     try:
-        data = json.loads(Path(path).read_text())
-    except (OSError, ValueError, UnicodeDecodeError):
+        data = parse_json(Path(path).read_text(), path)
+    except (OSError, ValueError):           # DataError and UnicodeDecodeError are ValueErrors
         return False
     return isinstance(data, dict) and {"cost_model", "tracker"} <= set(data)
 

@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import Any
 
 from tracker.errors import DataError
+from tracker.textfile import parse_json
 
 
 def temporary_path(target: str | Path, pid: int | None = None) -> Path:
@@ -295,8 +296,8 @@ def load_manifest(folder: str | Path, name: str = "config.json") -> dict[str, An
     if not path.is_file():
         return {}
     try:
-        data = json.loads(path.read_text())
-    except (ValueError, UnicodeDecodeError) as exc:
+        data = parse_json(path.read_text(), path)
+    except UnicodeDecodeError as exc:
         raise DataError(f"{path}: not JSON ({exc})") from None
     except OSError as exc:
         raise DataError(f"{path}: cannot read ({exc.strerror})") from None
@@ -311,7 +312,7 @@ def read_manifest(folder: str | Path, name: str = "config.json") -> dict[str, An
     if not path.is_file():
         return None
     try:
-        data = json.loads(path.read_text())
-    except (ValueError, OSError, UnicodeDecodeError):
+        data = parse_json(path.read_text(), path)
+    except (ValueError, OSError):           # DataError and UnicodeDecodeError are ValueErrors
         return None
     return data if isinstance(data, dict) else None

@@ -54,11 +54,14 @@ DATA_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
 _FRAME_FILE = {"image_02": re.compile(r"\d{6}\.png"), "velodyne": re.compile(r"\d{6}\.bin")}
 
 
-def check_sequence_name(name: str, available: Iterable[str] | None = None) -> str:
+def check_sequence_name(name: str, available: Iterable[str] | None = None,
+                        hint: Iterable[str] | None = None) -> str:
     """``name`` if it is a valid sequence name, else DataError.
 
     Valid: four digits, or one of ``available`` (the data's sequences, :func:`list_sequences`)
     made of letters, digits, ``_ . -`` only. So ``../x`` or ``a/b`` never names a sequence.
+    The message lists ``hint`` (default ``available``): the sequences that have what the
+    command needs (labels, detections), so the names it suggests work.
     """
     if not isinstance(name, str) or not name:
         raise DataError(f"sequence name {name!r}: empty")
@@ -66,10 +69,15 @@ def check_sequence_name(name: str, available: Iterable[str] | None = None) -> st
         return name
     if available is not None and name in set(available) and DATA_NAME.fullmatch(name):
         return name
-    known = sorted(available) if available is not None else []
-    shown = ", ".join(known[:12]) + (" ..." if len(known) > 12 else "")
+    shown = shown_names(hint if hint is not None else available or [])
     raise DataError(f"sequence name {name!r}: not a sequence of the data (four digits, e.g. "
-                    f"0000, or a name the data holds{': ' + shown if shown else ''})")
+                    f"0000, or a name the data holds){'; try ' + shown if shown else ''}")
+
+
+def shown_names(names: Iterable[str], limit: int = 12) -> str:
+    """Sorted names, comma-separated, the first ``limit`` of them ("..." after), for hints."""
+    known = sorted(names)
+    return ", ".join(known[:limit]) + (" ..." if len(known) > limit else "")
 
 
 @dataclass(frozen=True, eq=False)
@@ -275,6 +283,71 @@ def list_sequences(root: str | Path, split: str = "training") -> list[str]:
     """Sequence names that have a calib file (sorted)."""
     folder = Path(root) / split / "calib"
     return sorted(p.stem for p in folder.glob("*.txt"))
+
+
+def check_data_root(root: str | Path, split: str = "training", option: str = "--data"
+                    ) -> list[str]:
+    """The sequences of a dataset root (:func:`list_sequences`), or a DataError that says what
+    is wrong with ``root``: no such folder (a typo in the path), not a folder, no
+    ``SPLIT/calib`` folder (not a KITTI root), or no calibration file in it."""
+    root = Path(root)
+    if not root.exists():
+        raise DataError(f"{option} {root}: no such folder")
+    if not root.is_dir():
+        raise DataError(f"{option} {root}: not a folder (a dataset root holds {split}/calib, "
+                        f"{split}/label_02 ...)")
+    calib = root / split / "calib"
+    if not calib.is_dir():
+        raise DataError(f"{option} {root}: not a dataset root (no {split}/calib folder; a root "
+                        f"holds {split}/calib, {split}/label_02 ...)")
+    names = list_sequences(root, split)
+    if not names:
+        raise DataError(f"{option} {root}: no sequences (no {calib}/*.txt calibration file)")
+    return names
+
+
+def labelled_sequences(root: str | Path, split: str = "training") -> list[str]:
+    """Sequence names of the data that have a label file (sorted)."""
+    labels = {p.stem for p in (Path(root) / split / "label_02").glob("*.txt")}
+    return [name for name in list_sequences(root, split) if name in labels]
+
+
+def sequences_with_detections(dets_dir: str | Path, available: Iterable[str]) -> list[str]:
+    """Names of ``available`` that have a detection file ``dets_dir/NAME.txt`` (sorted)."""
+    stems = {p.stem for p in Path(dets_dir).glob("*.txt")}
+    return sorted(name for name in available if name in stems)
+
+
+def check_labelled_inputs(root: str | Path, dets_dir: str | Path, names: list[str] | None,
+                          purpose: str, split: str = "training") -> list[str]:
+    """The sequences a command that needs labels and detections reads (``purpose``: what
+    needs them, for the message, e.g. ``"training"``), checked before anything is loaded.
+
+    ``names`` None: every sequence with a label file and a detection file. A DataError names
+    the folder or the file that is missing, and lists the sequences that have both.
+    """
+    available = check_data_root(root, split)
+    dets_dir = Path(dets_dir)
+    if not dets_dir.is_dir():
+        raise DataError(f"--dets {dets_dir}: no such folder" if not dets_dir.exists()
+                        else f"--dets {dets_dir}: not a folder")
+    both = sequences_with_detections(dets_dir, labelled_sequences(root, split))
+    hint = f"sequences with labels and detections: {shown_names(both) or 'none'}"
+    if names is None:
+        if not both:
+            raise DataError(f"no sequence has both labels under {Path(root) / split / 'label_02'}"
+                            f" and a detection file in {dets_dir} ({purpose} needs both)")
+        return both
+    for name in names:
+        check_sequence_name(name, available, both)
+        seq_dir = Path(root) / split
+        if not (seq_dir / "label_02" / f"{name}.txt").is_file():
+            raise DataError(f"{seq_dir / 'label_02' / f'{name}.txt'}: label file not found "
+                            f"(sequence {name}; {purpose} needs labels; {hint})")
+        if not (dets_dir / f"{name}.txt").is_file():
+            raise DataError(f"{dets_dir / f'{name}.txt'}: detection file not found (sequence "
+                            f"{name}; {hint})")
+    return names
 
 
 def objects(boxes: BoxesCam) -> BoxesCam:

@@ -9,12 +9,19 @@ same kind of message, naming the file and, where it can, the line::
 
 Lines are decoded one at a time and yielded in chunks, so a reader's memory does not grow with
 the file beyond what it keeps (a million-line detection file is never held as one string).
+
+JSON inputs (model files, the header of a learned model) go through :func:`parse_json`, which
+refuses text nested deeper than :data:`MAX_JSON_DEPTH`: Python's parser raises RecursionError
+near depth 1000 (an internal error, exit 1, unless caught), and a depth just below that would
+break the writers that copy a model's notes into a manifest later.
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 from tracker.errors import DataError
 
@@ -22,6 +29,9 @@ from tracker.errors import DataError
 CHUNK_LINES = 1 << 16
 _UTF8_BOM = b"\xef\xbb\xbf"
 _UTF16_BOMS = (b"\xff\xfe", b"\xfe\xff")
+#: Deepest nesting of arrays and objects :func:`parse_json` accepts (the project's own files
+#: nest 4 levels; notes written by hand may add a few).
+MAX_JSON_DEPTH = 64
 
 
 def open_checked(path: str | Path, what: str = "file"):
@@ -81,3 +91,36 @@ def _decode(path: Path, line_no: int, raw: bytes) -> str:
     except UnicodeDecodeError as exc:
         raise DataError(f"{path}:{line_no}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at "
                         f"column {exc.start + 1}; KITTI files are ASCII)") from None
+
+
+def json_depth(value: Any) -> int:
+    """How deep arrays and objects nest in a parsed JSON value (a scalar: 0). Iterative, so
+    any depth the parser returned is measured without recursion."""
+    deepest, stack = 0, [(value, 1)]
+    while stack:
+        item, depth = stack.pop()
+        children = item.values() if isinstance(item, dict) else \
+            item if isinstance(item, list) else None
+        if children is None:
+            continue
+        deepest = max(deepest, depth)
+        stack.extend((child, depth + 1) for child in children)
+    return deepest
+
+
+def parse_json(text: str, source: str | Path, what: str = "JSON",
+               max_depth: int = MAX_JSON_DEPTH) -> Any:
+    """``json.loads(text)``, or a DataError naming ``source``: text that is not JSON, or that
+    nests arrays and objects deeper than ``max_depth`` (module docstring; the parser's own
+    RecursionError, beyond depth ~1000, is one of these too)."""
+    try:
+        value = json.loads(text)
+    except RecursionError:
+        raise DataError(f"{source}: {what} nested too deep (at most {max_depth} levels)"
+                        ) from None
+    except ValueError as exc:
+        raise DataError(f"{source}: not {what} ({exc})") from None
+    depth = json_depth(value)
+    if depth > max_depth:
+        raise DataError(f"{source}: {what} nested {depth} levels deep (at most {max_depth})")
+    return value

@@ -40,8 +40,8 @@ from typing import Any
 
 import numpy as np
 
-from tracker.boxes import BoxesCam, BoxesError, check_detection_limits
-from tracker.classes import kitti_class
+from tracker.boxes import MAX_ABS_SCORE, BoxesCam, BoxesError, check_detection_limits
+from tracker.classes import TRACKED_CLASSES
 from tracker.costs import (
     CostContext,
     CostModel,
@@ -52,33 +52,71 @@ from tracker.costs import (
     with_exact_iou,
 )
 from tracker.errors import ConfigError, DataError, check_bool, check_int, check_keys, check_number
-from tracker.graph import DetectionGraph, GraphConfig, build_graph, tracks_from_solution
+from tracker.graph import (
+    MAX_GAP_FRAMES,
+    DetectionGraph,
+    GraphConfig,
+    build_graph,
+    tracks_from_solution,
+)
 from tracker.postprocess import NO_POSTPROCESSING
 from tracker.solve import SOLVERS, Solution, solve
-from tracker.windows import Assembly, WindowPlan, effective_window
+from tracker.windows import WHOLE_SEQUENCE_MAX_FRAMES, Assembly, WindowPlan, effective_window
+
+#: A score threshold that keeps every detection / track (``min_score``, ``min_track_score``).
+SCORE_OFF = -1e9
+#: The most frames a span setting may cover (velocity estimates, track extension, smoothing):
+#: 2 s; a constant-velocity guess over longer is not worth making.
+MAX_SPAN_FRAMES = 20
+#: The longest ``min_track_length`` (10 s): a longer minimum drops nearly every track.
+MAX_TRACK_LENGTH = 100
 
 
 @dataclass(frozen=True)
 class TrackerConfig:
     """Everything besides the cost model that decides the output.
 
-    cls:                 class to track (KITTI name, case-insensitive); other rows are dropped.
+    Every setting has a range, checked when the config is made (from a model file too: a
+    ConfigError names the setting): wide around every value a fit has chosen, narrow enough
+    that no value makes the tracker do absurd work or output (``extend_start_frames`` of a
+    million extrapolated every track back over the whole sequence). Frames are KITTI's 10 Hz.
+
+    cls:                 class to track (a tracked class of :mod:`tracker.classes`: Car,
+                         Pedestrian, Cyclist; any case); other rows are dropped.
     solver:              ``"lp"`` or ``"mcf"``.
-    window:              frames per window; 0 = the whole sequence in one solve.
-    overlap:             frames shared by consecutive windows (< window).
-    graph:               candidate-link gating (max_gap > 1 enables skip links).
+    window:              frames per window; 0 = the whole sequence in one solve (windows of
+                         :data:`~tracker.windows.LONG_SEQUENCE_WINDOW` beyond
+                         :data:`~tracker.windows.WHOLE_SEQUENCE_MAX_FRAMES`); 0..that maximum
+                         (memory grows with the window).
+    overlap:             frames shared by consecutive windows; 0..window - 1.
+    graph:               candidate-link gating (max_gap > 1 enables skip links;
+                         :class:`~tracker.graph.GraphConfig` has the ranges).
     two_pass:            re-solve with constant-velocity link costs from the first pass's tracks.
     first_pass_max_gap:  longest link of the first pass (its graph only feeds velocities; the
-                         second pass has ``graph.max_gap`` links, gated on the prediction).
-    velocity_span:       frames on each side of a detection used for its velocity estimate.
+                         second pass has ``graph.max_gap`` links, gated on the prediction);
+                         1..:data:`~tracker.graph.MAX_GAP_FRAMES`.
+    velocity_span:       frames on each side of a detection used for its velocity estimate;
+                         1..:data:`MAX_SPAN_FRAMES`.
     use_ego_motion:      compensate ego-motion with the sequence's oxts poses when present.
-    min_score:           detections scoring below this are dropped before building the graph.
-    min_track_length:    output tracks need at least this many detections.
-    interpolate_max_gap: fill the frames skipped by links of gap <= this (0 = never).
-    min_track_score:     output tracks need a mean detector score of at least this.
-    extend_start_frames: extrapolate long tracks this many frames before their first box.
+    min_score:           detections scoring below this are dropped before building the graph;
+                         :data:`SCORE_OFF` (keep all) ..
+                         :data:`~tracker.boxes.MAX_ABS_SCORE` (the largest score a detection
+                         may have).
+
+    Output post-processing (:mod:`tracker.postprocess`; :data:`~tracker.postprocess.
+    NO_POSTPROCESSING` holds the values that turn each step off):
+
+    min_track_length:    output tracks need at least this many detections;
+                         1..:data:`MAX_TRACK_LENGTH`.
+    interpolate_max_gap: fill the frames skipped by links of gap <= this (0 = never);
+                         0..:data:`~tracker.graph.MAX_GAP_FRAMES` (no link is longer).
+    min_track_score:     output tracks need a mean detector score of at least this; as
+                         ``min_score``.
+    extend_start_frames: extrapolate long tracks this many frames before their first box;
+                         0..:data:`MAX_SPAN_FRAMES` (the fit chooses 0-2).
     smooth_frames:       smooth each output box over its track's boxes within this many
-                         frames (0 = never; :func:`tracker.postprocess.postprocess_tracks`).
+                         frames (0 = never; :func:`tracker.postprocess.postprocess_tracks`);
+                         0..:data:`MAX_SPAN_FRAMES` (the fit chooses 0-2).
     """
 
     cls: str = "Car"
@@ -90,36 +128,38 @@ class TrackerConfig:
     first_pass_max_gap: int = 2
     velocity_span: int = 2
     use_ego_motion: bool = True
-    min_score: float = -1e9
+    min_score: float = SCORE_OFF
     min_track_length: int = 1
     interpolate_max_gap: int = 0
-    min_track_score: float = -1e9
+    min_track_score: float = SCORE_OFF
     extend_start_frames: int = 0
     smooth_frames: int = 0
 
     def __post_init__(self) -> None:
         """ConfigError (a DataError) naming the setting for a wrong type or range."""
-        if not isinstance(self.cls, str) or kitti_class(self.cls) is None:
-            raise ConfigError(f"cls must be a KITTI class name, got {self.cls!r}")
+        if not isinstance(self.cls, str) or self.cls.strip().lower() not in TRACKED_CLASSES:
+            known = ", ".join(c.name for c in TRACKED_CLASSES.values())
+            raise ConfigError(f"cls must be a tracked class ({known}; any case), got "
+                              f"{self.cls!r}")
         if self.solver not in SOLVERS:
             raise ConfigError(f"solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}")
-        check_int("window", self.window, 0)
-        check_int("overlap", self.overlap, 0)
+        check_int("window", self.window, 0, WHOLE_SEQUENCE_MAX_FRAMES)
+        check_int("overlap", self.overlap, 0, WHOLE_SEQUENCE_MAX_FRAMES - 1)
         if self.window and self.overlap >= self.window:
             raise ConfigError(f"need 0 <= overlap < window, got window {self.window}, overlap "
                               f"{self.overlap}")
         if not isinstance(self.graph, GraphConfig):
             raise ConfigError(f"graph must be an object of graph settings, got {self.graph!r}")
         check_bool("two_pass", self.two_pass)
-        check_int("first_pass_max_gap", self.first_pass_max_gap, 1)
-        check_int("velocity_span", self.velocity_span, 1)
+        check_int("first_pass_max_gap", self.first_pass_max_gap, 1, MAX_GAP_FRAMES)
+        check_int("velocity_span", self.velocity_span, 1, MAX_SPAN_FRAMES)
         check_bool("use_ego_motion", self.use_ego_motion)
-        check_number("min_score", self.min_score)
-        check_int("min_track_length", self.min_track_length, 1)
-        check_int("interpolate_max_gap", self.interpolate_max_gap, 0)
-        check_number("min_track_score", self.min_track_score)
-        check_int("extend_start_frames", self.extend_start_frames, 0)
-        check_int("smooth_frames", self.smooth_frames, 0)
+        check_number("min_score", self.min_score, SCORE_OFF, maximum=MAX_ABS_SCORE)
+        check_int("min_track_length", self.min_track_length, 1, MAX_TRACK_LENGTH)
+        check_int("interpolate_max_gap", self.interpolate_max_gap, 0, MAX_GAP_FRAMES)
+        check_number("min_track_score", self.min_track_score, SCORE_OFF, maximum=MAX_ABS_SCORE)
+        check_int("extend_start_frames", self.extend_start_frames, 0, MAX_SPAN_FRAMES)
+        check_int("smooth_frames", self.smooth_frames, 0, MAX_SPAN_FRAMES)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

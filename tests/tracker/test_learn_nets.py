@@ -159,12 +159,12 @@ def test_model_file_round_trip_and_costs(tmp_path):
 def test_files_that_are_not_learned_models_fail_with_their_name(tmp_path):
     stranger = tmp_path / "stranger.pt"
     torch.save({"weights": torch.zeros(3)}, stranger)
-    with pytest.raises(DataError, match="stranger.pt: not a learned cost model"):
+    with pytest.raises(DataError, match="stranger.pt: not a model file: a torch / pickle"):
         load_learned_model(stranger)
     pickled = tmp_path / "pickled.pt"
     torch.save({"format": "mot-workbench/learned-cost-model", "obj": object()}, pickled)
-    with pytest.raises(DataError, match="pickled.pt: not a learned cost model file .*weights_only"):
-        load_model(pickled)                     # arbitrary objects are never unpickled
+    with pytest.raises(DataError, match="pickled.pt: not a model file: a torch / pickle"):
+        load_model(pickled)                     # pickles are never loaded
     text = tmp_path / "notes.pt"
     text.write_bytes(b"\x89PNG not a model")
     with pytest.raises(DataError, match="notes.pt: not a model file"):

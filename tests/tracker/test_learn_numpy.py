@@ -21,7 +21,6 @@ from tracker.costs.learned import (
     FILE_FORMAT,
     LearnedCostModel,
     load_learned_model,
-    read_learned_file,
     save_learned_model,
     write_learned_file,
 )
@@ -219,34 +218,6 @@ def test_appearance_models_run_on_torch_and_their_theta_is_the_nets():
     expected = torch_theta(net, dets, link_inputs(graph, link_features(graph), None, False))
     assert set(costs.link_parts) == {"geometry", "appearance", "bias"}
     assert np.array_equal(costs.theta_link, expected.link.double().numpy())
-
-
-def test_a_legacy_torch_file_converts_to_the_same_weights_and_costs(tmp_path):
-    from tracker.cli.train import main as train_main
-
-    net = TrackingNet(NetConfig(branches=("geometry", "bev")), torch.Generator().manual_seed(4))
-    legacy = tmp_path / "model.pt"                     # what versions before .npz wrote
-    torch.save({"format": FILE_FORMAT, "version": 1, "net_config": net.config.to_dict(),
-                "state_dict": net.state_dict(), "tracker": {"cls": "Car"},
-                "notes": {"trained_on": ["0000"]}}, legacy)
-    old, tracker = load_model(legacy)
-    assert old.backend == "numpy" and tracker.cls == "Car"
-    new = tmp_path / "converted" / "model.npz"
-    assert train_main(["--convert", str(legacy), str(new)]) == 0
-    data = read_learned_file(new)
-    assert data.kind == "npz" and list(data.state) == list(net.state_dict())
-    assert all(np.array_equal(data.state[k], v.numpy()) and data.state[k].dtype == np.float32
-               and data.state[k].shape == tuple(v.shape) for k, v in net.state_dict().items())
-    assert data.notes == {"trained_on": ["0000"],
-                          "converted_from": {"file": "model.pt", "format": "torch"}}
-    graph = build_graph(scene(5), GraphConfig(max_gap=2))
-    converted, _ = load_model(new)
-    assert np.array_equal(converted.costs(graph).theta_link, old.costs(graph).theta_link)
-    # The same weights give the same bytes (fixed zip entry dates).
-    again = tmp_path / "again.npz"
-    assert train_main(["--convert", str(legacy), str(again)]) == 0
-    assert again.read_bytes() == new.read_bytes()
-    assert train_main(["--convert", str(legacy), str(tmp_path / "model.pth")]) == 2
 
 
 def test_npz_files_that_are_not_learned_models_fail_with_their_name(tmp_path):

@@ -55,14 +55,15 @@ def split_names(text: str | None) -> list[str] | None:
     return [part.strip() for part in text.split(",") if part.strip()]
 
 
-def sequence_names(text: str | None, available: list[str], option: str = "--seqs"
-                   ) -> list[str] | None:
+def sequence_names(text: str | None, available: list[str], option: str = "--seqs",
+                   hint: list[str] | None = None) -> list[str] | None:
     """The sequences a ``--seqs`` option names, checked; None when the option was not given.
 
     Every command checks its sequence names here: comma-separated, spaces stripped, each one
     four digits or a sequence of the data (``available``,
     :func:`tracker.sequence.check_sequence_name`), none repeated, at least one. A DataError
-    names the option otherwise.
+    names the option otherwise, listing ``hint`` (default ``available``): the sequences that
+    have what the command needs.
     """
     from tracker.sequence import check_sequence_name
 
@@ -73,7 +74,7 @@ def sequence_names(text: str | None, available: list[str], option: str = "--seqs
         raise DataError(f"{option} {text!r}: no sequence named")
     for name in names:
         try:
-            check_sequence_name(name, available)
+            check_sequence_name(name, available, hint)
         except DataError as exc:
             raise DataError(f"{option}: {exc}") from None
     repeated = sorted({n for n in names if names.count(n) > 1})

@@ -8,9 +8,8 @@ true detections in consecutive frames admitted by the tracker's gate, positive w
 the same labelled object; every method's threshold is the one best on the *other* sequences.
 
 ``--model`` is a learned model file (default: the class's shipped learned model), or a
-cross-validation folder of ``python -m tracker.train --cv K`` (``fold_K/model.npz``, or the
-``model.pt`` of an older run): then every
-sequence is scored by the fold model that was not trained on it. A single model trained on the
+cross-validation folder of ``python -m tracker.train --cv K`` (``fold_K/model.npz``): then
+every sequence is scored by the fold model that was not trained on it. A single model trained on the
 scored sequences gives a training error, and the command says so. Without a learned model the
 classic affinities are still scored. Prints a table with the counts; ``--json`` prints one
 object: method -> error rate (0..1), plus ``positive_error`` / ``negative_error`` per method and
@@ -56,10 +55,8 @@ def _models(path: Path | None, cls: str) -> tuple[list, str | None]:
     from tracker.model_io import default_model_path, load_model
 
     if path is not None and path.is_dir():
-        # Each fold's model.npz, or the legacy model.pt of a run made before the .npz format.
-        files = [next(p for p in (d / "model.npz", d / "model.pt") if p.is_file())
-                 for d in sorted(path.glob("fold_*"))
-                 if (d / "model.npz").is_file() or (d / "model.pt").is_file()]
+        files = [d / "model.npz" for d in sorted(path.glob("fold_*"))
+                 if (d / "model.npz").is_file()]
         if not files:
             raise DataError(f"{path}: no fold_*/model.npz (a folder written by "
                             f"python -m tracker.train --cv K)")

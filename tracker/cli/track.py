@@ -35,6 +35,7 @@ from tracker.errors import DataError
 
 MANIFEST = "config.json"
 WRITER = "python -m tracker.track"
+MAX_NOTES = 5           # per-sequence notes beyond this become one line
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -67,28 +68,31 @@ def main(argv: list[str] | None = None) -> int:
 def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from tracker.classes import kitti_class
     from tracker.kitti import write_results
     from tracker.outputs import atomic_folder, check_output_folder, write_manifest
-    from tracker.sequence import Sequence, list_sequences
+    from tracker.sequence import (
+        Sequence,
+        check_data_root,
+        sequences_with_detections,
+        shown_names,
+    )
     from tracker.track import Tracker
 
-    cls = kitti_class(args.cls)
-    if cls is None:
-        raise DataError(f"--cls {args.cls!r}: not a KITTI class")
+    cls = checked_class(args.cls)
     dets_dir = Path(args.dets)
     if not dets_dir.is_dir():
-        raise DataError(f"--dets {dets_dir}: detection folder not found")
-    available = list_sequences(args.data, args.split)
-    if not available:
-        raise DataError(f"--data {args.data}: no sequences (no {args.split}/calib/*.txt)")
-    names = sequence_names(args.seqs, available)
+        raise DataError(f"--dets {dets_dir}: no such folder" if not dets_dir.exists()
+                        else f"--dets {dets_dir}: not a folder")
+    available = check_data_root(args.data, args.split)
+    with_dets = sequences_with_detections(dets_dir, available)
+    names = sequence_names(args.seqs, available, hint=with_dets)
     if names is None:
         stems = sorted(p.stem for p in dets_dir.glob("*.txt"))
-        names = [n for n in stems if n in available]
+        names = with_dets
         if not names:
+            found = f"its .txt files: {shown_names(stems)}" if stems else "no .txt files"
             raise DataError(f"--dets {dets_dir}: no detection file of a sequence of --data "
-                            f"({', '.join(available[:5])} ...)")
+                            f"({found}; the data's sequences: {shown_names(available)})")
         ignored = sorted(set(stems) - set(names))
         if ignored:
             print(f"note: ignoring {', '.join(ignored)} in {dets_dir} (no such sequence in "
@@ -98,7 +102,8 @@ def _run(args: argparse.Namespace) -> int:
     for seq in sequences:
         if not seq.detections_path.exists():      # (a folder there: the reader says so)
             raise DataError(f"{seq.detections_path}: detection file not found (sequence "
-                            f"{seq.name})")
+                            f"{seq.name}; detection files of the data's sequences in --dets: "
+                            f"{shown_names(with_dets) or 'none'})")
     model, config, model_path = tracker_settings(
         cls, args.model, {name: getattr(args, name) for name in ("solver", "window", "overlap")},
         sequences[0])
@@ -107,6 +112,7 @@ def _run(args: argparse.Namespace) -> int:
     total = sum(s.num_frames for s in sequences)
     n_tracks = 0
     frames: dict[str, dict[str, Any]] = {}
+    classes: dict[str, dict[str, int]] = {}
     with atomic_folder(out, args.overwrite, WRITER) as tmp, \
             tqdm(total=total, unit="frame", desc="tracking") as bar:
         for i in range(len(sequences)):
@@ -114,15 +120,84 @@ def _run(args: argparse.Namespace) -> int:
             # sequence's worth, however many are tracked.
             seq, sequences[i] = sequences[i], None
             bar.set_postfix_str(seq.name)
+            classes[seq.name] = class_counts(seq.detections)
             result = tracker.track_sequence(seq, progress=bar.update)
             write_results(tmp / f"{seq.name}.txt", result.tracks)
             n_tracks += len(np.unique(result.tracks.track_id))
             frames[seq.name] = frame_entry(seq, config)
+        summary = detections_summary(classes, cls, dets_dir)     # DataError: none of cls
         write_manifest(tmp, MANIFEST, build_manifest(
             WRITER, config, model, model_path, args.data, dets_dir, names,
             frames))
-    print(f"wrote {len(names)} result files ({n_tracks} tracks) and {MANIFEST} to {out}")
+    for line in summary[1:]:
+        print(f"note: {line}", file=sys.stderr)
+    print(f"wrote {len(names)} result files ({n_tracks} tracks of {summary[0]}) and {MANIFEST} "
+          f"to {out}")
     return 0
+
+
+def checked_class(name: str) -> str:
+    """The KITTI spelling of a tracked class (``--cls``, any case); DataError naming the
+    tracked classes otherwise (a class the table lacks has no model and no evaluation)."""
+    from tracker.classes import tracked_class
+
+    try:
+        return tracked_class(name).name
+    except ValueError as exc:
+        raise DataError(f"--cls: {exc}") from None
+
+
+def class_counts(boxes: Any) -> dict[str, int]:
+    """Rows per class of a BoxesCam (``{"Car": 812, "Pedestrian": 3}``), most first (one
+    comparison per KITTI class: no sorted copy of a million class names)."""
+    from tracker.classes import KITTI_CLASSES
+
+    counts = {name: int(np.count_nonzero(boxes.cls == name)) for name in KITTI_CLASSES}
+    return dict(sorted(((k, n) for k, n in counts.items() if n), key=lambda item: -item[1]))
+
+
+def _held(counts: dict[str, int]) -> str:
+    return ", ".join(f"{n:,} {name}" for name, n in counts.items()) or "no detections"
+
+
+def detections_summary(classes: dict[str, dict[str, int]], cls: str, dets_dir: Path
+                       ) -> list[str]:
+    """What the run's detection files held of ``cls`` (``classes``: per sequence, its rows per
+    class, :func:`class_counts`): [the headline, then the notes].
+
+    The headline counts the detections of ``cls`` and those of other classes (ignored). A note
+    names each sequence without a detection of ``cls`` (and what its file holds instead),
+    when others have some (one line for them all beyond :data:`MAX_NOTES`). When no sequence
+    has any, tracking would write empty results that score as if the tracker missed
+    everything: a DataError naming the classes the files hold and the option that tracks them.
+    """
+    from tracker.sequence import shown_names
+
+    n_cls = sum(c.get(cls, 0) for c in classes.values())
+    others: dict[str, int] = {}
+    for counts in classes.values():
+        for name, n in counts.items():
+            if name != cls:
+                others[name] = others.get(name, 0) + n
+    others = dict(sorted(others.items(), key=lambda item: -item[1]))
+    if n_cls == 0:
+        which = f"{next(iter(classes))}.txt, which holds" if len(classes) == 1 else \
+            f"any of its {len(classes)} detection files, which hold"
+        hint = f"; pass --cls {next(iter(others))} to track those" if others else ""
+        raise DataError(f"--dets {dets_dir}: no {cls} detections in {which} "
+                        f"{_held(others)}{hint}")
+    headline = f"{n_cls:,} {cls} detections"
+    if others:
+        headline += f"; ignored: {_held(others)}"
+    without = [name for name, counts in classes.items() if not counts.get(cls)]
+    if len(without) > MAX_NOTES:
+        notes = [f"no {cls} detections in {len(without)} of {len(classes)} sequences: "
+                 f"{shown_names(without)}"]
+    else:
+        notes = [f"sequence {name}: no {cls} detections ("
+                 f"{'its file holds ' + _held(classes[name]) if classes[name] else 'empty file'})"
+                 for name in without]
+    return [headline, *notes]
 
 
 def tracker_settings(cls: str, model: str | Path | None, overrides: dict[str, Any],

@@ -1,6 +1,6 @@
 """Costs theta of the tracking LP: the interface (:mod:`.base`) and the spatial model
 (:mod:`.spatial`); the learned model lives in :mod:`.learned` (torch only for appearance
-branches and legacy torch files)."""
+branches)."""
 
 from tracker.costs.base import CostContext, CostModel, Costs, SequenceSensors
 from tracker.costs.spatial import (

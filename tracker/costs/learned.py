@@ -17,29 +17,42 @@ torch takes 1.2-2.4 s on a CPU machine (ten times the tracking of a short sequen
 (convolutions) runs the torch modules (:class:`~tracker.nets.TrackingNet`, torch imported
 then). Training always uses the torch modules; both backends give the same theta to float32
 rounding (``tests/tracker/test_learn_numpy.py``). This module imports torch only for the
-torch backend and for reading a legacy torch file.
+torch backend.
 
-Model file (written by :func:`save_learned_model`; :func:`convert_learned_file` converts a
-legacy torch file): a numpy ``.npz`` archive (uncompressed zip of ``.npy`` arrays) holding
-the state dict, one float32 array per name (``detection.geometry.hidden.weight`` ...), plus
-``__model__``, a 0-d unicode array with the JSON header::
+Model file (written by :func:`save_learned_model`): a numpy ``.npz`` archive (uncompressed zip
+of ``.npy`` arrays) holding the state dict, one float32 array per name
+(``detection.geometry.hidden.weight`` ...), plus ``__model__``, a 0-d unicode array with the
+JSON header::
 
     {"format": "mot-workbench/learned-cost-model", "version": 2,
      "net_config": NetConfig.to_dict(), "tracker": TrackerConfig.to_dict() or None,
      "notes": {...how it was made...}}
 
 It is read with ``np.load(allow_pickle=False)``: loading never unpickles anything and needs no
-torch. The zip entries carry a fixed date, so the same weights give the same bytes. The legacy
-format (version 1, written before the numpy backend) is a ``torch.save`` of
-``{"format", "version": 1, "net_config", "state_dict": {name: tensor}, "tracker", "notes"}``,
-read with ``torch.load(weights_only=True)`` (no code unpickled; needs torch). A file that is
-neither fails with a :class:`DataError` naming it.
+torch. The zip entries carry a fixed date, so the same weights give the same bytes.
+
+Reading is strict (:func:`read_learned_file`), and a file that breaks a rule is a
+:class:`DataError` naming it, before anything large is allocated:
+
+- the archive's members are ``.npy`` arrays, at most :data:`MAX_MEMBERS`; the shape and dtype
+  each declares in its ``.npy`` header (read from the zip members, a few hundred bytes each,
+  without decompressing the data) must add up to at most :data:`MAX_WEIGHT_BYTES` (the paper's
+  VGG16 model is 122 MB) and the JSON header to at most :data:`MAX_HEADER_BYTES`, so a small
+  archive that declares a gigabyte array (a zip bomb) is refused unread;
+- the header is JSON nested at most :data:`tracker.textfile.MAX_JSON_DEPTH` deep, with the
+  format marker and version; its ``net_config`` within the ranges of
+  :class:`~tracker.nets.NetConfig`;
+- every weight is a finite float (a NaN weight makes every cost NaN).
+
+Pickles are never loaded: a torch ``.pt`` archive (the format of versions before the ``.npz``,
+read by nothing now) or any other pickle is "not a model file".
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import zipfile
 from collections.abc import Mapping
@@ -57,12 +70,17 @@ from tracker.graph import DetectionGraph
 from tracker.nets.config import NetConfig
 from tracker.nets.inputs import DetectionInputs, LinkInputs, detection_inputs, link_inputs
 from tracker.nets.numpy_net import NumpyTrackingNet, ThetaArrays
+from tracker.textfile import parse_json
 
 FILE_FORMAT = "mot-workbench/learned-cost-model"
-FILE_VERSION = 2                      # the .npz archive
-TORCH_FILE_VERSION = 1                # the legacy torch archive
+FILE_VERSION = 2                      # the .npz archive (version 1 was a torch pickle)
 HEADER = "__model__"                  # the npz member holding the JSON header
-ZIP_MAGIC = b"PK\x03\x04"             # .npz and torch archives are both zip files
+ZIP_MAGIC = b"PK\x03\x04"             # an .npz is a zip archive
+#: Limits of a model file (module docstring): members of the archive, bytes its arrays declare
+#: (4 times the paper's VGG16 model), bytes of the JSON header array (4 bytes per character).
+MAX_MEMBERS = 1000
+MAX_WEIGHT_BYTES = 512 * 2**20
+MAX_HEADER_BYTES = 4 * 2**20
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)      # fixed entry dates: reproducible bytes
 BACKENDS = ("numpy", "torch")
 NO_CONTEXT = CostContext()
@@ -236,17 +254,15 @@ def _digest(boxes: BoxesCam, with_images: bool) -> bytes:
 # ---------------------------------------------------------------------------- files
 @dataclass(frozen=True, eq=False)
 class LearnedFile:
-    """The checked contents of a model file (either format; module docstring).
+    """The checked contents of a model file (module docstring).
 
-    state: {name: float32 array} in the file's order; tracker: TrackerConfig dict or None;
-    kind: ``"npz"`` or ``"torch"`` (the legacy format).
+    state: {name: float32 array} in the file's order; tracker: TrackerConfig dict or None.
     """
 
     net_config: NetConfig
     state: dict[str, np.ndarray]
     tracker: dict[str, Any] | None
     notes: dict[str, Any]
-    kind: str
 
 
 def write_learned_file(path: str | Path, config: NetConfig, state: Mapping[str, np.ndarray],
@@ -286,46 +302,29 @@ def save_learned_model(path: str | Path, net: Any, tracker: dict[str, Any] | Non
                        notes)
 
 
-def learned_file_kind(path: str | Path) -> str | None:
-    """``"npz"`` or ``"torch"`` for a zip archive of either format (by content, not name),
-    None for a file that is not a zip archive; DataError for another or a damaged zip."""
-    path = Path(path)
-    with open(path, "rb") as f:
-        if f.read(4) != ZIP_MAGIC:
-            return None
-    try:
-        with zipfile.ZipFile(path) as archive:
-            names = archive.namelist()
-    except (zipfile.BadZipFile, OSError) as exc:
-        raise DataError(f"{path}: not a learned cost model file (a damaged zip archive: "
-                        f"{exc})") from None
-    if f"{HEADER}.npy" in names:
-        return "npz"
-    if any(n.endswith("/data.pkl") for n in names):
-        return "torch"
-    raise DataError(f"{path}: not a learned cost model file (a zip archive without a "
-                    f"{HEADER!r} header, nor a torch archive)")
-
-
 def read_learned_file(path: str | Path) -> LearnedFile:
-    """The checked contents of a model file of either format; DataError naming the file."""
+    """The checked contents of a model file (the rules of the module docstring); DataError
+    naming the file."""
     path = Path(path)
     if not path.is_file():
         raise DataError(f"{path}: model file not found")
-    kind = learned_file_kind(path)
-    if kind is None:
-        raise DataError(f"{path}: not a learned cost model file (not a zip archive)")
-    return _read_npz(path) if kind == "npz" else _read_torch_file(path)
-
-
-def _read_npz(path: Path) -> LearnedFile:
+    with open(path, "rb") as f:
+        if f.read(4) != ZIP_MAGIC:
+            raise DataError(f"{path}: not a learned cost model file (not a zip archive)")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            _check_members(path, archive)
+    except (zipfile.BadZipFile, OSError, EOFError) as exc:
+        raise DataError(f"{path}: not a learned cost model file (a damaged zip archive: "
+                        f"{exc})") from None
     try:
         with np.load(path, allow_pickle=False) as archive:
             try:
-                header = json.loads(str(archive[HEADER][()]))
-            except ValueError as exc:                  # a pickled header, or not JSON
+                text = str(archive[HEADER][()])
+            except ValueError as exc:                  # a pickled header
                 raise DataError(f"{path}: not a learned cost model file (unreadable "
                                 f"{HEADER!r} header: {exc})") from None
+            header = parse_json(text, path, f"JSON in the {HEADER!r} header")
             _check_header(path, header, FILE_VERSION)
             state = {}
             for name in archive.files:
@@ -339,33 +338,54 @@ def _read_npz(path: Path) -> LearnedFile:
                 if not np.issubdtype(array.dtype, np.floating):
                     raise DataError(f"{path}: array {name!r} has dtype {array.dtype}, "
                                     f"expected float32 weights")
+                if not np.isfinite(array).all():
+                    raise DataError(f"{path}: array {name!r} holds NaN or infinite weights")
                 state[name] = array.astype(np.float32, copy=False)
     except (OSError, zipfile.BadZipFile, EOFError) as exc:
         raise DataError(f"{path}: not a readable learned cost model file ({exc})") from None
     return LearnedFile(_net_config(path, header), state, header.get("tracker"),
-                       dict(header.get("notes") or {}), "npz")
+                       dict(header.get("notes") or {}))
 
 
-def _read_torch_file(path: Path) -> LearnedFile:
-    try:
-        import torch
-    except ImportError as exc:
-        raise DataError(f"{path}: a learned model in the legacy torch format needs torch "
-                        f"({exc}); convert it once with python -m tracker.train --convert "
-                        f"{path} MODEL.npz") from None
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:                    # unpickling errors come in many types
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise DataError(f"{path}: not a learned cost model file (torch.load with "
-                        f"weights_only=True refused it: {first})") from None
-    _check_header(path, data, TORCH_FILE_VERSION)
-    state = data.get("state_dict")
-    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor)
-                                              for v in state.values()):
-        raise DataError(f"{path}: learned model file without a 'state_dict' table of tensors")
-    return LearnedFile(_net_config(path, data), torch_state_as_arrays(state), data.get("tracker"),
-                       dict(data.get("notes") or {}), "torch")
+def _check_members(path: Path, archive: zipfile.ZipFile) -> None:
+    """The rules on the archive's members (module docstring), from the zip directory and each
+    member's ``.npy`` header: nothing but those headers is decompressed."""
+    names = archive.namelist()
+    if any(n.endswith(".pkl") or n.endswith("/data.pkl") for n in names):
+        raise DataError(f"{path}: not a model file: a torch / pickle archive, which is never "
+                        f"loaded (model files are .npz archives or JSON)")
+    if f"{HEADER}.npy" not in names:
+        raise DataError(f"{path}: not a learned cost model file (a zip archive without a "
+                        f"{HEADER!r} header)")
+    if len(names) > MAX_MEMBERS:
+        raise DataError(f"{path}: {len(names)} arrays in the archive (at most {MAX_MEMBERS})")
+    weight_bytes = 0
+    for info in archive.infolist():
+        name = info.filename
+        if not name.endswith(".npy"):
+            raise DataError(f"{path}: member {name!r} is not a .npy array")
+        with archive.open(info) as member:
+            try:
+                version = np.lib.format.read_magic(member)
+                read_header = {(1, 0): np.lib.format.read_array_header_1_0,
+                               (2, 0): np.lib.format.read_array_header_2_0}.get(version)
+                if read_header is None:
+                    raise ValueError(f".npy format version {version[0]}.{version[1]}")
+                shape, _, dtype = read_header(member)
+            except ValueError as exc:
+                raise DataError(f"{path}: array {name[:-4]!r}: unreadable .npy header ({exc})"
+                                ) from None
+        size = math.prod(shape) * dtype.itemsize
+        if name == f"{HEADER}.npy":
+            if size > MAX_HEADER_BYTES:
+                raise DataError(f"{path}: the {HEADER!r} header declares {size:,} bytes (at "
+                                f"most {MAX_HEADER_BYTES:,})")
+            continue
+        weight_bytes += size
+        if weight_bytes > MAX_WEIGHT_BYTES:
+            raise DataError(f"{path}: array {name[:-4]!r} declares shape {tuple(shape)} "
+                            f"{dtype}: the arrays would take more than "
+                            f"{MAX_WEIGHT_BYTES // 2**20} MB (a model file's limit)")
 
 
 def _check_header(path: Path, header: Any, version: int) -> None:
@@ -377,6 +397,10 @@ def _check_header(path: Path, header: Any, version: int) -> None:
                         f"code reads version {version} in this container")
     if not isinstance(header.get("net_config"), dict):
         raise DataError(f"{path}: learned model file without a 'net_config' table")
+    for key in ("tracker", "notes"):
+        if header.get(key) is not None and not isinstance(header[key], dict):
+            raise DataError(f"{path}: the header's {key!r} must be an object ({{...}}) or "
+                            f"null, got {type(header[key]).__name__}")
 
 
 def _net_config(path: Path, header: dict[str, Any]) -> NetConfig:
@@ -388,8 +412,8 @@ def _net_config(path: Path, header: dict[str, Any]) -> NetConfig:
 
 def load_learned_model(path: str | Path, backend: str | None = None
                        ) -> tuple[LearnedCostModel, dict[str, Any] | None]:
-    """(model, tracker settings dict or None) of a model file of either format (``backend``:
-    as :class:`LearnedCostModel`); DataError naming the file."""
+    """(model, tracker settings dict or None) of a model file (``backend``: as
+    :class:`LearnedCostModel`); DataError naming the file."""
     data = read_learned_file(path)
     try:
         model = LearnedCostModel(data.net_config, data.state, data.notes, source=str(path),
@@ -401,14 +425,3 @@ def load_learned_model(path: str | Path, backend: str | None = None
         raise DataError(f"{path}: the branches {list(data.net_config.branches)} need torch "
                         f"({exc})") from None
     return model, data.tracker
-
-
-def convert_learned_file(source: str | Path, target: str | Path) -> LearnedFile:
-    """Write the model file ``source`` (either format) as an .npz ``target``: the same
-    architecture, weights (float32, bit for bit), tracker settings and notes, plus
-    ``notes.converted_from`` (the source's name and format). Returns what was read."""
-    data = read_learned_file(source)
-    notes = dict(data.notes)
-    notes["converted_from"] = {"file": Path(source).name, "format": data.kind}
-    write_learned_file(target, data.net_config, data.state, data.tracker, notes)
-    return data

@@ -203,6 +203,10 @@ def yaw_difference(a_rad: np.ndarray, b_rad: np.ndarray) -> np.ndarray:
 
 # --------------------------------------------------------------------------- spatial model
 NO_CONTEXT = CostContext()      # no velocity estimates, features computed on demand
+#: The largest magnitude of a weight, bias or cost of the spatial model: the solver clips theta
+#: at :data:`tracker.solve.THETA_LIMIT` (also 1e3), so larger values could only saturate it
+#: (fitted values are below 10).
+MAX_ABS_WEIGHT = 1e3
 
 
 @dataclass(frozen=True)
@@ -217,6 +221,11 @@ class SpatialCostModel(CostModel):
     link_offset:          added to theta_link.
     gap_penalty:          subtracted per skipped frame of a skip link.
     new_end_cost:         -theta_new = -theta_end.
+
+    Ranges (checked when made, from a model file too): every weight, bias and offset within
+    +-:data:`MAX_ABS_WEIGHT`; ``link_scale``, ``gap_penalty`` and ``new_end_cost`` in
+    [0, MAX_ABS_WEIGHT] (a negative one would reward the unlikely: links against the link
+    model, skipping frames, splitting every track).
     """
 
     det_weights: tuple[float, ...] = (0.75, 0.0, 0.0, 0.0, 0.0)
@@ -239,10 +248,11 @@ class SpatialCostModel(CostModel):
                              f"({', '.join(LINK_FEATURE_NAMES)}), got {len(self.link_weights)}")
         for name in ("det_weights", "link_weights"):
             for i, value in enumerate(getattr(self, name)):
-                check_number(f"{name}[{i}]", value)
-        for name in ("det_bias", "det_offset", "link_bias", "link_scale", "link_offset",
-                     "gap_penalty", "new_end_cost"):
-            check_number(name, getattr(self, name))
+                check_number(f"{name}[{i}]", value, -MAX_ABS_WEIGHT, maximum=MAX_ABS_WEIGHT)
+        for name in ("det_bias", "det_offset", "link_bias", "link_offset"):
+            check_number(name, getattr(self, name), -MAX_ABS_WEIGHT, maximum=MAX_ABS_WEIGHT)
+        for name in ("link_scale", "gap_penalty", "new_end_cost"):
+            check_number(name, getattr(self, name), 0, maximum=MAX_ABS_WEIGHT)
 
     def detection_log_odds(self, boxes: BoxesCam) -> np.ndarray:
         """(N,) fitted log-odds that each detection is a true object."""

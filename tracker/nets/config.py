@@ -7,9 +7,10 @@ torch-free branches (:mod:`.numpy_net`) never imports torch.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from typing import Any
 
+from tracker.errors import ConfigError, check_int, check_keys
 from tracker.nets.inputs import DEFAULT_CROP_PX
 
 BRANCHES = ("geometry", "bev", "frontal", "appearance")
@@ -22,18 +23,31 @@ VGG16_LAYOUT: tuple = (64, 64, "M", 128, 128, "M", 256, 256, 256, "M", 512, 512,
                        512, 512, 512, "M")
 SMALL_LAYOUT: tuple = (16, "M", 32, "M", 48, "M", 64, "M")
 LAYOUTS = {"small": SMALL_LAYOUT, "vgg16": VGG16_LAYOUT}
+#: Ranges of the sizes (:class:`NetConfig`): the shipped model is 32 wide, the paper's VGG16
+#: crops 224 px; the smallest crop survives the small trunk's four 2 x 2 poolings.
+MAX_WIDTH = 4096
+MIN_CROP_PX = 16
+MAX_CROP_PX = 512
+MAX_SKIP_POOL_PX = 64
 
 
 @dataclass(frozen=True)
 class NetConfig:
     """Architecture of a :class:`~tracker.nets.TrackingNet`.
 
-    branches:       the branches the model has (a subset of :data:`BRANCHES`).
-    hidden:         width of the geometry MLPs.
-    grid_hidden:    width of the first FC layer of the BEV and frontal-view grids.
+    branches:       the branches the model has (a subset of :data:`BRANCHES`; none: the
+                    biases alone).
+    hidden:         width of the geometry MLPs; 1..:data:`MAX_WIDTH`.
+    grid_hidden:    width of the first FC layer of the BEV and frontal-view grids;
+                    1..:data:`MAX_WIDTH`.
     trunk:          appearance trunk layout, ``"small"`` or ``"vgg16"`` (:mod:`.vgg`).
-    crop_px:        side of the appearance crop (64 for small, 224 for VGG16).
-    skip_pool_px:   the match net's skip-pooling averages each stage to at most this side.
+    crop_px:        side of the appearance crop (64 for small, 224 for VGG16);
+                    :data:`MIN_CROP_PX`..:data:`MAX_CROP_PX`.
+    skip_pool_px:   the match net's skip-pooling averages each stage to at most this side;
+                    1..:data:`MAX_SKIP_POOL_PX`.
+
+    The ranges (checked when made: a ConfigError names the setting) keep a model file from
+    declaring an architecture whose weights would not fit in memory.
     """
 
     branches: tuple[str, ...] = BRANCHES
@@ -44,11 +58,22 @@ class NetConfig:
     skip_pool_px: int = 4
 
     def __post_init__(self) -> None:
+        if not isinstance(self.branches, tuple) or not all(isinstance(b, str)
+                                                           for b in self.branches):
+            raise ConfigError(f"branches must be a list of names (of {', '.join(BRANCHES)}), "
+                              f"got {self.branches!r}")
         unknown = set(self.branches) - set(BRANCHES)
         if unknown:
-            raise ValueError(f"unknown branches {sorted(unknown)} (known: {', '.join(BRANCHES)})")
+            raise ConfigError(f"unknown branches {sorted(unknown)} (known: "
+                              f"{', '.join(BRANCHES)})")
+        if len(set(self.branches)) != len(self.branches):
+            raise ConfigError(f"branches named twice: {list(self.branches)}")
         if self.trunk not in LAYOUTS:
-            raise ValueError(f"unknown trunk {self.trunk!r} (known: {', '.join(LAYOUTS)})")
+            raise ConfigError(f"unknown trunk {self.trunk!r} (known: {', '.join(LAYOUTS)})")
+        check_int("hidden", self.hidden, 1, MAX_WIDTH)
+        check_int("grid_hidden", self.grid_hidden, 1, MAX_WIDTH)
+        check_int("crop_px", self.crop_px, MIN_CROP_PX, MAX_CROP_PX)
+        check_int("skip_pool_px", self.skip_pool_px, 1, MAX_SKIP_POOL_PX)
 
     @property
     def torch_free(self) -> bool:
@@ -62,6 +87,10 @@ class NetConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> NetConfig:
-        values = dict(data)
-        values["branches"] = tuple(values.get("branches", BRANCHES))
+        """From :meth:`to_dict`'s form; ConfigError for an unknown key or a bad value."""
+        values = check_keys("net_config", data, {f.name for f in fields(cls)})
+        branches = values.get("branches", BRANCHES)
+        if not isinstance(branches, (list, tuple)):
+            raise ConfigError(f"branches must be a list of names, got {branches!r}")
+        values["branches"] = tuple(branches)
         return cls(**values)
