@@ -195,6 +195,14 @@ class BoxesCam:
         wanted = np.array([n.lower() == name.lower() for n in names.tolist()], bool)
         return wanted[index.reshape(-1)]
 
+    def class_counts(self) -> dict[str, int]:
+        """Rows per KITTI class (``{"Car": 812, "Pedestrian": 3}``), most first; one comparison
+        per class of the table, no sorted copy of a million class names."""
+        from tracker.classes import KITTI_CLASSES
+
+        counts = [(name, int(np.count_nonzero(self.cls == name))) for name in KITTI_CLASSES]
+        return dict(sorted(((k, n) for k, n in counts if n), key=lambda item: -item[1]))
+
     def of_class(self, name: str) -> BoxesCam:
         """The rows of class ``name`` (case-insensitive, :meth:`is_class`)."""
         return self[self.is_class(name)]

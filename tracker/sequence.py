@@ -30,7 +30,7 @@ import numpy as np
 
 from tracker.boxes import BoxesCam
 from tracker.calib import Calib, load_calib
-from tracker.classes import DONTCARE
+from tracker.classes import DONTCARE, TRACKED_CLASSES
 from tracker.errors import DataError
 from tracker.kitti import (
     load_detections,
@@ -319,12 +319,14 @@ def sequences_with_detections(dets_dir: str | Path, available: Iterable[str]) ->
 
 
 def check_labelled_inputs(root: str | Path, dets_dir: str | Path, names: list[str] | None,
-                          purpose: str, split: str = "training") -> list[str]:
+                          purpose: str, split: str = "training", option: str = "--seqs"
+                          ) -> list[str]:
     """The sequences a command that needs labels and detections reads (``purpose``: what
     needs them, for the message, e.g. ``"training"``), checked before anything is loaded.
 
-    ``names`` None: every sequence with a label file and a detection file. A DataError names
-    the folder or the file that is missing, and lists the sequences that have both.
+    ``names`` None: every sequence with a label file and a detection file; else the names of
+    the ``option`` that named them. A DataError names the folder or the file that is missing,
+    and lists the sequences that have both.
     """
     available = check_data_root(root, split)
     dets_dir = Path(dets_dir)
@@ -338,8 +340,16 @@ def check_labelled_inputs(root: str | Path, dets_dir: str | Path, names: list[st
             raise DataError(f"no sequence has both labels under {Path(root) / split / 'label_02'}"
                             f" and a detection file in {dets_dir} ({purpose} needs both)")
         return both
+    if not names:
+        raise DataError(f"{option}: no sequence named")
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise DataError(f"{option}: sequence {', '.join(repeated)} named twice")
     for name in names:
-        check_sequence_name(name, available, both)
+        try:
+            check_sequence_name(name, available, both)
+        except DataError as exc:
+            raise DataError(f"{option}: {exc}") from None
         seq_dir = Path(root) / split
         if not (seq_dir / "label_02" / f"{name}.txt").is_file():
             raise DataError(f"{seq_dir / 'label_02' / f'{name}.txt'}: label file not found "
@@ -353,3 +363,53 @@ def check_labelled_inputs(root: str | Path, dets_dir: str | Path, names: list[st
 def objects(boxes: BoxesCam) -> BoxesCam:
     """The rows that are not DontCare."""
     return boxes[boxes.cls != DONTCARE]
+
+
+#: Per-sequence notes of :func:`detections_summary` beyond this become one line.
+MAX_NOTES = 5
+
+
+def _held(counts: dict[str, int]) -> str:
+    return ", ".join(f"{n:,} {name}" for name, n in counts.items()) or "no detections"
+
+
+def detections_summary(classes: dict[str, dict[str, int]], cls: str, dets_dir: str | Path,
+                       verb: str = "track") -> list[str]:
+    """What the run's detection files held of ``cls`` (``classes``: per sequence, its rows per
+    class, :meth:`BoxesCam.class_counts`): [the headline, then the notes].
+
+    The headline counts the detections of ``cls`` and those of other classes (ignored). A note
+    names each sequence without a detection of ``cls`` (and what its file holds instead),
+    when others have some (one line for them all beyond :data:`MAX_NOTES`). When no sequence
+    has any, tracking would write empty results that score as if the tracker missed
+    everything: a DataError naming the classes the files hold and the ``--cls`` that would
+    ``verb`` them.
+    """
+    n_cls = sum(c.get(cls, 0) for c in classes.values())
+    others: dict[str, int] = {}
+    for counts in classes.values():
+        for name, n in counts.items():
+            if name != cls:
+                others[name] = others.get(name, 0) + n
+    others = dict(sorted(others.items(), key=lambda item: -item[1]))
+    if n_cls == 0:
+        one = len(classes) == 1
+        which = f"{next(iter(classes))}.txt" if one else \
+            f"the {len(classes)} detection files of the run"
+        held = f"{'it holds' if one else 'they hold'} {_held(others)}" if others else \
+            "an empty file" if one else "all empty"
+        tracked = [name for name in others if name.lower() in TRACKED_CLASSES]
+        hint = f"; pass --cls {tracked[0]} to {verb} those" if tracked else ""
+        raise DataError(f"--dets {dets_dir}: no {cls} detections in {which} ({held}){hint}")
+    headline = f"{n_cls:,} {cls} detections"
+    if others:
+        headline += f"; ignored: {_held(others)}"
+    without = [name for name, counts in classes.items() if not counts.get(cls)]
+    if len(without) > MAX_NOTES:
+        notes = [f"no {cls} detections in {len(without)} of {len(classes)} sequences: "
+                 f"{shown_names(without)}"]
+    else:
+        notes = [f"sequence {name}: no {cls} detections ("
+                 f"{'its file holds ' + _held(classes[name]) if classes[name] else 'empty file'})"
+                 for name in without]
+    return [headline, *notes]

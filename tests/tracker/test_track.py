@@ -280,7 +280,7 @@ def test_cli_writes_results_and_config(kitti_root, tmp_path, capsys):
 def test_cli_bad_input_exits_2(kitti_root, tmp_path, capsys):
     assert main(["--data", str(kitti_root), "--dets", str(tmp_path / "nowhere"),
                  "--out", str(tmp_path / "out")]) == 2
-    assert "detection folder not found" in capsys.readouterr().err
+    assert "nowhere: no such folder" in capsys.readouterr().err
     (tmp_path / "dets").mkdir()
     (tmp_path / "dets" / "0000.txt").write_text("0,2,1,2,3,4,nan,1,1,1,0,0,10,0,0\n")
     assert main(["--data", str(kitti_root), "--dets", str(tmp_path / "dets"),

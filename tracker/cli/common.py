@@ -81,3 +81,14 @@ def sequence_names(text: str | None, available: list[str], option: str = "--seqs
     if repeated:
         raise DataError(f"{option}: sequence {', '.join(repeated)} named twice")
     return names
+
+
+def class_option(name: str) -> str:
+    """The KITTI spelling of a tracked class (``--cls``, any case); DataError naming the
+    tracked classes otherwise (a class the table lacks has no model and no evaluation)."""
+    from tracker.classes import tracked_class
+
+    try:
+        return tracked_class(name).name
+    except ValueError as exc:
+        raise DataError(f"--cls: {exc}") from None

@@ -6,9 +6,14 @@ Usage::
                                [--mode 2d|3d] [--iou X] [--json]
 
 ROOT holds ``training/label_02`` and ``training/calib``; DIR holds one ``00NN.txt`` result file
-per sequence (KITTI tracking result format). Without ``--seqs``, every sequence with a label file
-is evaluated, and each needs a result file. Prints a table (one row per sequence and a TOTAL
-row), or with ``--json`` the totals and per-sequence metrics as JSON (undefined ratios, e.g.
+per sequence (KITTI tracking result format). The run's manifest decides
+(:func:`tracker.metrics.io.results_settings`): a DIR written by ``tracker.track`` or
+``workbench.batch`` names in its ``config.json`` the class it tracked and the sequences it wrote;
+without ``--cls`` / ``--seqs`` those are evaluated (its sequences without labels are skipped,
+with a note), and a ``--cls`` that contradicts it is refused (a Pedestrian run scored as Car
+misses every object). Without a manifest: ``--cls`` (default car) and ``--seqs`` (default every
+sequence with a label file; each needs a result file). Prints a table (one row per sequence and a
+TOTAL row), or with ``--json`` the totals and per-sequence metrics as JSON (undefined ratios, e.g.
 MOTA without GT, as null). Exit codes as in :mod:`tracker.cli.common` (2: bad input).
 """
 
@@ -42,9 +47,11 @@ def build_parser() -> argparse.ArgumentParser:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", required=True, help="dataset root holding training/")
     parser.add_argument("--results", required=True, help="folder of 00NN.txt result files")
-    parser.add_argument("--seqs", help="comma-separated sequence names (default: all labelled)")
-    parser.add_argument("--cls", default="car", type=str.lower, choices=sorted(TRACKED_CLASSES),
-                        help="class (any case)")
+    parser.add_argument("--seqs", help="comma-separated sequence names (default: those of the "
+                                           "results' manifest, else every labelled one)")
+    parser.add_argument("--cls", default=None, type=str.lower, choices=sorted(TRACKED_CLASSES),
+                        help="class, any case (default: the class of the results' manifest, "
+                             "else car)")
     parser.add_argument("--mode", default="2d", choices=("2d", "3d"))
     parser.add_argument("--iou", type=float, default=None,
                         help="IoU threshold (default 0.5 in 2d, 0.25 in 3d)")
@@ -98,20 +105,43 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from tracker.metrics import EvalConfig, evaluate_dirs
-    from tracker.metrics.io import unlisted_result_files
-    from tracker.sequence import list_sequences
+    from tracker.metrics.io import results_settings, unlisted_result_files
+    from tracker.sequence import check_data_root, labelled_sequences, shown_names
 
     if args.iou is not None and not 0.0 < args.iou <= 1.0:
         raise DataError(f"--iou must be in (0, 1], got {args.iou}")
-    config = EvalConfig(cls=args.cls, mode=args.mode, iou_threshold=args.iou)
-    names = sequence_names(args.seqs, list_sequences(args.data))
-    stale = unlisted_result_files(args.results)
-    evaluation = evaluate_dirs(args.data, args.results, names, config)
+    available = check_data_root(args.data)
+    labelled = labelled_sequences(args.data)
+    names = sequence_names(args.seqs, available, hint=labelled)
+    results = Path(args.results)
+    if not results.is_dir():
+        raise DataError(f"--results {results}: no such folder" if not results.exists()
+                        else f"--results {results}: not a folder of result files")
+    cls, names = results_settings(results, args.cls, names)
+    if args.seqs is None and names is not None:       # the manifest's sequences
+        unlabelled = [n for n in names if n not in labelled]
+        names = [n for n in names if n in labelled]
+        if not names:
+            raise DataError(f"--data {args.data}: none of the run's sequences "
+                            f"({shown_names(unlabelled)}, {results / 'config.json'}) has a label "
+                            f"file; labelled sequences: {shown_names(labelled) or 'none'}")
+        if unlabelled:
+            print(f"note: no labels for {', '.join(unlabelled)} in {args.data}: evaluating "
+                  f"the run's other {len(names)} sequence(s)", file=sys.stderr)
+    elif names is None and not labelled:
+        raise DataError(f"--data {args.data}: no label files (no "
+                        f"{Path(args.data) / 'training' / 'label_02'}/*.txt)")
+    try:
+        config = EvalConfig(cls=cls, mode=args.mode, iou_threshold=args.iou)
+    except ValueError as exc:
+        raise DataError(f"{results / 'config.json'}: {exc}") from None
+    stale = unlisted_result_files(results)
+    evaluation = evaluate_dirs(args.data, results, names, config)
     for path in stale or []:
-        if path.stem in evaluation.per_sequence:
-            print(f"warning: {path} is not listed in {Path(args.results) / 'config.json'} (a "
-                  f"file left from another run?); it is evaluated as sequence {path.stem}",
-                  file=sys.stderr)
+        what = f"it is evaluated as sequence {path.stem}" \
+            if path.stem in evaluation.per_sequence else "it is not evaluated"
+        print(f"warning: {path} is not listed in {results / 'config.json'} (a file left from "
+              f"another run?); {what}", file=sys.stderr)
     no_gt = [name for name, counts in evaluation.counts.items() if counts.n_gt == 0]
     if no_gt:
         which = ("the sequences" if len(no_gt) == len(evaluation.counts)

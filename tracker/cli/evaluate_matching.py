@@ -23,7 +23,7 @@ import json
 import sys
 from pathlib import Path
 
-from tracker.cli.common import run_command, split_names
+from tracker.cli.common import class_option, run_command, split_names
 from tracker.errors import DataError
 
 
@@ -80,26 +80,24 @@ def _models(path: Path | None, cls: str) -> tuple[list, str | None]:
 def _run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from tracker.classes import tracked_class
     from tracker.graph import GraphConfig
     from tracker.learn.data import load_sequences
     from tracker.learn.matching import matching_table
     from tracker.nets.inputs import DEFAULT_CROP_PX
+    from tracker.sequence import check_labelled_inputs
 
-    try:
-        cls = tracked_class(args.cls).name
-    except ValueError as exc:
-        raise DataError(f"--cls: {exc}") from None
+    cls = class_option(args.cls)
+    names = check_labelled_inputs(args.data, args.dets, split_names(args.seqs),
+                                  "the matching evaluation")
+    if len(names) < 2:
+        raise DataError(f"the matching evaluation needs at least two sequences (each one's "
+                        f"thresholds are chosen on the others), got {', '.join(names)}")
     models, note = _models(Path(args.model) if args.model else None, cls)
     if any(m.backend == "torch" for m, _, _ in models):   # numpy models need no torch
         import torch
 
         torch.set_num_threads(max(1, args.threads))
-    sequences = load_sequences(args.data, args.dets, split_names(args.seqs), cls,
-                               DEFAULT_CROP_PX)
-    if len(sequences) < 2:
-        raise DataError("the matching evaluation needs at least two sequences (each one's "
-                        "thresholds are chosen on the others)")
+    sequences = load_sequences(args.data, args.dets, names, cls, DEFAULT_CROP_PX)
     gate = next((g for _, _, g in models if g is not None), GraphConfig())
     names = {s.name for s in sequences}
     trained_on_scored = sorted(set().union(*(t for _, t, _ in models)) & names) \

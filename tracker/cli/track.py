@@ -30,12 +30,11 @@ from typing import Any
 
 import numpy as np
 
-from tracker.cli.common import run_command, sequence_names
+from tracker.cli.common import class_option, run_command, sequence_names
 from tracker.errors import DataError
 
 MANIFEST = "config.json"
 WRITER = "python -m tracker.track"
-MAX_NOTES = 5           # per-sequence notes beyond this become one line
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -73,12 +72,13 @@ def _run(args: argparse.Namespace) -> int:
     from tracker.sequence import (
         Sequence,
         check_data_root,
+        detections_summary,
         sequences_with_detections,
         shown_names,
     )
     from tracker.track import Tracker
 
-    cls = checked_class(args.cls)
+    cls = class_option(args.cls)
     dets_dir = Path(args.dets)
     if not dets_dir.is_dir():
         raise DataError(f"--dets {dets_dir}: no such folder" if not dets_dir.exists()
@@ -120,7 +120,7 @@ def _run(args: argparse.Namespace) -> int:
             # sequence's worth, however many are tracked.
             seq, sequences[i] = sequences[i], None
             bar.set_postfix_str(seq.name)
-            classes[seq.name] = class_counts(seq.detections)
+            classes[seq.name] = seq.detections.class_counts()
             result = tracker.track_sequence(seq, progress=bar.update)
             write_results(tmp / f"{seq.name}.txt", result.tracks)
             n_tracks += len(np.unique(result.tracks.track_id))
@@ -134,70 +134,6 @@ def _run(args: argparse.Namespace) -> int:
     print(f"wrote {len(names)} result files ({n_tracks} tracks of {summary[0]}) and {MANIFEST} "
           f"to {out}")
     return 0
-
-
-def checked_class(name: str) -> str:
-    """The KITTI spelling of a tracked class (``--cls``, any case); DataError naming the
-    tracked classes otherwise (a class the table lacks has no model and no evaluation)."""
-    from tracker.classes import tracked_class
-
-    try:
-        return tracked_class(name).name
-    except ValueError as exc:
-        raise DataError(f"--cls: {exc}") from None
-
-
-def class_counts(boxes: Any) -> dict[str, int]:
-    """Rows per class of a BoxesCam (``{"Car": 812, "Pedestrian": 3}``), most first (one
-    comparison per KITTI class: no sorted copy of a million class names)."""
-    from tracker.classes import KITTI_CLASSES
-
-    counts = {name: int(np.count_nonzero(boxes.cls == name)) for name in KITTI_CLASSES}
-    return dict(sorted(((k, n) for k, n in counts.items() if n), key=lambda item: -item[1]))
-
-
-def _held(counts: dict[str, int]) -> str:
-    return ", ".join(f"{n:,} {name}" for name, n in counts.items()) or "no detections"
-
-
-def detections_summary(classes: dict[str, dict[str, int]], cls: str, dets_dir: Path
-                       ) -> list[str]:
-    """What the run's detection files held of ``cls`` (``classes``: per sequence, its rows per
-    class, :func:`class_counts`): [the headline, then the notes].
-
-    The headline counts the detections of ``cls`` and those of other classes (ignored). A note
-    names each sequence without a detection of ``cls`` (and what its file holds instead),
-    when others have some (one line for them all beyond :data:`MAX_NOTES`). When no sequence
-    has any, tracking would write empty results that score as if the tracker missed
-    everything: a DataError naming the classes the files hold and the option that tracks them.
-    """
-    from tracker.sequence import shown_names
-
-    n_cls = sum(c.get(cls, 0) for c in classes.values())
-    others: dict[str, int] = {}
-    for counts in classes.values():
-        for name, n in counts.items():
-            if name != cls:
-                others[name] = others.get(name, 0) + n
-    others = dict(sorted(others.items(), key=lambda item: -item[1]))
-    if n_cls == 0:
-        which = f"{next(iter(classes))}.txt, which holds" if len(classes) == 1 else \
-            f"any of its {len(classes)} detection files, which hold"
-        hint = f"; pass --cls {next(iter(others))} to track those" if others else ""
-        raise DataError(f"--dets {dets_dir}: no {cls} detections in {which} "
-                        f"{_held(others)}{hint}")
-    headline = f"{n_cls:,} {cls} detections"
-    if others:
-        headline += f"; ignored: {_held(others)}"
-    without = [name for name, counts in classes.items() if not counts.get(cls)]
-    if len(without) > MAX_NOTES:
-        notes = [f"no {cls} detections in {len(without)} of {len(classes)} sequences: "
-                 f"{shown_names(without)}"]
-    else:
-        notes = [f"sequence {name}: no {cls} detections ("
-                 f"{'its file holds ' + _held(classes[name]) if classes[name] else 'empty file'})"
-                 for name in without]
-    return [headline, *notes]
 
 
 def tracker_settings(cls: str, model: str | Path | None, overrides: dict[str, Any],

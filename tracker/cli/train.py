@@ -1,9 +1,8 @@
 """Train the learned cost model (detection net, match net, new / end) on labelled sequences.
 
     python -m tracker.train --data ROOT --dets DIR --out runs/NAME [--mode end2end|piecewise]
-        [--seqs 0000,0002] [--val-seqs 0020] [--epochs N] [--window F] [--resume]
-        [--rrd runs/NAME/train.rrd] [--cv K]
-    python -m tracker.train --convert MODEL.pt MODEL.npz
+        [--seqs 0000,0002] [--val-seqs 0020] [--epochs N] [--window F]
+        [--resume | --overwrite] [--rrd runs/NAME/train.rrd] [--cv K]
 
 Writes into ``--out``: ``config.json`` (the effective training configuration, data and command),
 ``checkpoint.pt`` after every epoch (``--resume`` continues from it), ``steps.jsonl`` (one record
@@ -18,18 +17,27 @@ per fold trained on the others, held-out MOTA and matching error after every epo
 ``cv.json`` and each fold's model at its chosen epoch (``fold_K/model.npz``, which
 ``python -m tracker.evaluate_matching --model runs/NAME`` accepts).
 
-``--convert OLD NEW`` writes the model file ``OLD`` (a legacy torch ``model.pt`` of an earlier
-version, or an .npz) as the .npz ``NEW``: the same weights bit for bit, settings and notes, plus
-``notes.converted_from``; nothing is trained (``--data``, ``--dets`` and ``--out`` not needed).
+The run folder follows the writer rule of :mod:`tracker.outputs`, checked before anything is
+loaded: a new or empty folder is trained into; a non-empty folder this command did not write
+(no stamp of ``tracker.train``: a ``tracker.track`` results folder, anything else) is refused,
+and so is one holding entries it did not write; a run of this command is refused unless
+``--resume`` (continue from its ``checkpoint.pt``, which must exist) or ``--overwrite``
+(replace it whole: its entries are removed once the data are loaded and checked, just before
+the new run writes). The folder is stamped when training starts, with every name it will
+write, and again after every epoch, so an interrupted run is still recognised as this
+command's (and ``--resume`` continues it).
 
 ``--rrd PATH`` logs the training to a Rerun recording through the workbench's training observer
 (an entry point of group ``mot_workbench.training_observers``; the core never imports rerun).
+Inside ``--out`` it is one of the run's entries; elsewhere an existing file is replaced only
+when it is a recording and ``--overwrite`` or ``--resume`` is given.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
 import sys
 import time
@@ -37,22 +45,28 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from tracker.cli.common import run_command, split_names
+from tracker.cli.common import class_option, run_command, split_names
 from tracker.errors import DataError
+from tracker.outputs import STAMP
 
 OBSERVER_GROUP = "mot_workbench.training_observers"
+WRITER = "python -m tracker.train"
+CHECKPOINT = "checkpoint.pt"
+#: What a training run writes into its folder (the checkpoint through a ``.tmp`` sibling);
+#: a cross-validation writes CV_ENTRIES and one ``fold_K`` folder per fold.
+RUN_ENTRIES = ("config.json", CHECKPOINT, "checkpoint.tmp", "steps.jsonl", "model.npz")
+CV_ENTRIES = ("config.json", "cv.json")
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m tracker.train",
                                      description=__doc__.split("\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    # --data, --dets and --out are required unless --convert (checked in _run)
-    parser.add_argument("--data", help="dataset root holding training/ (required)")
-    parser.add_argument("--dets", help="folder of detections, one 00NN.txt each (required)")
-    parser.add_argument("--out", help="run folder: checkpoints, model, config (required)")
+    parser.add_argument("--data", required=True, help="dataset root holding training/")
+    parser.add_argument("--dets", required=True,
+                        help="folder of detections, one 00NN.txt each")
+    parser.add_argument("--out", required=True,
+                        help="run folder: checkpoints, model, config")
     parser.add_argument("--seqs", default=None,
                         help="training sequences (default: every labelled one with detections)")
     parser.add_argument("--val-seqs", default=None,
@@ -79,13 +93,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--max-gap", type=int, default=None, metavar="K",
                         help="longest link in frames (both passes; gaps filled up to it; "
                              "windows overlap at least this much), instead of the base model's")
-    parser.add_argument("--resume", action="store_true", help="continue from checkpoint.pt")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the run in --out from its checkpoint.pt")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the run in --out (an earlier run of this command) whole")
     parser.add_argument("--rrd", default=None, help="also log the training to this .rrd")
     parser.add_argument("--cv", type=int, default=0, metavar="K",
                         help="cross-validate over K folds instead of training one model")
-    parser.add_argument("--convert", nargs=2, metavar=("OLD", "NEW"), default=None,
-                        help="write the model file OLD (legacy .pt or .npz) as the .npz NEW, "
-                             "weights unchanged, and exit")
     parser.add_argument("--threads", type=int, default=1,
                         help="torch CPU threads (the nets are small: one is fastest)")
     return parser
@@ -155,45 +169,48 @@ def training_config(args: argparse.Namespace, cls: str):
 
 
 def _run(args: argparse.Namespace) -> int:
-    if args.convert:
-        return _convert(*args.convert)
-    missing = [f"--{name}" for name in ("data", "dets", "out") if getattr(args, name) is None]
-    if missing:
-        raise DataError(f"training needs {', '.join(missing)} (or --convert OLD NEW)")
+    from tracker.outputs import write_manifest, write_stamp
+    from tracker.sequence import check_labelled_inputs
+
+    cls = class_option(args.cls)
+    out, planned = run_folder(args)                 # refused before any work
+    names = split_names(args.seqs)
+    val_names = split_names(args.val_seqs) or []
+    overlap = sorted(set(names or []) & set(val_names))
+    if overlap:
+        raise DataError(f"--seqs and --val-seqs share {', '.join(overlap)}")
+    val_names = check_labelled_inputs(args.data, args.dets, val_names, "training",
+                                      option="--val-seqs") if val_names else []
+    names = check_labelled_inputs(args.data, args.dets, names, "training")
+    if args.seqs is None:
+        names = [n for n in names if n not in val_names]
+        if not names:
+            raise DataError(f"--val-seqs {args.val_seqs}: takes every labelled sequence with "
+                            f"detections; none is left to train on (pass --seqs)")
     import torch
     from tqdm import tqdm
 
-    from tracker.classes import tracked_class
     from tracker.learn.data import load_sequences
 
-    try:
-        cls = tracked_class(args.cls).name
-    except ValueError as exc:
-        raise DataError(f"--cls: {exc}") from None
     torch.set_num_threads(max(1, args.threads))
     config, base = training_config(args, cls)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    names = split_names(args.seqs)
-    val_names = split_names(args.val_seqs) or []
     wants_images = "appearance" in config.net.branches
     crop_px = config.net.crop_px if wants_images else None
-    if names is None:
-        sequences = load_sequences(args.data, args.dets, None, cls, crop_px)
-        sequences = [s for s in sequences if s.name not in val_names]
-    else:
-        overlap = sorted(set(names) & set(val_names))
-        if overlap:
-            raise DataError(f"--seqs and --val-seqs share {', '.join(overlap)}")
-        sequences = load_sequences(args.data, args.dets, names, cls, crop_px)
+    sequences = load_sequences(args.data, args.dets, names, cls, crop_px)
     validation = load_sequences(args.data, args.dets, val_names, cls, crop_px) \
         if val_names else []
+    check_detections(sequences + validation if args.cv else sequences, cls, args.dets)
     command = "python -m tracker.train " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     effective = {"train": config.to_dict(), "data": str(args.data), "dets": str(args.dets),
                  "sequences": [s.name for s in sequences],
                  "validation": [s.name for s in validation], "base_model": base,
                  "command": command}
-    (out / "config.json").write_text(json.dumps(effective, indent=2) + "\n")
+    # Everything is checked: the run starts writing (an earlier run goes with --overwrite).
+    if args.overwrite:
+        clear_run(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_stamp(out, WRITER, planned)
+    write_manifest(out, "config.json", effective)
     observer = load_observer("rrd", args.rrd) if args.rrd else None
     if observer is not None and not validation and not args.cv:
         print("note: --rrd without --val-seqs logs the losses and new / end only (the "
@@ -201,18 +218,103 @@ def _run(args: argparse.Namespace) -> int:
               file=sys.stderr)
     try:
         if args.cv:
-            return _cross_validate(sequences + validation, config, out, args.cv, effective,
+            code = _cross_validate(sequences + validation, config, out, args.cv, effective,
                                    observer)
-        return _train(sequences, validation, config, out, args.resume, effective, observer,
-                      tqdm)
+        else:
+            code = _train(sequences, validation, config, out, args.resume, effective,
+                          observer, tqdm, lambda: write_stamp(out, WRITER, planned))
     finally:
         if observer is not None:
             observer.close()
             print(f"training recording: {args.rrd}")
+    write_stamp(out, WRITER, [name for name in planned if (out / name).exists()])
+    return code
+
+
+def run_folder(args: argparse.Namespace) -> tuple[Path, list[str]]:
+    """The run folder (absolute) and the entries this run will write there, checked by the
+    rule of the module docstring before any work; DataError otherwise (and for an ``--rrd``
+    outside the folder that may not be written)."""
+    from tracker.outputs import check_output_file, check_output_folder
+
+    if args.resume and args.overwrite:
+        raise DataError("--resume continues the run in --out and --overwrite replaces it: "
+                        "pass one of them")
+    if args.resume and args.cv:
+        raise DataError("--resume continues one training run; a cross-validation (--cv) "
+                        "keeps no checkpoint to continue from")
+    if args.cv < 0 or args.cv == 1:
+        raise DataError(f"--cv {args.cv}: needs at least 2 folds")
+    out = Path(os.path.abspath(args.out))
+    planned = list(CV_ENTRIES) + [f"fold_{k + 1}" for k in range(args.cv)] if args.cv \
+        else list(RUN_ENTRIES)
+    # Our own earlier run is accepted here (overwrite=True): --resume or --overwrite decides.
+    check_output_folder(out, True, WRITER)
+    earlier = out.is_dir() and any(p.name != STAMP for p in out.iterdir())
+    if args.resume and not (out / CHECKPOINT).is_file():
+        raise DataError(f"--resume: {out / CHECKPOINT} not found, so there is nothing to "
+                        f"continue; train without --resume to start the run")
+    if earlier and not (args.resume or args.overwrite):
+        raise DataError(f"--out {out}: holds an earlier run of {WRITER}; pass --resume to "
+                        f"continue it, --overwrite to replace it whole, or choose another folder")
+    if args.rrd:
+        rrd = Path(os.path.abspath(args.rrd))
+        if rrd.parent == out:
+            planned.append(rrd.name)
+        elif out in rrd.parents:
+            raise DataError(f"--rrd {rrd}: inside a subfolder of --out; put it in --out "
+                            f"itself or outside it")
+        else:
+            check_output_file(rrd, "--rrd", overwrite=args.overwrite or args.resume,
+                              is_own=is_recording, what="a Rerun recording")
+    return out, planned
+
+
+def is_recording(path: Path) -> bool:
+    """Whether ``path`` starts with rerun's file magic (``RRF2``): a recording --rrd may
+    replace."""
+    with open(path, "rb") as f:
+        return f.read(4) == b"RRF2"
+
+
+def clear_run(out: Path) -> None:
+    """Remove an earlier run of this command from ``out`` (--overwrite): the entries its stamp
+    lists (checked by :func:`run_folder`: nothing else is there)."""
+    import shutil
+
+    from tracker.outputs import read_stamp, remove_entry
+
+    stamp = read_stamp(out) if out.is_dir() else None
+    for name in (stamp or {}).get("entries", []):
+        entry = out / name
+        if entry.parent == out and (entry.exists() or entry.is_symlink()):
+            if entry.is_dir() and not entry.is_symlink():
+                shutil.rmtree(entry)
+            else:
+                remove_entry(entry)
+
+
+def check_detections(sequences: list, cls: str, dets: str | Path) -> None:
+    """DataError when no sequence has the two detections of ``cls`` a training window needs
+    (empty detection files, or files of another class), naming the files and what they hold;
+    a note for each sequence without any, when others have some."""
+    from tracker.sequence import Sequence, detections_summary
+
+    if all(len(s.detections) >= 2 for s in sequences):
+        return
+    # Only now are the files read again, for the classes they hold (small: a few hundred kB).
+    classes = {s.name: Sequence(s.root, s.name, s.dets_dir).detections.class_counts()
+               for s in sequences}
+    summary = detections_summary(classes, cls, dets, verb="train on")   # DataError: none
+    if not any(len(s.detections) >= 2 for s in sequences):
+        raise DataError(f"--dets {dets}: {summary[0]} in {len(sequences)} training "
+                        f"sequence(s): a training window needs two in one sequence")
+    for line in summary[1:]:
+        print(f"note: {line}", file=sys.stderr)
 
 
 def _train(sequences, validation, config, out: Path, resume: bool, effective: dict,
-           observer, tqdm) -> int:
+           observer, tqdm, stamp) -> int:
     from tracker.costs.learned import save_learned_model
     from tracker.learn.train import train
 
@@ -238,6 +340,7 @@ def _train(sequences, validation, config, out: Path, resume: bool, effective: di
                            f"{v['fn']}, matching error {100 * v['matching_error']:.2f} %")
             if observer is not None:
                 observer.on_epoch(record)
+            stamp()
 
         result = train(sequences, config, validation or None, on_step=on_step,
                        on_epoch=on_epoch, checkpoint_dir=out, resume=resume,
@@ -256,32 +359,10 @@ def _train(sequences, validation, config, out: Path, resume: bool, effective: di
     return 0
 
 
-def _convert(source: str, target: str) -> int:
-    """--convert: the model file ``source`` as the .npz ``target`` (weights unchanged)."""
-    from tracker.costs.learned import convert_learned_file, read_learned_file
-    from tracker.outputs import check_output_file
-
-    if Path(target).suffix != ".npz":
-        raise DataError(f"--convert {target}: the new model file's name must end in .npz")
-    path = check_output_file(target, "--convert", what="a converted model")
-    if path.resolve() == Path(source).resolve():
-        raise DataError(f"--convert {source} {target}: the new file would replace the old")
-    data = convert_learned_file(source, path)
-    written = read_learned_file(path)
-    # Checked, not assumed: the file read back holds exactly the weights read from the source.
-    same = list(written.state) == list(data.state) and all(
-        np.array_equal(written.state[k], v) for k, v in data.state.items())
-    if not same:
-        raise RuntimeError(f"{path}: the weights read back differ from {source}")
-    print(f"wrote {path} ({data.kind} -> npz, {len(data.state)} arrays, "
-          f"{sum(v.size for v in data.state.values())} weights, identical; branches "
-          f"{', '.join(data.net_config.branches)})")
-    return 0
-
-
 def _cross_validate(sequences, config, out: Path, k: int, effective: dict, observer) -> int:
     from tracker.costs.learned import save_learned_model
     from tracker.learn.cv import cross_validate, default_folds
+    from tracker.outputs import write_manifest
 
     folds = default_folds(sequences, k)
     on_step = observer.on_step if observer is not None else None
@@ -295,7 +376,7 @@ def _cross_validate(sequences, config, out: Path, k: int, effective: dict, obser
         save_learned_model(out / f"fold_{i + 1}" / "model.npz", fold.models[epoch],
                            fold.trackers[epoch].to_dict(), notes)
     report = cv_report(result, folds)
-    (out / "cv.json").write_text(json.dumps(report, indent=2) + "\n")
+    write_manifest(out, "cv.json", report)
     nested = report["nested"]
     print(f"cross-validated ({len(folds)} folds, epochs chosen on the other folds): MOTA "
           f"{100 * nested['mota']:.2f} % IDS {nested['ids']} FP {nested['fp']} FN "

@@ -42,7 +42,10 @@ def load_result_dirs(data_root: str | Path, results_dir: str | Path, seqs: list[
     for name in seqs:
         label_path = label_dir / f"{name}.txt"
         if not label_path.is_file():
-            raise DataError(f"{label_path}: label file not found (sequence {name})")
+            from tracker.sequence import labelled_sequences, shown_names
+
+            raise DataError(f"{label_path}: label file not found (sequence {name}; labelled "
+                            f"sequences: {shown_names(labelled_sequences(root)) or 'none'})")
         sequence = Sequence(root, name)
         result_path = results_dir / f"{name}.txt"
         if not result_path.is_file():
