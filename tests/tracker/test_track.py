@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from dataclasses import replace
 
 import numpy as np
@@ -286,10 +287,16 @@ def test_cli_bad_input_exits_2(kitti_root, tmp_path, capsys):
     assert main(["--data", str(kitti_root), "--dets", str(tmp_path / "dets"),
                  "--out", str(tmp_path / "out")]) == 2
     assert "score" in capsys.readouterr().err
-    # An empty detection file is a sequence without detections: an empty result file.
+    # An empty detection file is a sequence without detections: an empty result file (and a
+    # note), when the run has detections elsewhere; a run without any is refused.
     (tmp_path / "dets" / "0000.txt").write_text("")
     assert main(["--data", str(kitti_root), "--dets", str(tmp_path / "dets"),
+                 "--out", str(tmp_path / "out")]) == 2
+    assert "no Car detections in 0000.txt (an empty file)" in capsys.readouterr().err
+    shutil.copy(kitti_root / "detections" / "pointrcnn" / "Car" / "0002.txt", tmp_path / "dets")
+    assert main(["--data", str(kitti_root), "--dets", str(tmp_path / "dets"),
                  "--out", str(tmp_path / "out")]) == 0
+    assert "note: sequence 0000: no Car detections (empty file)" in capsys.readouterr().err
     assert (tmp_path / "out" / "0000.txt").read_text() == ""
 
 
