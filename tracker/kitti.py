@@ -24,6 +24,21 @@ Reading is strict, and every error names the file, the line and the field: integ
 number finite, class names known (any case); detections must carry a score and lie inside the
 plausible range of :func:`tracker.boxes.check_detection_limits`. Files are read through
 :mod:`tracker.textfile` (UTF-8 text, in chunks).
+
+Repeated rows are refused, naming the line of the repeat and of the first occurrence:
+
+- a label or result file holds one row per (frame, track id): a track is one object, seen once
+  per frame. A second row of the same track in a frame (a line pasted twice, two objects
+  given one id) would let the devkit match it as a second object; the labels of the KITTI
+  train split have none. DontCare rows (track id -1) may repeat.
+- a detection file lists each detection once: a row equal to an earlier one in every field
+  (frame, class, boxes, score) is an error, not dropped. Two detections of one object with
+  the same score cannot be told apart by any tracker: the duplicate becomes a false positive
+  or a second track (MOTA -171 % on the train split with every row doubled). Exact repeats
+  do not come from a detector (its near-duplicates differ in the box or the score) but from
+  a file written twice or a bad merge, after which the rest of the file is suspect too, so
+  the file is refused rather than silently repaired. The PointRCNN files of the train split
+  have none.
 """
 
 from __future__ import annotations
@@ -245,10 +260,72 @@ def load_tracking_file(path: str | Path, max_frame: int | None = None,
     The rows keep the file's order (the devkit's matching depends on it). ``max_frame``: the
     last frame of the sequence, when known; a row beyond it is an error (``frames_source`` says
     where the bound came from, for the message). Raises :class:`DataError` naming the file, line
-    and field on malformed input.
+    and field on malformed input, and for a second row of one track in one frame (module
+    docstring).
     """
     path = Path(path)
-    return _tracking_boxes(_tracking_table(path, "tracking file", max_frame, frames_source))
+    table = _tracking_table(path, "tracking file", max_frame, frames_source)
+    _check_one_row_per_track(table)
+    return _tracking_boxes(table)
+
+
+def _check_one_row_per_track(table: _Table) -> None:
+    """DataError at the first line (in file order) that repeats the (frame, track id) of an
+    earlier line; track id -1 (DontCare) may repeat."""
+    c = table.columns
+    rows = np.flatnonzero(c["track_id"] >= 0)
+    if len(rows) < 2:
+        return
+    order = rows[np.lexsort((rows, c["track_id"][rows], c["frame"][rows]))]
+    same = (np.diff(c["frame"][order]) == 0) & (np.diff(c["track_id"][order]) == 0)
+    if not same.any():
+        return
+    # The repeat that comes first in the file, and the first row of its (frame, id).
+    hits = np.flatnonzero(same)
+    repeat = int(order[hits + 1].min())
+    first = int(np.flatnonzero((c["frame"] == c["frame"][repeat])
+                               & (c["track_id"] == c["track_id"][repeat]))[0])
+    raise DataError(f"{table.where(repeat)}: track {int(c['track_id'][repeat])} is already "
+                    f"in frame {int(c['frame'][repeat])} (line {int(table.line[first])}); a "
+                    f"label or result file has one row per track and frame")
+
+
+def _check_no_repeated_rows(table: _Table) -> None:
+    """DataError at the first line (in file order) equal in every field to an earlier line.
+
+    Vectorised: a 64-bit hash of each row's values, the rows sorted by it, and neighbours with
+    equal hashes compared field by field (a hash collision is never taken for a repeat).
+    """
+    n = len(table.line)
+    if n < 2:
+        return
+    columns = []
+    for name, values in table.columns.items():
+        if name == "type":
+            known = np.array(sorted(KITTI_CLASSES))
+            values = np.searchsorted(known, values)
+        columns.append(np.ascontiguousarray(values).view(np.uint64) if values.dtype.itemsize
+                       == 8 else values.astype(np.uint64))
+    h = np.full(n, 0xCBF29CE484222325, np.uint64)
+    for bits in columns:
+        h ^= bits
+        h *= np.uint64(0x100000001B3)
+        h ^= h >> np.uint64(29)
+    order = np.argsort(h, kind="stable")
+    candidate = np.flatnonzero(h[order][1:] == h[order][:-1])
+    if len(candidate) == 0:
+        return
+    a, b = order[candidate], order[candidate + 1]
+    equal = np.ones(len(candidate), bool)
+    for bits in columns:
+        equal &= bits[a] == bits[b]
+    if not equal.any():
+        return
+    first, repeat = np.minimum(a, b)[equal], np.maximum(a, b)[equal]
+    k = int(np.argmin(repeat))
+    raise DataError(f"{table.where(int(repeat[k]))}: the same detection as line "
+                    f"{int(table.line[first[k]])} (every field repeated: was the file written "
+                    f"twice?); a detection file lists each detection once")
 
 
 _LINE_FORMAT = ("%d %d %s %s %d %.6f %.6f %.6f %.6f %.6f %.6f %.6f %.6f %.6f %.6f %.6f %.6f")
@@ -309,8 +386,9 @@ def load_detections(path: str | Path, max_frame: int | None = None,
 
     Every row needs a score (a file without the score column, e.g. a label file, is an error
     naming the format it was read as) and must lie in the plausible range of
-    :func:`tracker.boxes.check_detection_limits`; ``max_frame`` as in
-    :func:`load_tracking_file`. Returns boxes with ``track_id == -1`` and the detector score;
+    :func:`tracker.boxes.check_detection_limits`; a row that repeats an earlier one in every
+    field is an error (module docstring); ``max_frame`` as in :func:`load_tracking_file`.
+    Returns boxes with ``track_id == -1`` and the detector score;
     DontCare rows dropped; sorted by frame (stable).
     """
     path = Path(path)
@@ -327,6 +405,7 @@ def load_detections(path: str | Path, max_frame: int | None = None,
             r = int(np.argmax(unknown))
             raise DataError(f"{table.where(r)}: field type_id: unknown class id "
                             f"{int(c['type_id'][r])} (1 Pedestrian, 2 Car, 3 Cyclist)")
+        _check_no_repeated_rows(table)
         names = np.array([POINTRCNN_TYPE_IDS[i] for i in ids.tolist()], dtype="<U16")
         cls_col = names[np.searchsorted(ids, c["type_id"])]
         boxes = _build(table, True, frame=c["frame"], cls_name=cls_col, **_boxes_columns(c))
@@ -342,6 +421,7 @@ def load_detections(path: str | Path, max_frame: int | None = None,
             raise DataError(f"{table.where(r)}: no score column: read as "
                             f"{DETECTION_FORMATS[fmt]}, got {int(table.n_fields[r])} fields; "
                             f"detections need a score (is this a label folder?)")
+        _check_no_repeated_rows(table)
         if fmt == "object":
             c = table.columns
             boxes = _build(table, True, frame=c["frame"], cls_name=c["type"],

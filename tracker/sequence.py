@@ -298,8 +298,9 @@ def check_data_root(root: str | Path, split: str = "training", option: str = "--
                         f"{split}/label_02 ...)")
     calib = root / split / "calib"
     if not calib.is_dir():
+        above = f"; did you mean {root.parent}?" if (root / "calib").is_dir() else ""
         raise DataError(f"{option} {root}: not a dataset root (no {split}/calib folder; a root "
-                        f"holds {split}/calib, {split}/label_02 ...)")
+                        f"holds {split}/calib, {split}/label_02 ...){above}")
     names = list_sequences(root, split)
     if not names:
         raise DataError(f"{option} {root}: no sequences (no {calib}/*.txt calibration file)")

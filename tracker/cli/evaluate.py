@@ -122,9 +122,9 @@ def _run(args: argparse.Namespace) -> int:
         unlabelled = [n for n in names if n not in labelled]
         names = [n for n in names if n in labelled]
         if not names:
-            raise DataError(f"--data {args.data}: none of the run's sequences "
-                            f"({shown_names(unlabelled)}, {results / 'config.json'}) has a label "
-                            f"file; labelled sequences: {shown_names(labelled) or 'none'}")
+            raise DataError(f"--data {args.data}: none of the sequences "
+                            f"{results / 'config.json'} lists ({shown_names(unlabelled)}) has "
+                            f"a label file; labelled sequences: {shown_names(labelled) or 'none'}")
         if unlabelled:
             print(f"note: no labels for {', '.join(unlabelled)} in {args.data}: evaluating "
                   f"the run's other {len(names)} sequence(s)", file=sys.stderr)

@@ -161,12 +161,16 @@ def tracker_settings(cls: str, model: str | Path | None, overrides: dict[str, An
     if choice.note:
         print(f"note: {choice.note}", file=sys.stderr)
     config = choice.config or TrackerConfig()
-    changes: dict[str, Any] = {"cls": cls}
-    changes.update({name: value for name, value in overrides.items() if value is not None})
+    given = {name: value for name, value in overrides.items() if value is not None}
     try:
-        config = replace(config, **changes)
+        config = replace(config, cls=cls)
     except ValueError as exc:
         raise DataError(str(exc)) from None
+    try:
+        config = replace(config, **given)
+    except ValueError as exc:
+        options = " ".join(f"--{name} {value}" for name, value in given.items())
+        raise DataError(f"{options}: {exc}") from None
     return choice.model, config, choice.path
 
 

@@ -46,7 +46,7 @@ from pathlib import Path
 from typing import Any
 
 from tracker.cli.common import class_option, run_command, split_names
-from tracker.errors import DataError
+from tracker.errors import DataError, check_int, check_number
 from tracker.outputs import STAMP
 
 OBSERVER_GROUP = "mot_workbench.training_observers"
@@ -56,6 +56,14 @@ CHECKPOINT = "checkpoint.pt"
 #: a cross-validation writes CV_ENTRIES and one ``fold_K`` folder per fold.
 RUN_ENTRIES = ("config.json", CHECKPOINT, "checkpoint.tmp", "steps.jsonl", "model.npz")
 CV_ENTRIES = ("config.json", "cv.json")
+#: The range of each training option: (TrainConfig field, lowest, highest), checked before any
+#: work (the optimiser's own check is an internal error; a stride of 0 never moves).
+OPTION_RANGES: dict[str, tuple[str, float, float]] = {
+    "epochs": ("epochs", 0, 10_000), "window": ("window", 2, 2_000),
+    "stride": ("stride", 1, 2_000), "batch": ("batch_windows", 1, 10_000),
+    "lr": ("lr", 0.0, 10.0), "weight_decay": ("weight_decay", 0.0, 1.0),
+    "seed": ("seed", 0, 2**63 - 1), "pretrain_epochs": ("pretrain_epochs", 0, 10_000),
+}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -144,20 +152,31 @@ def training_config(args: argparse.Namespace, cls: str):
                           first_pass_max_gap=args.max_gap, interpolate_max_gap=args.max_gap,
                           overlap=max(tracker.overlap, args.max_gap))
     changes: dict[str, Any] = {"mode": args.mode, "tracker": tracker}
-    for option, name in (("epochs", "epochs"), ("window", "window"), ("stride", "stride"),
-                         ("batch", "batch_windows"), ("lr", "lr"),
-                         ("weight_decay", "weight_decay"), ("seed", "seed"),
-                         ("pretrain_epochs", "pretrain_epochs")):
-        if getattr(args, option) is not None:
-            changes[name] = getattr(args, option)
+    for option, (name, low, high) in OPTION_RANGES.items():
+        value = getattr(args, option)
+        if value is None:
+            continue
+        flag = f"--{option.replace('_', '-')}"
+        try:
+            if isinstance(low, int):
+                check_int(flag, value, low, high)
+            else:
+                check_number(flag, value, low, maximum=high, positive=option == "lr")
+        except DataError as exc:
+            raise DataError(f"{exc} (range {low}..{high})") from None
+        changes[name] = value
     if args.task_weights:
         try:
             weights = tuple(float(x) for x in args.task_weights.split(","))
+            if len(weights) != 3:
+                raise ValueError
+            for name, weight in zip(("det", "link", "new_end"), weights, strict=True):
+                check_number(f"--task-weights {name}", weight, 0, maximum=1e3)
+        except DataError as exc:
+            raise DataError(f"{exc} (range 0..1000)") from None
         except ValueError:
-            raise DataError(f"--task-weights {args.task_weights!r}: three numbers") from None
-        if len(weights) != 3:
             raise DataError(f"--task-weights {args.task_weights!r}: three numbers "
-                            f"(det,link,new_end)")
+                            f"(det,link,new_end)") from None
         changes["task_weights"] = weights
     try:
         net = NetConfig()

@@ -49,7 +49,11 @@ def load_result_dirs(data_root: str | Path, results_dir: str | Path, seqs: list[
         sequence = Sequence(root, name)
         result_path = results_dir / f"{name}.txt"
         if not result_path.is_file():
-            raise DataError(f"{result_path}: result file not found (sequence {name})")
+            from tracker.sequence import shown_names
+
+            found = shown_names(p.stem for p in results_dir.glob("*.txt")) or "none"
+            raise DataError(f"{result_path}: result file not found (sequence {name}; result "
+                            f"files there: {found}; --seqs names the sequences to evaluate)")
         n, source = sequence.frame_count
         gt[name] = sequence.gt
         num_frames[name] = n
