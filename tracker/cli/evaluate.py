@@ -106,6 +106,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _run(args: argparse.Namespace) -> int:
     from tracker.metrics import EvalConfig, evaluate_dirs
     from tracker.metrics.io import results_settings, unlisted_result_files
+    from tracker.outputs import read_stamp
     from tracker.sequence import check_data_root, labelled_sequences, shown_names
 
     if args.iou is not None and not 0.0 < args.iou <= 1.0:
@@ -117,6 +118,11 @@ def _run(args: argparse.Namespace) -> int:
     if not results.is_dir():
         raise DataError(f"--results {results}: no such folder" if not results.exists()
                         else f"--results {results}: not a folder of result files")
+    if not any(results.glob("*.txt")):
+        stamp = read_stamp(results)
+        what = f"it is an output of {stamp['written_by']}" if stamp else \
+            "python -m tracker.track writes them"
+        raise DataError(f"--results {results}: no result files (00NN.txt) in the folder; {what}")
     cls, names = results_settings(results, args.cls, names)
     if args.seqs is None and names is not None:       # the manifest's sequences
         unlabelled = [n for n in names if n not in labelled]
