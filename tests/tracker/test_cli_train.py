@@ -1,0 +1,156 @@
+"""python -m tracker.train follows the writer rule: a folder it did not write is refused before
+any work, its own run is continued (--resume, which needs the checkpoint) or replaced whole
+(--overwrite); bad options and inputs are one line, exit 2. Also evaluate_matching's wording."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from tests.test_reliability import assert_user_error, listing, run_cli, write_root
+from tracker.outputs import read_stamp, write_stamp
+
+WRITER = "python -m tracker.train"
+QUICK = ("--epochs", "1", "--window", "8", "--branches", "geometry")
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory) -> tuple[Path, Path]:
+    """Two labelled 30-frame sequences: (root, detections folder)."""
+    root = tmp_path_factory.mktemp("train") / "data"
+    return root, write_root(root, {"0000": 30, "0001": 30}, labels=True)
+
+
+def train(world, out, *args, dets=None):
+    root, default_dets = world
+    return run_cli("tracker.train", "--data", root, "--dets", dets or default_dets, "--out",
+                   out, *args, timeout=600)
+
+
+def snapshot(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()}
+
+
+def fake_run(folder: Path, checkpoint: bool = True) -> Path:
+    """A folder as an (interrupted) training run leaves it: stamped by tracker.train."""
+    folder.mkdir(parents=True)
+    (folder / "config.json").write_text('{"train": {}}\n')
+    if checkpoint:
+        (folder / "checkpoint.pt").write_bytes(b"not really")
+    write_stamp(folder, WRITER, ["steps.jsonl", "model.npz"])
+    return folder
+
+
+def test_a_results_folder_is_refused_before_any_work(world, tmp_path):
+    """It replaced a tracker.track folder's config.json. The folder is checked first: even a
+    --dets that does not exist is not reached."""
+    root, dets = world
+    out = tmp_path / "results"
+    assert run_cli("tracker.track", "--data", root, "--dets", dets, "--out",
+                   out).returncode == 0
+    before = snapshot(out)
+    proc = train(world, out, dets=tmp_path / "nowhere")
+    assert_user_error(proc, f"--out {out}", "written by python -m tracker.track",
+                      "never replaces it")
+    assert snapshot(out) == before
+
+
+def test_an_earlier_run_needs_resume_or_overwrite(world, tmp_path):
+    run = fake_run(tmp_path / "run")
+    before = snapshot(run)
+    assert_user_error(train(world, run), "holds an earlier run of python -m tracker.train",
+                      "pass --resume to continue it, --overwrite to replace it whole")
+    assert snapshot(run) == before
+    (run / "notes.txt").write_text("mine")          # something the trainer never wrote
+    assert_user_error(train(world, run, "--overwrite"), "holds notes.txt",
+                      "never replaced")
+    assert (run / "notes.txt").read_text() == "mine" and snapshot(run)["config.json"] == \
+        before["config.json"]
+
+
+def test_resume_refuses_a_missing_checkpoint(world, tmp_path):
+    """--resume without a checkpoint silently started from scratch."""
+    assert_user_error(train(world, tmp_path / "new", "--resume"),
+                      f"--resume: {tmp_path / 'new' / 'checkpoint.pt'} not found",
+                      "train without --resume to start")
+    assert not (tmp_path / "new").exists()
+    run = fake_run(tmp_path / "run", checkpoint=False)
+    assert_user_error(train(world, run, "--resume"), "checkpoint.pt not found")
+
+
+@pytest.mark.parametrize("args, snippet", [
+    (("--resume", "--overwrite"), "pass one of them"),
+    (("--resume", "--cv", "2"), "keeps no checkpoint"),
+    (("--cv", "1"), "--cv 1: needs at least 2 folds"),
+    (("--lr", "-1"), "--lr must be >= 0, got -1"),
+    (("--stride", "0"), "--stride must be >= 1"),
+    (("--task-weights", "nan,1,1"), "--task-weights det must be a finite number"),
+    (("--seqs", "0000,0003"), "0003.txt: label file not found (sequence 0003; training needs "
+                              "labels; sequences with labels and detections: 0000, 0001)"),
+    (("--val-seqs", "0000,0001"), "none is left to train on"),
+])
+def test_bad_options_are_one_line(world, tmp_path, args, snippet):
+    assert_user_error(train(world, tmp_path / "run", *args), snippet)
+    assert not (tmp_path / "run").exists()
+
+
+def test_an_rrd_that_is_not_a_recording_is_never_replaced(world, tmp_path):
+    notes = tmp_path / "notes.rrd"
+    notes.write_text("precious")
+    assert_user_error(train(world, tmp_path / "run", "--rrd", notes),
+                      "exists and is not a Rerun recording")
+    assert notes.read_text() == "precious"
+
+
+def test_empty_detection_files_are_refused_naming_the_file(world, tmp_path):
+    """Training on empty detection files was an internal error (exit 1)."""
+    dets = tmp_path / "dets"
+    dets.mkdir()
+    for name in ("0000", "0001"):
+        (dets / f"{name}.txt").write_text("")
+    assert_user_error(train(world, tmp_path / "run", dets=dets),
+                      f"--dets {dets}: no Car detections in the 2 detection files of the run "
+                      f"(all empty)")
+    assert_user_error(train(world, tmp_path / "run", "--seqs", "0001", dets=dets),
+                      "no Car detections in 0001.txt (an empty file)")
+    assert not (tmp_path / "run").exists()
+
+
+def test_evaluate_matching_says_what_it_needs(world, tmp_path):
+    root, dets = world
+    proc = run_cli("tracker.evaluate_matching", "--data", root, "--dets", dets, "--seqs",
+                   "0000,0004")
+    line = assert_user_error(proc, "0004.txt: label file not found",
+                             "the matching evaluation needs labels")
+    assert "training needs" not in line
+
+
+@pytest.mark.slow
+def test_a_run_is_stamped_resumed_and_overwritten_whole(world, tmp_path):
+    run = tmp_path / "run"
+    first = train(world, run, *QUICK)
+    assert first.returncode == 0, first.stderr
+    stamp = read_stamp(run)
+    assert stamp["written_by"] == WRITER
+    assert set(stamp["entries"]) == set(listing(run)) >= {"config.json", "checkpoint.pt",
+                                                          "steps.jsonl", "model.npz"}
+    root, dets = world
+    assert_user_error(run_cli("tracker.track", "--data", root, "--dets", dets, "--out", run),
+                      "written by python -m tracker.train")
+    steps = (run / "steps.jsonl").read_text().splitlines()
+    resumed = train(world, run, "--resume", "--epochs", "2", "--window", "8", "--branches",
+                    "geometry")
+    assert resumed.returncode == 0, resumed.stderr
+    more = (run / "steps.jsonl").read_text().splitlines()
+    assert more[:len(steps)] == steps and len(more) > len(steps)     # continued, not redone
+    cv = train(world, tmp_path / "cv", "--cv", "2", *QUICK)
+    assert cv.returncode == 0, cv.stderr
+    assert {"cv.json", "fold_1", "fold_2"} <= set(listing(tmp_path / "cv"))
+    again = train(world, tmp_path / "cv", "--overwrite", *QUICK)
+    assert again.returncode == 0, again.stderr
+    assert listing(tmp_path / "cv") == sorted(stamp["entries"])     # nothing of the CV left
+    assert len((tmp_path / "cv" / "steps.jsonl").read_text().splitlines()) == len(steps)
+    assert json.loads((tmp_path / "cv" / "config.json").read_text())["sequences"] == \
+        ["0000", "0001"]
