@@ -132,13 +132,21 @@ class BoxesCam:
         return cls.create(xyz_cam_m=np.zeros((0, 3)), hwl_m=np.zeros((0, 3)), rotation_y_rad=[])
 
     @classmethod
-    def concatenate(cls, parts: SequenceABC[BoxesCam]) -> BoxesCam:
+    def concatenate(cls, parts: SequenceABC[BoxesCam], order: np.ndarray | None = None
+                    ) -> BoxesCam:
+        """The rows of ``parts`` one after the other; with ``order`` (indices into that
+        concatenation), in that order, gathered one column at a time, so the unordered
+        concatenation is never held whole beside the ordered one (a sequence's tracks are
+        a few hundred MB)."""
         parts = [p for p in parts if len(p)]
         if not parts:
             return cls.empty()
-        return cls(**{
-            f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)
-        })
+        columns = {}
+        for f in fields(cls):
+            column = np.concatenate([getattr(p, f.name) for p in parts])
+            columns[f.name] = column if order is None else column[order]
+            del column
+        return cls(**columns)
 
     def validate(self) -> None:
         """Raise :class:`BoxesError` on inconsistent shapes, NaN or non-positive sizes."""

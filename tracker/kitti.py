@@ -27,10 +27,13 @@ plausible range of :func:`tracker.boxes.check_detection_limits`. Files are read 
 
 Repeated rows are refused, naming the line of the repeat and of the first occurrence:
 
-- a label or result file holds one row per (frame, track id): a track is one object, seen once
-  per frame. A second row of the same track in a frame (a line pasted twice, two objects
-  given one id) would let the devkit match it as a second object; the labels of the KITTI
-  train split have none. DontCare rows (track id -1) may repeat.
+- a label or result file holds one row per (frame, track id, class): a track is one object,
+  seen once per frame. A second row of the same track in a frame (a line pasted twice, two
+  objects given one id) would let the devkit match it as a second object (the devkit itself
+  refuses such results); the labels of the KITTI train split have none. The class is part of
+  the key because the devkit evaluates each class on its own: a submission that joins the
+  results of per-class trackers may reuse an id across classes. DontCare rows (track id -1)
+  may repeat.
 - a detection file lists each detection once: a row equal to an earlier one in every field
   (frame, class, boxes, score) is an error, not dropped. Two detections of one object with
   the same score cannot be told apart by any tracker: the duplicate becomes a false positive
@@ -270,24 +273,31 @@ def load_tracking_file(path: str | Path, max_frame: int | None = None,
 
 
 def _check_one_row_per_track(table: _Table) -> None:
-    """DataError at the first line (in file order) that repeats the (frame, track id) of an
-    earlier line; track id -1 (DontCare) may repeat."""
+    """DataError at the first line (in file order) that repeats the (frame, track id, class)
+    of an earlier line; track id -1 (DontCare) may repeat."""
     c = table.columns
     rows = np.flatnonzero(c["track_id"] >= 0)
     if len(rows) < 2:
         return
-    order = rows[np.lexsort((rows, c["track_id"][rows], c["frame"][rows]))]
-    same = (np.diff(c["frame"][order]) == 0) & (np.diff(c["track_id"][order]) == 0)
+    frame, track, cls = c["frame"][rows], c["track_id"][rows], _class_codes(c["type"][rows])
+    order = np.lexsort((rows, cls, track, frame))
+    same = ((np.diff(frame[order]) == 0) & (np.diff(track[order]) == 0)
+            & (np.diff(cls[order]) == 0))
     if not same.any():
         return
-    # The repeat that comes first in the file, and the first row of its (frame, id).
-    hits = np.flatnonzero(same)
-    repeat = int(order[hits + 1].min())
-    first = int(np.flatnonzero((c["frame"] == c["frame"][repeat])
-                               & (c["track_id"] == c["track_id"][repeat]))[0])
-    raise DataError(f"{table.where(repeat)}: track {int(c['track_id'][repeat])} is already "
-                    f"in frame {int(c['frame'][repeat])} (line {int(table.line[first])}); a "
-                    f"label or result file has one row per track and frame")
+    # The repeat that comes first in the file, and the first row of its (frame, id, class).
+    at = int(order[np.flatnonzero(same) + 1].min())
+    key = (frame == frame[at]) & (track == track[at]) & (cls == cls[at])
+    repeat, first = int(rows[at]), int(rows[np.flatnonzero(key)[0]])
+    raise DataError(f"{table.where(repeat)}: track {int(c['track_id'][repeat])} "
+                    f"({c['type'][repeat]}) is already in frame {int(c['frame'][repeat])} (line "
+                    f"{int(table.line[first])}); a label or result file has one row per track "
+                    f"and frame")
+
+
+def _class_codes(names: np.ndarray) -> np.ndarray:
+    """(N,) int64 index of each KITTI class name (canonical spelling) in the sorted table."""
+    return np.searchsorted(np.array(sorted(KITTI_CLASSES)), names).astype(np.int64)
 
 
 def _check_no_repeated_rows(table: _Table) -> None:
@@ -302,8 +312,7 @@ def _check_no_repeated_rows(table: _Table) -> None:
     columns = []
     for name, values in table.columns.items():
         if name == "type":
-            known = np.array(sorted(KITTI_CLASSES))
-            values = np.searchsorted(known, values)
+            values = _class_codes(values)
         columns.append(np.ascontiguousarray(values).view(np.uint64) if values.dtype.itemsize
                        == 8 else values.astype(np.uint64))
     h = np.full(n, 0xCBF29CE484222325, np.uint64)
@@ -329,6 +338,8 @@ def _check_no_repeated_rows(table: _Table) -> None:
 
 
 _LINE_FORMAT = ("%d %d %s %s %d %.6f %.6f %.6f %.6f %.6f %.6f %.6f %.6f %.6f %.6f %.6f %.6f")
+#: Rows converted to text at a time by :func:`write_tracking_file`.
+WRITE_CHUNK_ROWS = 1 << 16
 
 
 def write_tracking_file(path: str | Path, boxes: BoxesCam, *, with_score: bool = True) -> None:
@@ -336,20 +347,26 @@ def write_tracking_file(path: str | Path, boxes: BoxesCam, *, with_score: bool =
 
     Rows are written sorted by frame (stable), with single spaces, as the devkit expects. One
     printf-style template over whole columns (``.tolist()`` converts each column at once):
-    five times faster than formatting field by field, the same bytes.
+    five times faster than formatting field by field, the same bytes. The columns are
+    converted :data:`WRITE_CHUNK_ROWS` rows at a time: as Python objects a million rows take
+    about 600 MB (17 lists of a million floats), a chunk a few MB.
     """
     order = np.argsort(boxes.frame, kind="stable")
-    b = boxes[order]
-    columns = [b.frame.tolist(), b.track_id.tolist(), b.cls.tolist(),
-               [format(t, "g") for t in b.truncation.tolist()], b.occlusion.tolist(),
-               b.alpha_rad.tolist(), *b.box2d_px.T.tolist(), *b.hwl_m.T.tolist(),
-               *b.xyz_cam_m.T.tolist(), b.rotation_y_rad.tolist()]
     template = _LINE_FORMAT + (" %.6f" if with_score else "") + "\n"
-    if with_score:
-        columns.append(b.score.tolist())
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("".join(template % row for row in zip(*columns, strict=True)))
+    with path.open("w") as out:
+        for start in range(0, len(order), WRITE_CHUNK_ROWS):
+            rows = order[start:start + WRITE_CHUNK_ROWS]
+            columns = [boxes.frame[rows].tolist(), boxes.track_id[rows].tolist(),
+                       boxes.cls[rows].tolist(),
+                       [format(t, "g") for t in boxes.truncation[rows].tolist()],
+                       boxes.occlusion[rows].tolist(), boxes.alpha_rad[rows].tolist(),
+                       *boxes.box2d_px[rows].T.tolist(), *boxes.hwl_m[rows].T.tolist(),
+                       *boxes.xyz_cam_m[rows].T.tolist(), boxes.rotation_y_rad[rows].tolist()]
+            if with_score:
+                columns.append(boxes.score[rows].tolist())
+            out.write("".join(template % row for row in zip(*columns, strict=True)))
 
 
 def write_results(path: str | Path, tracks: BoxesCam) -> None:
@@ -430,8 +447,13 @@ def load_detections(path: str | Path, max_frame: int | None = None,
         else:
             boxes = _tracking_boxes(table, detections=True)
             boxes = boxes.replace(track_id=np.full(len(boxes), -1, np.int64))
-    boxes = boxes[~boxes.is_dontcare]
-    return boxes[np.argsort(boxes.frame, kind="stable")]
+    # Copies only where rows change (a million detections are 200 MB a copy).
+    dontcare = boxes.is_dontcare
+    if dontcare.any():
+        boxes = boxes[~dontcare]
+    if np.any(boxes.frame[1:] < boxes.frame[:-1]):
+        boxes = boxes[np.argsort(boxes.frame, kind="stable")]
+    return boxes
 
 
 def write_detections(path: str | Path, boxes: BoxesCam, fmt: str = "pointrcnn") -> None:

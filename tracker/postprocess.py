@@ -64,10 +64,14 @@ def postprocess_tracks(tracks: BoxesCam, min_track_length: int = 1,
     """
     if len(tracks) == 0:
         return tracks
+    # Memory: this runs on a whole sequence's tracks (200 bytes a row), so whole copies are
+    # made only where rows change: none when no track is dropped, one for the output order.
     ids, index, counts = np.unique(tracks.track_id, return_inverse=True, return_counts=True)
     mean_score = np.bincount(index, weights=tracks.score) / counts
-    good = (counts >= min_track_length) & (mean_score >= min_track_score)
-    tracks = tracks[good[index]]
+    good = ((counts >= min_track_length) & (mean_score >= min_track_score))[index]
+    del index
+    if not good.all():
+        tracks = tracks[good]
     parts = [tracks]
     if interpolate_max_gap >= 2 and len(tracks):
         parts.append(_interpolate_gaps(tracks, interpolate_max_gap))
@@ -75,10 +79,16 @@ def postprocess_tracks(tracks: BoxesCam, min_track_length: int = 1,
         if num_frames is None:
             raise ValueError("extend_start_frames needs num_frames")
         parts.append(_extend_starts(tracks, extend_start_frames, num_frames))
-    tracks = BoxesCam.concatenate(parts)
+    # The output order (frame, then id) is taken before smoothing, which changes no frame or
+    # id and gives every row the same values in any row order.
+    order = np.lexsort((np.concatenate([p.track_id for p in parts]),
+                        np.concatenate([p.frame for p in parts])))
+    if len(parts) > 1 or not np.array_equal(order, np.arange(len(order))):
+        tracks = BoxesCam.concatenate(parts, order=order)
+    del parts, order
     if smooth_frames > 0 and len(tracks):
         tracks = _track_sizes(_smooth(tracks, smooth_frames))
-    return tracks[np.lexsort((tracks.track_id, tracks.frame))]
+    return tracks
 
 
 def _smooth(tracks: BoxesCam, k: int) -> BoxesCam:
@@ -144,54 +154,60 @@ EXTEND_MIN_LENGTH = 5
 
 
 def _extend_starts(tracks: BoxesCam, n_back: int, num_frames: int) -> BoxesCam:
+    # Rows in track-then-frame order are addressed through ``order`` (no sorted copy).
     order = np.lexsort((tracks.frame, tracks.track_id))
-    t = tracks[order]
-    first = np.flatnonzero(np.r_[True, t.track_id[1:] != t.track_id[:-1]])
-    length = np.diff(np.r_[first, len(t)])
+    track_id, frames = tracks.track_id[order], tracks.frame[order]
+    first = np.flatnonzero(np.r_[True, track_id[1:] != track_id[:-1]])
+    length = np.diff(np.r_[first, len(order)])
     a = first[length >= EXTEND_MIN_LENGTH]
     b = a + 2
     k = np.repeat(np.arange(1, n_back + 1)[None], len(a), axis=0).ravel()
     a, b = np.repeat(a, n_back), np.repeat(b, n_back)
-    frame = t.frame[a] - k
+    frame = frames[a] - k
     keep = (frame >= 0) & (frame < num_frames)
     a, b, k, frame = a[keep], b[keep], k[keep].astype(np.float64), frame[keep]
-    per_frame = 1.0 / (t.frame[b] - t.frame[a])
+    per_frame = 1.0 / (frames[b] - frames[a])
+    ia, ib = order[a], order[b]
 
     def back(x: np.ndarray) -> np.ndarray:
         f = (k * per_frame).reshape((-1,) + (1,) * (x.ndim - 1))
-        return x[a] - f * (x[b] - x[a])
+        return x[ia] - f * (x[ib] - x[ia])
 
     return BoxesCam(
-        frame=frame, track_id=t.track_id[a], cls=t.cls[a],
+        frame=frame, track_id=tracks.track_id[ia], cls=tracks.cls[ia],
         truncation=np.full(len(a), -1.0), occlusion=np.full(len(a), -1, np.int64),
-        alpha_rad=t.alpha_rad[a], box2d_px=back(t.box2d_px), hwl_m=t.hwl_m[a],
-        xyz_cam_m=back(t.xyz_cam_m), rotation_y_rad=t.rotation_y_rad[a], score=t.score[a],
+        alpha_rad=tracks.alpha_rad[ia], box2d_px=back(tracks.box2d_px),
+        hwl_m=tracks.hwl_m[ia], xyz_cam_m=back(tracks.xyz_cam_m),
+        rotation_y_rad=tracks.rotation_y_rad[ia], score=tracks.score[ia],
     )
 
 
 def _interpolate_gaps(tracks: BoxesCam, max_gap: int) -> BoxesCam:
+    # Rows in track-then-frame order are addressed through ``order`` (no sorted copy).
     order = np.lexsort((tracks.frame, tracks.track_id))
-    t = tracks[order]
-    same = t.track_id[1:] == t.track_id[:-1]
-    gap = t.frame[1:] - t.frame[:-1]
+    track_id, frames = tracks.track_id[order], tracks.frame[order]
+    same = track_id[1:] == track_id[:-1]
+    gap = frames[1:] - frames[:-1]
     which = np.flatnonzero(same & (gap >= 2) & (gap <= max_gap))
     if len(which) == 0:
         return BoxesCam.empty()
     steps = gap[which] - 1
     a = np.repeat(which, steps)
-    b = a + 1
+    ia, ib = order[a], order[a + 1]
     k = np.concatenate([np.arange(1, s + 1) for s in steps]).astype(np.float64)
     frac = k / np.repeat(gap[which], steps)
 
     def lerp(x: np.ndarray) -> np.ndarray:
         f = frac.reshape((-1,) + (1,) * (x.ndim - 1))
-        return x[a] + f * (x[b] - x[a])
+        return x[ia] + f * (x[ib] - x[ia])
 
-    dyaw = np.mod(t.rotation_y_rad[b] - t.rotation_y_rad[a] + np.pi, 2 * np.pi) - np.pi
+    yaw = tracks.rotation_y_rad
+    dyaw = np.mod(yaw[ib] - yaw[ia] + np.pi, 2 * np.pi) - np.pi
     return BoxesCam(
-        frame=t.frame[a] + k.astype(np.int64), track_id=t.track_id[a], cls=t.cls[a],
+        frame=frames[a] + k.astype(np.int64), track_id=track_id[a], cls=tracks.cls[ia],
         truncation=np.full(len(a), -1.0), occlusion=np.full(len(a), -1, np.int64),
-        alpha_rad=lerp(t.alpha_rad), box2d_px=lerp(t.box2d_px), hwl_m=lerp(t.hwl_m),
-        xyz_cam_m=lerp(t.xyz_cam_m), rotation_y_rad=t.rotation_y_rad[a] + frac * dyaw,
-        score=np.minimum(t.score[a], t.score[b]),
+        alpha_rad=lerp(tracks.alpha_rad), box2d_px=lerp(tracks.box2d_px),
+        hwl_m=lerp(tracks.hwl_m), xyz_cam_m=lerp(tracks.xyz_cam_m),
+        rotation_y_rad=yaw[ia] + frac * dyaw, score=np.minimum(tracks.score[ia],
+                                                                tracks.score[ib]),
     )

@@ -109,8 +109,9 @@ class _FrameIndex:
     """Rows of a frame-sorted BoxesCam by frame, in O(log N) per lookup."""
 
     def __init__(self, boxes: BoxesCam):
-        order = np.argsort(boxes.frame, kind="stable")
-        self.boxes = boxes[order]
+        # Detection files are read frame-sorted already: no copy of them then.
+        sorted_ = not np.any(boxes.frame[1:] < boxes.frame[:-1])
+        self.boxes = boxes if sorted_ else boxes[np.argsort(boxes.frame, kind="stable")]
 
     def __call__(self, frame: int) -> BoxesCam:
         lo, hi = np.searchsorted(self.boxes.frame, [frame, frame + 1])

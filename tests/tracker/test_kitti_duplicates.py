@@ -36,7 +36,7 @@ def test_a_label_row_of_a_track_already_in_its_frame_is_refused(tmp_path):
     insert_line(labels, 8, lines[2])                 # line 3 again, as line 8
     frame, track = lines[2].split()[:2]
     with pytest.raises(DataError, match=re.escape(
-            f"{labels}:8: track {track} is already in frame {frame} (line 3)")):
+            f"{labels}:8: track {track} (Car) is already in frame {frame} (line 3)")):
         load_tracking_file(labels)
 
 
@@ -45,9 +45,19 @@ def test_two_objects_given_one_id_in_a_frame_are_refused(tmp_path):
     fields = labels.read_text().splitlines()[0].split()
     fields[13] = str(float(fields[13]) + 5.0)        # another box, same frame and id
     insert_line(labels, 2, " ".join(fields))
-    with pytest.raises(DataError, match=rf"{re.escape(str(labels))}:2: track {fields[1]} is "
-                                        rf"already in frame {fields[0]} \(line 1\)"):
+    with pytest.raises(DataError, match=rf"{re.escape(str(labels))}:2: track {fields[1]} "
+                                        rf"\(Car\) is already in frame {fields[0]} \(line 1\)"):
         load_tracking_file(labels)
+
+
+def test_one_id_in_two_classes_is_two_tracks(tmp_path):
+    """The devkit evaluates each class on its own: joined per-class results may reuse ids."""
+    _, labels = labelled(tmp_path)
+    fields = labels.read_text().splitlines()[0].split()
+    fields[2] = "Pedestrian"
+    insert_line(labels, 2, " ".join(fields))
+    boxes = load_tracking_file(labels)
+    assert ((boxes.frame == int(fields[0])) & (boxes.track_id == int(fields[1]))).sum() == 2
 
 
 def test_dontcare_rows_may_repeat(tmp_path):

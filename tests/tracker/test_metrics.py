@@ -755,10 +755,16 @@ def test_real_dropped_result_line_is_one_fn_record(kitti: Path, gt_results: Path
 def test_real_duplicate_track_id_file_is_refused(kitti: Path, gt_results: Path,
                                                  tmp_path: Path) -> None:
     lines = (gt_results / "0000.txt").read_text().splitlines()
-    car = next(line for line in lines if line.split()[2] == "Car")
-    (tmp_path / "0000.txt").write_text("\n".join([*lines, car]) + "\n")
-    with pytest.raises(DataError, match="track ids must be unique"):
+    car = next(i for i, line in enumerate(lines) if line.split()[2] == "Car")
+    (tmp_path / "0000.txt").write_text("\n".join([*lines, lines[car]]) + "\n")
+    with pytest.raises(DataError, match=rf"0000.txt:{len(lines) + 1}: track \d+ \(Car\) is "
+                                        rf"already in frame \d+ \(line {car + 1}\)"):
         evaluate_dirs(kitti, tmp_path, ["0000"])
+    # The devkit's own rule (checked in memory too, e.g. for the replay's tracks).
+    from tracker.metrics.matching import check_unique_ids
+
+    with pytest.raises(DataError, match="track ids must be unique"):
+        check_unique_ids("0000", np.array([3, 3]), np.array([7, 7]))
 
 
 # ------------------------------------------------------------------------------------- CLI
