@@ -76,8 +76,9 @@ def test_resume_refuses_a_missing_checkpoint(world, tmp_path):
                       f"--resume: {tmp_path / 'new' / 'checkpoint.pt'} not found",
                       "train without --resume to start")
     assert not (tmp_path / "new").exists()
-    run = fake_run(tmp_path / "run", checkpoint=False)
-    assert_user_error(train(world, run, "--resume"), "checkpoint.pt not found")
+    run = fake_run(tmp_path / "run", checkpoint=False)     # killed before its first epoch
+    assert_user_error(train(world, run, "--resume"), "checkpoint.pt not found",
+                      "pass --overwrite instead to start the run again")
 
 
 @pytest.mark.parametrize("args, snippet", [

@@ -246,7 +246,7 @@ def _run(args: argparse.Namespace) -> int:
         if observer is not None:
             observer.close()
             print(f"training recording: {args.rrd}")
-    write_stamp(out, WRITER, [name for name in planned if (out / name).exists()])
+    write_stamp(out, WRITER)                        # what the run holds now
     return code
 
 
@@ -271,8 +271,10 @@ def run_folder(args: argparse.Namespace) -> tuple[Path, list[str]]:
     check_output_folder(out, True, WRITER)
     earlier = out.is_dir() and any(p.name != STAMP for p in out.iterdir())
     if args.resume and not (out / CHECKPOINT).is_file():
+        start = "pass --overwrite instead to start the run again" if earlier else \
+            "train without --resume to start the run"
         raise DataError(f"--resume: {out / CHECKPOINT} not found, so there is nothing to "
-                        f"continue; train without --resume to start the run")
+                        f"continue; {start}")
     if earlier and not (args.resume or args.overwrite):
         raise DataError(f"--out {out}: holds an earlier run of {WRITER}; pass --resume to "
                         f"continue it, --overwrite to replace it whole, or choose another folder")
