@@ -339,7 +339,7 @@ def _check_no_repeated_rows(table: _Table) -> None:
 
 _LINE_FORMAT = ("%d %d %s %s %d %.6f %.6f %.6f %.6f %.6f %.6f %.6f %.6f %.6f %.6f %.6f %.6f")
 #: Rows converted to text at a time by :func:`write_tracking_file`.
-WRITE_CHUNK_ROWS = 1 << 16
+WRITE_CHUNK_ROWS = 1 << 14
 
 
 def write_tracking_file(path: str | Path, boxes: BoxesCam, *, with_score: bool = True) -> None:
