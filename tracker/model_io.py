@@ -81,6 +81,9 @@ def is_learned_file(path: str | Path) -> bool:
 def load_model(path: str | Path) -> tuple[CostModel, TrackerConfig | None]:
     """Read a model file: (cost model, tracker settings or None). DataError naming the file."""
     path = Path(path)
+    if path.is_dir() and (path / "model.npz").is_file():
+        raise DataError(f"{path}: a folder, expected a model file (a training run? its model "
+                        f"is {path / 'model.npz'})")
     if path.is_file() and is_learned_file(path):
         from tracker.costs.learned import load_learned_model
 

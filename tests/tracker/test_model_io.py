@@ -269,3 +269,12 @@ def test_json_depth_counts_containers_only():
 
     assert json_depth(3) == 0 and json_depth([]) == 1 and json_depth({"a": [1, {"b": []}]}) == 4
     assert json_depth([[0]] * 3) == 2 and json_depth({"a": "[[[[["}) == 1
+
+
+def test_a_training_run_folder_as_model_names_its_model_file(world, tmp_path):
+    config, state = geometry_state()
+    run = tmp_path / "run"
+    write_learned_file(run / "model.npz", config, state, None)
+    assert_user_error(track_with(world, tmp_path, run),
+                      f"{run}: a folder, expected a model file (a training run? its model is "
+                      f"{run / 'model.npz'})")
