@@ -308,6 +308,15 @@ def check_data_root(root: str | Path, split: str = "training", option: str = "--
     return names
 
 
+def check_dets_dir(dets_dir: str | Path, option: str = "--dets") -> Path:
+    """``dets_dir`` as a Path, or a DataError: no such folder, or not a folder."""
+    dets_dir = Path(dets_dir)
+    if not dets_dir.is_dir():
+        raise DataError(f"{option} {dets_dir}: no such folder" if not dets_dir.exists()
+                        else f"{option} {dets_dir}: not a folder")
+    return dets_dir
+
+
 def labelled_sequences(root: str | Path, split: str = "training") -> list[str]:
     """Sequence names of the data that have a label file (sorted)."""
     labels = {p.stem for p in (Path(root) / split / "label_02").glob("*.txt")}
@@ -331,10 +340,7 @@ def check_labelled_inputs(root: str | Path, dets_dir: str | Path, names: list[st
     and lists the sequences that have both.
     """
     available = check_data_root(root, split)
-    dets_dir = Path(dets_dir)
-    if not dets_dir.is_dir():
-        raise DataError(f"--dets {dets_dir}: no such folder" if not dets_dir.exists()
-                        else f"--dets {dets_dir}: not a folder")
+    dets_dir = check_dets_dir(dets_dir)
     both = sequences_with_detections(dets_dir, labelled_sequences(root, split))
     hint = f"sequences with labels and detections: {shown_names(both) or 'none'}"
     if names is None:

@@ -72,6 +72,7 @@ def _run(args: argparse.Namespace) -> int:
     from tracker.sequence import (
         Sequence,
         check_data_root,
+        check_dets_dir,
         detections_summary,
         sequences_with_detections,
         shown_names,
@@ -79,10 +80,7 @@ def _run(args: argparse.Namespace) -> int:
     from tracker.track import Tracker
 
     cls = class_option(args.cls)
-    dets_dir = Path(args.dets)
-    if not dets_dir.is_dir():
-        raise DataError(f"--dets {dets_dir}: no such folder" if not dets_dir.exists()
-                        else f"--dets {dets_dir}: not a folder")
+    dets_dir = check_dets_dir(args.dets)
     available = check_data_root(args.data, args.split)
     with_dets = sequences_with_detections(dets_dir, available)
     names = sequence_names(args.seqs, available, hint=with_dets)
