@@ -132,13 +132,21 @@ class BoxesCam:
         return cls.create(xyz_cam_m=np.zeros((0, 3)), hwl_m=np.zeros((0, 3)), rotation_y_rad=[])
 
     @classmethod
-    def concatenate(cls, parts: SequenceABC[BoxesCam]) -> BoxesCam:
+    def concatenate(cls, parts: SequenceABC[BoxesCam], order: np.ndarray | None = None
+                    ) -> BoxesCam:
+        """The rows of ``parts`` one after the other; with ``order`` (indices into that
+        concatenation), in that order, gathered one column at a time, so the unordered
+        concatenation is never held whole beside the ordered one (a sequence's tracks are
+        a few hundred MB)."""
         parts = [p for p in parts if len(p)]
         if not parts:
             return cls.empty()
-        return cls(**{
-            f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)
-        })
+        columns = {}
+        for f in fields(cls):
+            column = np.concatenate([getattr(p, f.name) for p in parts])
+            columns[f.name] = column if order is None else column[order]
+            del column
+        return cls(**columns)
 
     def validate(self) -> None:
         """Raise :class:`BoxesError` on inconsistent shapes, NaN or non-positive sizes."""
@@ -194,6 +202,14 @@ class BoxesCam:
         names, index = np.unique(self.cls.astype(str), return_inverse=True)
         wanted = np.array([n.lower() == name.lower() for n in names.tolist()], bool)
         return wanted[index.reshape(-1)]
+
+    def class_counts(self) -> dict[str, int]:
+        """Rows per KITTI class (``{"Car": 812, "Pedestrian": 3}``), most first; one comparison
+        per class of the table, no sorted copy of a million class names."""
+        from tracker.classes import KITTI_CLASSES
+
+        counts = [(name, int(np.count_nonzero(self.cls == name))) for name in KITTI_CLASSES]
+        return dict(sorted(((k, n) for k, n in counts if n), key=lambda item: -item[1]))
 
     def of_class(self, name: str) -> BoxesCam:
         """The rows of class ``name`` (case-insensitive, :meth:`is_class`)."""

@@ -24,6 +24,24 @@ Reading is strict, and every error names the file, the line and the field: integ
 number finite, class names known (any case); detections must carry a score and lie inside the
 plausible range of :func:`tracker.boxes.check_detection_limits`. Files are read through
 :mod:`tracker.textfile` (UTF-8 text, in chunks).
+
+Repeated rows are refused, naming the line of the repeat and of the first occurrence:
+
+- a label or result file holds one row per (frame, track id, class): a track is one object,
+  seen once per frame. A second row of the same track in a frame (a line pasted twice, two
+  objects given one id) would let the devkit match it as a second object (the devkit itself
+  refuses such results); the labels of the KITTI train split have none. The class is part of
+  the key because the devkit evaluates each class on its own: a submission that joins the
+  results of per-class trackers may reuse an id across classes. DontCare rows (track id -1)
+  may repeat.
+- a detection file lists each detection once: a row equal to an earlier one in every field
+  (frame, class, boxes, score) is an error, not dropped. Two detections of one object with
+  the same score cannot be told apart by any tracker: the duplicate becomes a false positive
+  or a second track (MOTA -171 % on the train split with every row doubled). Exact repeats
+  do not come from a detector (its near-duplicates differ in the box or the score) but from
+  a file written twice or a bad merge, after which the rest of the file is suspect too, so
+  the file is refused rather than silently repaired. The PointRCNN files of the train split
+  have none.
 """
 
 from __future__ import annotations
@@ -245,13 +263,83 @@ def load_tracking_file(path: str | Path, max_frame: int | None = None,
     The rows keep the file's order (the devkit's matching depends on it). ``max_frame``: the
     last frame of the sequence, when known; a row beyond it is an error (``frames_source`` says
     where the bound came from, for the message). Raises :class:`DataError` naming the file, line
-    and field on malformed input.
+    and field on malformed input, and for a second row of one track in one frame (module
+    docstring).
     """
     path = Path(path)
-    return _tracking_boxes(_tracking_table(path, "tracking file", max_frame, frames_source))
+    table = _tracking_table(path, "tracking file", max_frame, frames_source)
+    _check_one_row_per_track(table)
+    return _tracking_boxes(table)
+
+
+def _check_one_row_per_track(table: _Table) -> None:
+    """DataError at the first line (in file order) that repeats the (frame, track id, class)
+    of an earlier line; track id -1 (DontCare) may repeat."""
+    c = table.columns
+    rows = np.flatnonzero(c["track_id"] >= 0)
+    if len(rows) < 2:
+        return
+    frame, track, cls = c["frame"][rows], c["track_id"][rows], _class_codes(c["type"][rows])
+    order = np.lexsort((rows, cls, track, frame))
+    same = ((np.diff(frame[order]) == 0) & (np.diff(track[order]) == 0)
+            & (np.diff(cls[order]) == 0))
+    if not same.any():
+        return
+    # The repeat that comes first in the file, and the first row of its (frame, id, class).
+    at = int(order[np.flatnonzero(same) + 1].min())
+    key = (frame == frame[at]) & (track == track[at]) & (cls == cls[at])
+    repeat, first = int(rows[at]), int(rows[np.flatnonzero(key)[0]])
+    raise DataError(f"{table.where(repeat)}: track {int(c['track_id'][repeat])} "
+                    f"({c['type'][repeat]}) is already in frame {int(c['frame'][repeat])} (line "
+                    f"{int(table.line[first])}); a label or result file has one row per track "
+                    f"and frame")
+
+
+def _class_codes(names: np.ndarray) -> np.ndarray:
+    """(N,) int64 index of each KITTI class name (canonical spelling) in the sorted table."""
+    return np.searchsorted(np.array(sorted(KITTI_CLASSES)), names).astype(np.int64)
+
+
+def _check_no_repeated_rows(table: _Table) -> None:
+    """DataError at the first line (in file order) equal in every field to an earlier line.
+
+    Vectorised: a 64-bit hash of each row's values, the rows sorted by it, and neighbours with
+    equal hashes compared field by field (a hash collision is never taken for a repeat).
+    """
+    n = len(table.line)
+    if n < 2:
+        return
+    columns = []
+    for name, values in table.columns.items():
+        if name == "type":
+            values = _class_codes(values)
+        columns.append(np.ascontiguousarray(values).view(np.uint64) if values.dtype.itemsize
+                       == 8 else values.astype(np.uint64))
+    h = np.full(n, 0xCBF29CE484222325, np.uint64)
+    for bits in columns:
+        h ^= bits
+        h *= np.uint64(0x100000001B3)
+        h ^= h >> np.uint64(29)
+    order = np.argsort(h, kind="stable")
+    candidate = np.flatnonzero(h[order][1:] == h[order][:-1])
+    if len(candidate) == 0:
+        return
+    a, b = order[candidate], order[candidate + 1]
+    equal = np.ones(len(candidate), bool)
+    for bits in columns:
+        equal &= bits[a] == bits[b]
+    if not equal.any():
+        return
+    first, repeat = np.minimum(a, b)[equal], np.maximum(a, b)[equal]
+    k = int(np.argmin(repeat))
+    raise DataError(f"{table.where(int(repeat[k]))}: the same detection as line "
+                    f"{int(table.line[first[k]])} (every field repeated: was the file written "
+                    f"twice?); a detection file lists each detection once")
 
 
 _LINE_FORMAT = ("%d %d %s %s %d %.6f %.6f %.6f %.6f %.6f %.6f %.6f %.6f %.6f %.6f %.6f %.6f")
+#: Rows converted to text at a time by :func:`write_tracking_file`.
+WRITE_CHUNK_ROWS = 1 << 14
 
 
 def write_tracking_file(path: str | Path, boxes: BoxesCam, *, with_score: bool = True) -> None:
@@ -259,20 +347,26 @@ def write_tracking_file(path: str | Path, boxes: BoxesCam, *, with_score: bool =
 
     Rows are written sorted by frame (stable), with single spaces, as the devkit expects. One
     printf-style template over whole columns (``.tolist()`` converts each column at once):
-    five times faster than formatting field by field, the same bytes.
+    five times faster than formatting field by field, the same bytes. The columns are
+    converted :data:`WRITE_CHUNK_ROWS` rows at a time: as Python objects a million rows take
+    about 600 MB (17 lists of a million floats), a chunk a few MB.
     """
     order = np.argsort(boxes.frame, kind="stable")
-    b = boxes[order]
-    columns = [b.frame.tolist(), b.track_id.tolist(), b.cls.tolist(),
-               [format(t, "g") for t in b.truncation.tolist()], b.occlusion.tolist(),
-               b.alpha_rad.tolist(), *b.box2d_px.T.tolist(), *b.hwl_m.T.tolist(),
-               *b.xyz_cam_m.T.tolist(), b.rotation_y_rad.tolist()]
     template = _LINE_FORMAT + (" %.6f" if with_score else "") + "\n"
-    if with_score:
-        columns.append(b.score.tolist())
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("".join(template % row for row in zip(*columns, strict=True)))
+    with path.open("w") as out:
+        for start in range(0, len(order), WRITE_CHUNK_ROWS):
+            rows = order[start:start + WRITE_CHUNK_ROWS]
+            columns = [boxes.frame[rows].tolist(), boxes.track_id[rows].tolist(),
+                       boxes.cls[rows].tolist(),
+                       [format(t, "g") for t in boxes.truncation[rows].tolist()],
+                       boxes.occlusion[rows].tolist(), boxes.alpha_rad[rows].tolist(),
+                       *boxes.box2d_px[rows].T.tolist(), *boxes.hwl_m[rows].T.tolist(),
+                       *boxes.xyz_cam_m[rows].T.tolist(), boxes.rotation_y_rad[rows].tolist()]
+            if with_score:
+                columns.append(boxes.score[rows].tolist())
+            out.write("".join(template % row for row in zip(*columns, strict=True)))
 
 
 def write_results(path: str | Path, tracks: BoxesCam) -> None:
@@ -309,8 +403,9 @@ def load_detections(path: str | Path, max_frame: int | None = None,
 
     Every row needs a score (a file without the score column, e.g. a label file, is an error
     naming the format it was read as) and must lie in the plausible range of
-    :func:`tracker.boxes.check_detection_limits`; ``max_frame`` as in
-    :func:`load_tracking_file`. Returns boxes with ``track_id == -1`` and the detector score;
+    :func:`tracker.boxes.check_detection_limits`; a row that repeats an earlier one in every
+    field is an error (module docstring); ``max_frame`` as in :func:`load_tracking_file`.
+    Returns boxes with ``track_id == -1`` and the detector score;
     DontCare rows dropped; sorted by frame (stable).
     """
     path = Path(path)
@@ -327,6 +422,7 @@ def load_detections(path: str | Path, max_frame: int | None = None,
             r = int(np.argmax(unknown))
             raise DataError(f"{table.where(r)}: field type_id: unknown class id "
                             f"{int(c['type_id'][r])} (1 Pedestrian, 2 Car, 3 Cyclist)")
+        _check_no_repeated_rows(table)
         names = np.array([POINTRCNN_TYPE_IDS[i] for i in ids.tolist()], dtype="<U16")
         cls_col = names[np.searchsorted(ids, c["type_id"])]
         boxes = _build(table, True, frame=c["frame"], cls_name=cls_col, **_boxes_columns(c))
@@ -342,6 +438,7 @@ def load_detections(path: str | Path, max_frame: int | None = None,
             raise DataError(f"{table.where(r)}: no score column: read as "
                             f"{DETECTION_FORMATS[fmt]}, got {int(table.n_fields[r])} fields; "
                             f"detections need a score (is this a label folder?)")
+        _check_no_repeated_rows(table)
         if fmt == "object":
             c = table.columns
             boxes = _build(table, True, frame=c["frame"], cls_name=c["type"],
@@ -350,8 +447,13 @@ def load_detections(path: str | Path, max_frame: int | None = None,
         else:
             boxes = _tracking_boxes(table, detections=True)
             boxes = boxes.replace(track_id=np.full(len(boxes), -1, np.int64))
-    boxes = boxes[~boxes.is_dontcare]
-    return boxes[np.argsort(boxes.frame, kind="stable")]
+    # Copies only where rows change (a million detections are 200 MB a copy).
+    dontcare = boxes.is_dontcare
+    if dontcare.any():
+        boxes = boxes[~dontcare]
+    if np.any(boxes.frame[1:] < boxes.frame[:-1]):
+        boxes = boxes[np.argsort(boxes.frame, kind="stable")]
+    return boxes
 
 
 def write_detections(path: str | Path, boxes: BoxesCam, fmt: str = "pointrcnn") -> None:

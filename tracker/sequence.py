@@ -30,7 +30,7 @@ import numpy as np
 
 from tracker.boxes import BoxesCam
 from tracker.calib import Calib, load_calib
-from tracker.classes import DONTCARE
+from tracker.classes import DONTCARE, TRACKED_CLASSES
 from tracker.errors import DataError
 from tracker.kitti import (
     load_detections,
@@ -54,11 +54,14 @@ DATA_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
 _FRAME_FILE = {"image_02": re.compile(r"\d{6}\.png"), "velodyne": re.compile(r"\d{6}\.bin")}
 
 
-def check_sequence_name(name: str, available: Iterable[str] | None = None) -> str:
+def check_sequence_name(name: str, available: Iterable[str] | None = None,
+                        hint: Iterable[str] | None = None) -> str:
     """``name`` if it is a valid sequence name, else DataError.
 
     Valid: four digits, or one of ``available`` (the data's sequences, :func:`list_sequences`)
     made of letters, digits, ``_ . -`` only. So ``../x`` or ``a/b`` never names a sequence.
+    The message lists ``hint`` (default ``available``): the sequences that have what the
+    command needs (labels, detections), so the names it suggests work.
     """
     if not isinstance(name, str) or not name:
         raise DataError(f"sequence name {name!r}: empty")
@@ -66,10 +69,15 @@ def check_sequence_name(name: str, available: Iterable[str] | None = None) -> st
         return name
     if available is not None and name in set(available) and DATA_NAME.fullmatch(name):
         return name
-    known = sorted(available) if available is not None else []
-    shown = ", ".join(known[:12]) + (" ..." if len(known) > 12 else "")
+    shown = shown_names(hint if hint is not None else available or [])
     raise DataError(f"sequence name {name!r}: not a sequence of the data (four digits, e.g. "
-                    f"0000, or a name the data holds{': ' + shown if shown else ''})")
+                    f"0000, or a name the data holds){'; try ' + shown if shown else ''}")
+
+
+def shown_names(names: Iterable[str], limit: int = 12) -> str:
+    """Sorted names, comma-separated, the first ``limit`` of them ("..." after), for hints."""
+    known = sorted(names)
+    return ", ".join(known[:limit]) + (" ..." if len(known) > limit else "")
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,8 +109,9 @@ class _FrameIndex:
     """Rows of a frame-sorted BoxesCam by frame, in O(log N) per lookup."""
 
     def __init__(self, boxes: BoxesCam):
-        order = np.argsort(boxes.frame, kind="stable")
-        self.boxes = boxes[order]
+        # Detection files are read frame-sorted already: no copy of them then.
+        sorted_ = not np.any(boxes.frame[1:] < boxes.frame[:-1])
+        self.boxes = boxes if sorted_ else boxes[np.argsort(boxes.frame, kind="stable")]
 
     def __call__(self, frame: int) -> BoxesCam:
         lo, hi = np.searchsorted(self.boxes.frame, [frame, frame + 1])
@@ -277,6 +286,138 @@ def list_sequences(root: str | Path, split: str = "training") -> list[str]:
     return sorted(p.stem for p in folder.glob("*.txt"))
 
 
+def check_data_root(root: str | Path, split: str = "training", option: str = "--data"
+                    ) -> list[str]:
+    """The sequences of a dataset root (:func:`list_sequences`), or a DataError that says what
+    is wrong with ``root``: no such folder (a typo in the path), not a folder, no
+    ``SPLIT/calib`` folder (not a KITTI root), or no calibration file in it."""
+    root = Path(root)
+    if not root.exists():
+        raise DataError(f"{option} {root}: no such folder")
+    if not root.is_dir():
+        raise DataError(f"{option} {root}: not a folder (a dataset root holds {split}/calib, "
+                        f"{split}/label_02 ...)")
+    calib = root / split / "calib"
+    if not calib.is_dir():
+        above = f"; did you mean {root.parent}?" if (root / "calib").is_dir() else ""
+        raise DataError(f"{option} {root}: not a dataset root (no {split}/calib folder; a root "
+                        f"holds {split}/calib, {split}/label_02 ...){above}")
+    names = list_sequences(root, split)
+    if not names:
+        raise DataError(f"{option} {root}: no sequences (no {calib}/*.txt calibration file)")
+    return names
+
+
+def check_dets_dir(dets_dir: str | Path, option: str = "--dets") -> Path:
+    """``dets_dir`` as a Path, or a DataError: no such folder, or not a folder."""
+    dets_dir = Path(dets_dir)
+    if not dets_dir.is_dir():
+        raise DataError(f"{option} {dets_dir}: no such folder" if not dets_dir.exists()
+                        else f"{option} {dets_dir}: not a folder")
+    return dets_dir
+
+
+def labelled_sequences(root: str | Path, split: str = "training") -> list[str]:
+    """Sequence names of the data that have a label file (sorted)."""
+    labels = {p.stem for p in (Path(root) / split / "label_02").glob("*.txt")}
+    return [name for name in list_sequences(root, split) if name in labels]
+
+
+def sequences_with_detections(dets_dir: str | Path, available: Iterable[str]) -> list[str]:
+    """Names of ``available`` that have a detection file ``dets_dir/NAME.txt`` (sorted)."""
+    stems = {p.stem for p in Path(dets_dir).glob("*.txt")}
+    return sorted(name for name in available if name in stems)
+
+
+def check_labelled_inputs(root: str | Path, dets_dir: str | Path, names: list[str] | None,
+                          purpose: str, split: str = "training", option: str = "--seqs"
+                          ) -> list[str]:
+    """The sequences a command that needs labels and detections reads (``purpose``: what
+    needs them, for the message, e.g. ``"training"``), checked before anything is loaded.
+
+    ``names`` None: every sequence with a label file and a detection file; else the names of
+    the ``option`` that named them. A DataError names the folder or the file that is missing,
+    and lists the sequences that have both.
+    """
+    available = check_data_root(root, split)
+    dets_dir = check_dets_dir(dets_dir)
+    both = sequences_with_detections(dets_dir, labelled_sequences(root, split))
+    hint = f"sequences with labels and detections: {shown_names(both) or 'none'}"
+    if names is None:
+        if not both:
+            raise DataError(f"no sequence has both labels under {Path(root) / split / 'label_02'}"
+                            f" and a detection file in {dets_dir} ({purpose} needs both)")
+        return both
+    if not names:
+        raise DataError(f"{option}: no sequence named")
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise DataError(f"{option}: sequence {', '.join(repeated)} named twice")
+    for name in names:
+        try:
+            check_sequence_name(name, available, both)
+        except DataError as exc:
+            raise DataError(f"{option}: {exc}") from None
+        seq_dir = Path(root) / split
+        if not (seq_dir / "label_02" / f"{name}.txt").is_file():
+            raise DataError(f"{seq_dir / 'label_02' / f'{name}.txt'}: label file not found "
+                            f"(sequence {name}; {purpose} needs labels; {hint})")
+        if not (dets_dir / f"{name}.txt").is_file():
+            raise DataError(f"{dets_dir / f'{name}.txt'}: detection file not found (sequence "
+                            f"{name}; {hint})")
+    return names
+
+
 def objects(boxes: BoxesCam) -> BoxesCam:
     """The rows that are not DontCare."""
     return boxes[boxes.cls != DONTCARE]
+
+
+#: Per-sequence notes of :func:`detections_summary` beyond this become one line.
+MAX_NOTES = 5
+
+
+def _held(counts: dict[str, int]) -> str:
+    return ", ".join(f"{n:,} {name}" for name, n in counts.items()) or "no detections"
+
+
+def detections_summary(classes: dict[str, dict[str, int]], cls: str, dets_dir: str | Path,
+                       verb: str = "track") -> list[str]:
+    """What the run's detection files held of ``cls`` (``classes``: per sequence, its rows per
+    class, :meth:`BoxesCam.class_counts`): [the headline, then the notes].
+
+    The headline counts the detections of ``cls`` and those of other classes (ignored). A note
+    names each sequence without a detection of ``cls`` (and what its file holds instead),
+    when others have some (one line for them all beyond :data:`MAX_NOTES`). When no sequence
+    has any, tracking would write empty results that score as if the tracker missed
+    everything: a DataError naming the classes the files hold and the ``--cls`` that would
+    ``verb`` them.
+    """
+    n_cls = sum(c.get(cls, 0) for c in classes.values())
+    others: dict[str, int] = {}
+    for counts in classes.values():
+        for name, n in counts.items():
+            if name != cls:
+                others[name] = others.get(name, 0) + n
+    others = dict(sorted(others.items(), key=lambda item: -item[1]))
+    if n_cls == 0:
+        one = len(classes) == 1
+        which = f"{next(iter(classes))}.txt" if one else \
+            f"the {len(classes)} detection files of the run"
+        held = f"{'it holds' if one else 'they hold'} {_held(others)}" if others else \
+            "an empty file" if one else "all empty"
+        tracked = [name for name in others if name.lower() in TRACKED_CLASSES]
+        hint = f"; pass --cls {tracked[0]} to {verb} those" if tracked else ""
+        raise DataError(f"--dets {dets_dir}: no {cls} detections in {which} ({held}){hint}")
+    headline = f"{n_cls:,} {cls} detections"
+    if others:
+        headline += f"; ignored: {_held(others)}"
+    without = [name for name, counts in classes.items() if not counts.get(cls)]
+    if len(without) > MAX_NOTES:
+        notes = [f"no {cls} detections in {len(without)} of {len(classes)} sequences: "
+                 f"{shown_names(without)}"]
+    else:
+        notes = [f"sequence {name}: no {cls} detections ("
+                 f"{'its file holds ' + _held(classes[name]) if classes[name] else 'empty file'})"
+                 for name in without]
+    return [headline, *notes]

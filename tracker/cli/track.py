@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from tracker.cli.common import run_command, sequence_names
+from tracker.cli.common import class_option, run_command, sequence_names
 from tracker.errors import DataError
 
 MANIFEST = "config.json"
@@ -67,28 +67,30 @@ def main(argv: list[str] | None = None) -> int:
 def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from tracker.classes import kitti_class
     from tracker.kitti import write_results
     from tracker.outputs import atomic_folder, check_output_folder, write_manifest
-    from tracker.sequence import Sequence, list_sequences
+    from tracker.sequence import (
+        Sequence,
+        check_data_root,
+        check_dets_dir,
+        detections_summary,
+        sequences_with_detections,
+        shown_names,
+    )
     from tracker.track import Tracker
 
-    cls = kitti_class(args.cls)
-    if cls is None:
-        raise DataError(f"--cls {args.cls!r}: not a KITTI class")
-    dets_dir = Path(args.dets)
-    if not dets_dir.is_dir():
-        raise DataError(f"--dets {dets_dir}: detection folder not found")
-    available = list_sequences(args.data, args.split)
-    if not available:
-        raise DataError(f"--data {args.data}: no sequences (no {args.split}/calib/*.txt)")
-    names = sequence_names(args.seqs, available)
+    cls = class_option(args.cls)
+    dets_dir = check_dets_dir(args.dets)
+    available = check_data_root(args.data, args.split)
+    with_dets = sequences_with_detections(dets_dir, available)
+    names = sequence_names(args.seqs, available, hint=with_dets)
     if names is None:
         stems = sorted(p.stem for p in dets_dir.glob("*.txt"))
-        names = [n for n in stems if n in available]
+        names = with_dets
         if not names:
+            found = f"its .txt files: {shown_names(stems)}" if stems else "no .txt files"
             raise DataError(f"--dets {dets_dir}: no detection file of a sequence of --data "
-                            f"({', '.join(available[:5])} ...)")
+                            f"({found}; the data's sequences: {shown_names(available)})")
         ignored = sorted(set(stems) - set(names))
         if ignored:
             print(f"note: ignoring {', '.join(ignored)} in {dets_dir} (no such sequence in "
@@ -98,7 +100,8 @@ def _run(args: argparse.Namespace) -> int:
     for seq in sequences:
         if not seq.detections_path.exists():      # (a folder there: the reader says so)
             raise DataError(f"{seq.detections_path}: detection file not found (sequence "
-                            f"{seq.name})")
+                            f"{seq.name}; detection files of the data's sequences in --dets: "
+                            f"{shown_names(with_dets) or 'none'})")
     model, config, model_path = tracker_settings(
         cls, args.model, {name: getattr(args, name) for name in ("solver", "window", "overlap")},
         sequences[0])
@@ -107,6 +110,7 @@ def _run(args: argparse.Namespace) -> int:
     total = sum(s.num_frames for s in sequences)
     n_tracks = 0
     frames: dict[str, dict[str, Any]] = {}
+    classes: dict[str, dict[str, int]] = {}
     with atomic_folder(out, args.overwrite, WRITER) as tmp, \
             tqdm(total=total, unit="frame", desc="tracking") as bar:
         for i in range(len(sequences)):
@@ -114,14 +118,19 @@ def _run(args: argparse.Namespace) -> int:
             # sequence's worth, however many are tracked.
             seq, sequences[i] = sequences[i], None
             bar.set_postfix_str(seq.name)
+            classes[seq.name] = seq.detections.class_counts()
             result = tracker.track_sequence(seq, progress=bar.update)
             write_results(tmp / f"{seq.name}.txt", result.tracks)
             n_tracks += len(np.unique(result.tracks.track_id))
             frames[seq.name] = frame_entry(seq, config)
+        summary = detections_summary(classes, cls, dets_dir)     # DataError: none of cls
         write_manifest(tmp, MANIFEST, build_manifest(
             WRITER, config, model, model_path, args.data, dets_dir, names,
             frames))
-    print(f"wrote {len(names)} result files ({n_tracks} tracks) and {MANIFEST} to {out}")
+    for line in summary[1:]:
+        print(f"note: {line}", file=sys.stderr)
+    print(f"wrote {len(names)} result files ({n_tracks} tracks of {summary[0]}) and {MANIFEST} "
+          f"to {out}")
     return 0
 
 
@@ -150,12 +159,16 @@ def tracker_settings(cls: str, model: str | Path | None, overrides: dict[str, An
     if choice.note:
         print(f"note: {choice.note}", file=sys.stderr)
     config = choice.config or TrackerConfig()
-    changes: dict[str, Any] = {"cls": cls}
-    changes.update({name: value for name, value in overrides.items() if value is not None})
+    given = {name: value for name, value in overrides.items() if value is not None}
     try:
-        config = replace(config, **changes)
+        config = replace(config, cls=cls)
     except ValueError as exc:
         raise DataError(str(exc)) from None
+    try:
+        config = replace(config, **given)
+    except ValueError as exc:
+        options = " ".join(f"--{name} {value}" for name, value in given.items())
+        raise DataError(f"{options}: {exc}") from None
     return choice.model, config, choice.path
 
 
