@@ -54,7 +54,7 @@ from tracker.kitti import write_detections, write_seqmap, write_tracking_file
 from tracker.oxts import poses_to_oxts, write_oxts
 
 #: Bump when the generator's output changes for the same config (invalidates rendered samples).
-GENERATOR_VERSION = "3"
+GENERATOR_VERSION = "4"
 DETECTOR_NAME = "sim"
 DETECTION_CLASSES = tuple(c.name for c in TRACKED_CLASSES.values())
 
