@@ -317,7 +317,9 @@ def test_detector_errors_move_with_distance_and_occlusion(world: Path) -> None:
     miss = 1.0 - day["found"]
     assert miss[easy].mean() < 0.15
     assert miss[far].mean() > miss[easy].mean() + 0.15
-    assert miss[occluded].mean() > miss[easy].mean() + 0.15
+    # PointRCNN misses 2-19 % of the largely occluded cars within 40 m (KITTI train split, by
+    # distance bin) and about 1 % of the visible ones: the calibrated detector too.
+    assert miss[occluded].mean() > miss[easy].mean()
     # Position errors grow with distance.
     assert np.nanmedian(day["error"][far]) > 2 * np.nanmedian(day["error"][easy])
     # Scores are correlated with correctness: false positives score lower.
@@ -332,12 +334,10 @@ def test_detector_misses_follow_its_difficulty_model(world: Path) -> None:
     model, which holds for any seed, unlike a fixed gap between two small samples)."""
     rows = [_truth(world, name) for name in ("0000", "0001")]
     t = {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
-    base = np.array([detector._BASE.get(detector.DETECTED_CLASSES.get(c, ""), np.nan)
-                     for c in t["type"]])
-    counted = np.isfinite(base)
-    diff = detector.difficulty(t["distance_m"], t["occluded_fraction"], t["darkness"],
-                               t["truncation"], t["lidar_points"])
-    p = 1.0 / (1.0 + np.exp(-(base - diff)))
+    cls = np.array([detector.DETECTED_CLASSES.get(c, "") for c in t["type"]])
+    counted = cls != ""
+    p = detector.detection_probability(t["distance_m"], t["occluded_fraction"], t["darkness"],
+                                       t["truncation"], t["lidar_points"], cls)
     for subset in (counted, counted & (t["darkness"] > 0.5)):
         assert subset.sum() > 40
         expected, sd = p[subset].sum(), np.sqrt((p[subset] * (1 - p[subset])).sum())

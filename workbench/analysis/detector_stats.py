@@ -102,7 +102,8 @@ class DetectionRecords:
 
     gt_distance_m, gt_truncation (fraction), gt_height_px: (G,) float64; gt_occlusion (G,) int64;
     gt_detected (G,) bool; gt_score (G,) the matched detection's score (NaN when missed);
-    gt_centre_error_m, gt_depth_error_m (along the viewing ray, + = too far), gt_lateral_error_m,
+    gt_centre_error_m, gt_depth_error_m (along the viewing ray, + = too far), gt_lateral_error_m
+    (across it, + = to its left seen from above),
     gt_size_error (mean |log ratio| of h, w, l), gt_yaw_error_rad (folded to [0, pi/2]),
     gt_yaw_flipped (bool): the box errors of the matched detection, NaN / False when missed.
     det_kind (D,) int64 index into :data:`DETECTION_KINDS`; det_score, det_distance_m (D,);
