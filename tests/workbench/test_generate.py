@@ -113,7 +113,9 @@ def test_oxts_give_back_the_simulated_poses(world: Path) -> None:
 def test_scores_are_logits_and_labels_follow_kitti_conventions(world: Path) -> None:
     seq = Sequence(world, "0000", detections=world / "detections" / "sim" / "Car")
     scores = seq.detections.score
-    assert scores.min() >= -3.0 and scores.max() <= 10.0 and scores.max() > 5.0
+    # PointRCNN's released range on the KITTI train split: [-0.85, 16.4].
+    assert scores.min() >= detector.SCORE_MIN and scores.max() <= detector.SCORE_MAX
+    assert scores.max() > 10.0
     gt = objects(seq.gt)
     assert set(np.unique(gt.occlusion)) <= {0, 1, 2, 3} and (gt.occlusion >= 1).any()
     assert ((gt.truncation >= 0) & (gt.truncation <= 1)).all()

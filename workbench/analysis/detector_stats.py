@@ -63,8 +63,14 @@ import numpy as np
 from tracker.association import match_to_ground_truth
 from tracker.boxes import BoxesCam
 from tracker.classes import DONTCARE, tracked_class
-from tracker.geometry import KITTI_IMAGE_WH, iou_bev, truncation_fraction
-from tracker.metrics.matching import dontcare_covered
+from tracker.geometry import (
+    KITTI_IMAGE_WH,
+    bev_corners,
+    footprint_radius_m,
+    pairwise_iou_bev,
+    truncation_fraction,
+)
+from tracker.metrics.matching import dontcare_covered, frame_pairs
 from workbench.analysis.histograms import BY_NAME, Condition
 
 #: Least BEV IoU of an unmatched detection with a label for it to be on that object (duplicate
@@ -216,21 +222,27 @@ def measure_sequence(labels: BoxesCam, detections: BoxesCam, n_frames: int,
         covered = dontcare_covered(dets.box2d_px[unmatched], dets.frame[unmatched],
                                    dontcare.box2d_px[np.argsort(dontcare.frame, kind="stable")],
                                    np.sort(dontcare.frame), n_frames)
-        taken = np.zeros(len(objects), bool)          # labels some detection matched
-        obj_key = objects.frame.astype(np.int64) * (1 << 32) + objects.track_id
-        taken[np.isin(obj_key, dets.frame[matched].astype(np.int64) * (1 << 32)
-                      + gt_id[matched])] = True
-        on_taken = np.zeros(len(unmatched), bool)
-        on_free = np.zeros(len(unmatched), bool)
-        for f in np.unique(dets.frame[unmatched]):
-            rows = unmatched[dets.frame[unmatched] == f]
-            in_frame = np.flatnonzero(objects.frame == f)
-            if not len(in_frame):
-                continue
-            overlap = iou_bev(dets[rows], objects[in_frame]) >= OVERLAP_BEV_IOU
-            at = np.searchsorted(unmatched, rows)
-            on_taken[at] = (overlap & taken[in_frame][None, :]).any(axis=1)
-            on_free[at] = (overlap & ~taken[in_frame][None, :]).any(axis=1)
+        # BEV overlap of each unmatched detection with the labelled objects of its frame, on
+        # the pairs whose footprint circles meet (tracker.geometry's one prefilter).
+        obj_order = np.argsort(objects.frame, kind="stable")
+        objs = objects[obj_order]
+        obj_key = objs.frame.astype(np.int64) * (1 << 32) + objs.track_id
+        taken = np.isin(obj_key, dets.frame[matched].astype(np.int64) * (1 << 32)
+                        + gt_id[matched])                  # labels some detection matched
+        cand = dets[unmatched]
+        pair_d, pair_o = frame_pairs(cand.frame, objs.frame, n_frames)
+        near = (np.linalg.norm(cand.xyz_cam_m[pair_d][:, [0, 2]]
+                               - objs.xyz_cam_m[pair_o][:, [0, 2]], axis=1)
+                < footprint_radius_m(cand)[pair_d] + footprint_radius_m(objs)[pair_o])
+        pair_d, pair_o = pair_d[near], pair_o[near]
+        overlap = np.zeros(len(pair_d), bool)
+        if len(pair_d):
+            overlap = pairwise_iou_bev(
+                bev_corners(cand)[pair_d], bev_corners(objs)[pair_o],
+                cand.hwl_m[pair_d, 1] * cand.hwl_m[pair_d, 2],
+                objs.hwl_m[pair_o, 1] * objs.hwl_m[pair_o, 2]) >= OVERLAP_BEV_IOU
+        on_taken = np.bincount(pair_d[overlap & taken[pair_o]], minlength=len(cand)) > 0
+        on_free = np.bincount(pair_d[overlap & ~taken[pair_o]], minlength=len(cand)) > 0
         kind[unmatched] = np.select(
             [covered, on_taken, on_free],
             [_KIND["dontcare"], _KIND["duplicate"], _KIND["mislocalised"]], _KIND["background"])

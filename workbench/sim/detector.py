@@ -71,7 +71,7 @@ import numpy as np
 from scipy.special import ndtr, ndtri
 
 from tracker.boxes import BoxesCam
-from tracker.geometry import iou_bev, project_boxes_to_image
+from tracker.geometry import footprint_radius_m, project_boxes_to_image
 
 DETECTED_CLASSES = {"Car": "Car", "Van": "Car", "Pedestrian": "Pedestrian", "Cyclist": "Cyclist"}
 _PRIOR_HWL = {"Car": (1.52, 1.65, 4.0), "Pedestrian": (1.75, 0.62, 0.8),
@@ -141,35 +141,35 @@ class ClassModel:
 
 #: Fitted to PointRCNN on KITTI (see the module docstring and workbench.sim.calibration).
 POINTRCNN_CAR = ClassModel(
-    base=4.64, far=0.1008, farther=0.01446, occlusion=3.382, occlusion_power=1.373,
-    truncation=6.042, score_near=12.82, score_per_m=0.2539, score_flatten_per_m=0.07304,
-    score_occlusion=4.8, score_truncation=8.012, score_sd=1.727, score_sd_per_m=0.01045,
-    lateral_sigma_m=0.04088, lateral_sigma_per_m=0.00209, lateral_sigma_occlusion_m=0.01917,
-    depth_factor=1.682, tail_prob=0.1178, size_sigma=0.04015, size_sigma_per_m=0.0008846,
-    size_sigma_occlusion=0.01051, yaw_sigma_rad=0.01275, yaw_sigma_per_m=0.001065,
-    yaw_sigma_occlusion=0.009657, flip_prob=0.005706, flip_prob_per_m=0.003293,
-    flip_prob_occlusion=0.03748, duplicate_prob=0.0004505, false_positives_per_frame=2.406,
+    base=4.64, far=0.1008, farther=0.01447, occlusion=3.382, occlusion_power=1.373,
+    truncation=6.042, score_near=12.82, score_per_m=0.2538, score_flatten_per_m=0.07303,
+    score_occlusion=4.797, score_truncation=8.01, score_sd=1.723, score_sd_per_m=0.01068,
+    lateral_sigma_m=0.0415, lateral_sigma_per_m=0.002077, lateral_sigma_occlusion_m=0.01895,
+    depth_factor=1.679, tail_prob=0.1174, size_sigma=0.04007, size_sigma_per_m=0.0008759,
+    size_sigma_occlusion=0.01053, yaw_sigma_rad=0.01283, yaw_sigma_per_m=0.001064,
+    yaw_sigma_occlusion=0.009554, flip_prob=0.005707, flip_prob_per_m=0.003293,
+    flip_prob_occlusion=0.03748, duplicate_prob=0.0004505, false_positives_per_frame=2.633,
     fp_score_scale=1.721, fp_score_shape=1.084, fp_range_m=(17.67, 66.46))
 POINTRCNN_PEDESTRIAN = ClassModel(
     base=1.681, far=0.1517, farther=0.0, occlusion=2.718, occlusion_power=1.0, truncation=0.0,
-    score_near=4.43, score_per_m=0.2813, score_flatten_per_m=0.0, score_occlusion=2.649,
-    score_truncation=0.9727, score_sd=0.9144, score_sd_per_m=0.0, lateral_sigma_m=0.03465,
-    lateral_sigma_per_m=0.000547, lateral_sigma_occlusion_m=0.02862, depth_factor=1.648,
-    tail_prob=0.1575, size_sigma=0.1966, size_sigma_per_m=0.0003624,
-    size_sigma_occlusion=0.0005761, yaw_sigma_rad=0.1045, yaw_sigma_per_m=0.006375,
-    yaw_sigma_occlusion=0.161, flip_prob=0.01386, flip_prob_per_m=0.003292,
-    flip_prob_occlusion=0.3819, duplicate_prob=0.005525, false_positives_per_frame=1.214,
-    fp_score_scale=1.205, fp_score_shape=1.082, fp_range_m=(6.705, 43.89))
+    score_near=4.42, score_per_m=0.2824, score_flatten_per_m=0.0, score_occlusion=2.563,
+    score_truncation=0.7215, score_sd=0.9147, score_sd_per_m=0.0, lateral_sigma_m=0.03453,
+    lateral_sigma_per_m=0.0006575, lateral_sigma_occlusion_m=0.02718, depth_factor=1.61,
+    tail_prob=0.1568, size_sigma=0.1966, size_sigma_per_m=0.0003624,
+    size_sigma_occlusion=0.0005758, yaw_sigma_rad=0.1043, yaw_sigma_per_m=0.00618,
+    yaw_sigma_occlusion=0.1606, flip_prob=0.01386, flip_prob_per_m=0.003292,
+    flip_prob_occlusion=0.3819, duplicate_prob=0.005525, false_positives_per_frame=1.306,
+    fp_score_scale=1.205, fp_score_shape=1.082, fp_range_m=(6.76, 43.86))
 POINTRCNN_CYCLIST = ClassModel(
     base=3.518, far=0.708, farther=0.0, occlusion=6.048, occlusion_power=1.0, truncation=0.0,
-    score_near=6.771, score_per_m=0.6553, score_flatten_per_m=0.0, score_occlusion=6.753,
-    score_truncation=3.339, score_sd=1.266, score_sd_per_m=0.0, lateral_sigma_m=0.03074,
-    lateral_sigma_per_m=0.004208, lateral_sigma_occlusion_m=0.05283, depth_factor=1.257,
-    tail_prob=0.06544, size_sigma=0.1394, size_sigma_per_m=0.006986,
-    size_sigma_occlusion=0.0005686, yaw_sigma_rad=0.05702, yaw_sigma_per_m=0.001692,
-    yaw_sigma_occlusion=0.1118, flip_prob=0.0, flip_prob_per_m=0.003292, flip_prob_occlusion=0.0,
-    duplicate_prob=0.0, false_positives_per_frame=0.4042, fp_score_scale=1.215,
-    fp_score_shape=0.9986, fp_range_m=(15.17, 67.96))
+    score_near=6.776, score_per_m=0.6558, score_flatten_per_m=0.0, score_occlusion=6.757,
+    score_truncation=3.435, score_sd=1.266, score_sd_per_m=0.0, lateral_sigma_m=0.03063,
+    lateral_sigma_per_m=0.00432, lateral_sigma_occlusion_m=0.05294, depth_factor=1.253,
+    tail_prob=0.06258, size_sigma=0.1391, size_sigma_per_m=0.006997,
+    size_sigma_occlusion=0.0005758, yaw_sigma_rad=0.057, yaw_sigma_per_m=0.001694,
+    yaw_sigma_occlusion=0.1125, flip_prob=0.0, flip_prob_per_m=0.003292, flip_prob_occlusion=0.0,
+    duplicate_prob=0.0, false_positives_per_frame=0.4477, fp_score_scale=1.215,
+    fp_score_shape=0.9986, fp_range_m=(15.16, 67.97))
 
 
 @dataclass(frozen=True)
@@ -211,9 +211,16 @@ def darkness(exposure_level: np.ndarray, noise_sigma: float = 2.0) -> np.ndarray
 def _param(cls: np.ndarray, config: DetectorConfig, name: str, missing: float = np.nan
            ) -> np.ndarray:
     """(N,) parameter ``name`` of each row's class model (``missing`` for undetected classes)."""
-    out = np.full(len(cls), missing, np.float64)
-    for c in config.classes:
-        out[cls == c] = getattr(config.model(c), name)
+    values = np.array([getattr(config.model(c), name) for c in config.classes] + [missing])
+    return values[_class_index(cls, config)]
+
+
+def _class_index(cls: np.ndarray, config: DetectorConfig) -> np.ndarray:
+    """(N,) index of each row's class in ``config.classes`` (its length for other classes)."""
+    cls = np.asarray(cls)
+    out = np.full(cls.shape, len(config.classes), np.int64)
+    for k, c in enumerate(config.classes):
+        out[cls == c] = k
     return out
 
 
@@ -374,8 +381,12 @@ def detect_with_conditions(frame: int, labels: BoxesCam, occluded_fraction: np.n
     fps = _false_positives(frame, night, exposure, ground_point_cam, fp_rng, config)
     if len(fps) and n:
         # PointRCNN's false positives are not on objects (its NMS keeps one box per object:
-        # 7 3D duplicates on the KITTI train split); a false box on a labelled object is dropped.
-        fps = fps[~(iou_bev(fps, labels) > 0).any(axis=1)]
+        # 7 3D duplicates on the KITTI train split): a false box that could touch a labelled
+        # object (the circles around the two footprints overlap) is dropped.
+        gap = np.linalg.norm(fps.xyz_cam_m[:, None, [0, 2]] - labels.xyz_cam_m[None, :, [0, 2]],
+                             axis=-1)
+        reach = footprint_radius_m(fps)[:, None] + footprint_radius_m(labels)[None, :]
+        fps = fps[~(gap < reach).any(axis=1)]
     detections = BoxesCam.concatenate([tp[detected], dup_boxes, fps])
     if len(detections):
         box2d, visible = project_boxes_to_image(detections, P2, image_wh)
@@ -390,18 +401,21 @@ def _false_positives(frame: int, night: bool, exposure: float, ground_point_cam:
     view, a prior-sized box facing any way, a Weibull score above :data:`SCORE_MIN`."""
     factor = (NIGHT_FP_FACTOR if night else 1.0) * (OVEREXPOSED_FP_FACTOR if exposure > 1.5
                                                       else 1.0)
-    parts = []
+    columns: dict[str, list[np.ndarray]] = {k: [] for k in ("cls", "xyz", "hwl", "ry", "score")}
     for c, stream in zip(config.classes, rng.spawn(len(config.classes)), strict=True):
         m = config.model(c)
         count = int(stream.poisson(m.false_positives_per_frame * factor))
         forward = stream.uniform(*m.fp_range_m, count)
         left = forward * np.tan(stream.uniform(-0.6, 0.6, count))
-        hwl = np.asarray(_PRIOR_HWL[c]) * np.exp(stream.normal(0.0, 0.08, (count, 3)))
-        xyz = np.asarray(ground_point_cam(forward, left)).reshape(-1, 3)
-        ry = stream.uniform(-np.pi, np.pi, count)
-        score = SCORE_MIN + m.fp_score_scale * (-np.log1p(-stream.random(count))) ** (
-            1.0 / m.fp_score_shape)
-        parts.append(BoxesCam.create(xyz_cam_m=xyz, hwl_m=hwl, rotation_y_rad=ry, frame=frame,
-                                     cls_name=c, alpha_rad=_alpha(xyz, ry),
-                                     score=np.minimum(score, SCORE_MAX)))
-    return BoxesCam.concatenate(parts)
+        columns["cls"].append(np.full(count, c, dtype="<U16"))
+        columns["hwl"].append(np.asarray(_PRIOR_HWL[c]) * np.exp(stream.normal(0.0, 0.08,
+                                                                               (count, 3))))
+        columns["xyz"].append(np.asarray(ground_point_cam(forward, left)).reshape(-1, 3))
+        columns["ry"].append(stream.uniform(-np.pi, np.pi, count))
+        columns["score"].append(SCORE_MIN + m.fp_score_scale * (
+            -np.log1p(-stream.random(count))) ** (1.0 / m.fp_score_shape))
+    xyz, ry = np.concatenate(columns["xyz"]), np.concatenate(columns["ry"])
+    return BoxesCam.create(xyz_cam_m=xyz, hwl_m=np.concatenate(columns["hwl"]),
+                           rotation_y_rad=ry, frame=frame, cls_name=np.concatenate(columns["cls"]),
+                           alpha_rad=_alpha(xyz, ry),
+                           score=np.minimum(np.concatenate(columns["score"]), SCORE_MAX))
