@@ -15,31 +15,42 @@ daytime sequences of a generated world (seed 11, not the sample's)::
                  + truncation (trunc - 0.5)+ + DARK_WEIGHT dark
                  + POINTS_WEIGHT (1 - log10(1 + pts))+
 
-Recall stays above 98 % for a visible car up to about 45 m and falls to about 60 % at 60-80 m;
-a largely occluded car (KITTI level 2) is found 80-90 % of the time at 20-40 m. The points
-term only matters below 9 LIDAR points (an object the LIDAR does not see), so the detector
-hardly depends on the world's LIDAR density.
+A visible car is found 99 % of the time within 30 m, 96 % at 45 m and 58 % at 70 m
+(PointRCNN: 99-100 %, 98 % and 59 % by distance bin); a largely occluded one (occluded
+fraction 0.7, KITTI level 2) 93 % at 25 m and 89 % at 35 m (PointRCNN 87 % and 81 %). The
+points term only matters below 9 LIDAR points (an object the LIDAR does not see), so the
+detector hardly depends on the world's LIDAR density. Pedestrians and cyclists fall off much
+sooner (PointRCNN finds half of the pedestrians at 20-30 m, a third of the cyclists at
+30-40 m); with a tenth of KITTI's cars to fit to, their shape terms are fixed (no
+``farther``, ``occlusion_power`` 1; :data:`workbench.sim.calibration.SPARSE_FIXED`). Van labels
+are detected with the car model (PointRCNN's Car detections match 1430 of KITTI's 2001 van
+labels; the devkit ignores them, so this is not fitted).
 
 Score (a logit, as PointRCNN's): independent of the detection draw, normal with mean
 ``score_near - score_per_m (d - 20)+ + score_flatten_per_m (d - 50)+ - score_occlusion occ
 - score_truncation (trunc - 0.5)+ - DARK_SCORE dark`` and standard deviation ``score_sd +
 score_sd_per_m d``, truncated to ``[SCORE_MIN, SCORE_MAX]``: PointRCNN's released detections
 start at -0.85 (its score threshold) and end near 16.4. Near cars score about 12.8, cars at
-60-80 m about 2.4; occlusion lowers the score by a few points.
+60-80 m about 2 (PointRCNN: 12.2 at 10-20 m, 2.1 at 60-80 m); occlusion lowers the score by up
+to 4.8 points.
 
 Box noise (detection minus label), growing with distance and occlusion as PointRCNN's: the
 BEV centre moves by a normal error of ``lateral_sigma_m + lateral_sigma_per_m (d - 20)+ +
 lateral_sigma_occlusion_m occ`` across the viewing ray and ``depth_factor`` times that along
 it, and a share ``tail_prob`` of the boxes has :data:`TAIL_SCALE` times that (PointRCNN's
 errors have heavier tails than a normal: 90th percentile 2.5x the median); the height 0.3x;
-sizes by a log-normal factor; the yaw by a normal error plus a half-turn flip with probability
+sizes by a log-normal factor and the yaw by a normal error, both growing beyond 20 m as the
+centre's (``size_sigma*``, ``yaw_sigma*``), plus a half-turn flip with probability
 ``flip_prob + flip_prob_per_m (d - 35)+ + flip_prob_occlusion occ``. Median centre error: 7 cm
-near, 24 cm at 60-80 m.
+within 20 m, about 20 cm at 60-80 m (PointRCNN 7 and 24 cm); size 3-6 %, yaw 0.01-0.04 rad.
 
 Duplicates (a second 3D box on a found object, ``duplicate_prob``; PointRCNN's NMS leaves
 almost none: 7 on 15,538 true positives) and false positives (Poisson, ``false_positives_per_
 frame`` per class, on the ground ``fp_range_m`` ahead, scores Weibull above SCORE_MIN with
-``fp_score_scale`` and ``fp_score_shape``) complete a frame.
+``fp_score_scale`` and ``fp_score_shape``, median 0.4 as PointRCNN's) complete a frame. A
+false box within reach of a labelled object (the circles around the two footprints overlap)
+is dropped, as PointRCNN's NMS would; the rate is fitted after that, to PointRCNN's 2.0
+background boxes per frame.
 
 Deliberate deviations from PointRCNN (not fitted, the sample's failure modes; KITTI's train
 split has no night to fit them to):
@@ -53,13 +64,15 @@ split has no night to fit them to):
 - objects with fewer than 9 LIDAR points (``POINTS_WEIGHT``) are harder, so a world rendered at
   a low ``--lidar-density`` loses its farthest and most occluded objects;
 - the occlusion level 3 of the generated labels means *fully hidden* (no camera ray sees it),
-  KITTI's means *unknown*; hidden objects are practically never detected.
+  KITTI's means *unknown* (PointRCNN finds 69 % of those); a hidden object is found 2-5 %
+  of the time (when the LIDAR, 0.8 m higher, still sees it).
 
-Random numbers: each object draws a fixed block (:data:`_UNIFORMS` uniforms and
-:data:`_NORMALS` normals, in label order) from its own stream, and the false positives draw from
-a separate one, so no outcome (a miss, a duplicate, a parameter change) shifts any other
-object's draws; a refit on the same conditions (:mod:`workbench.sim.calibration`) sees the same
-noise for every candidate parameter set.
+Random numbers: the objects draw one fixed block (:data:`_UNIFORMS` uniforms and
+:data:`_NORMALS` normals per object, in label order) from a stream of their own and the false
+positives draw from a separate one (both spawned from the frame's generator), so no outcome (a
+miss, a duplicate, a parameter change) shifts any other object's draws; a refit on the same
+conditions (:mod:`workbench.sim.calibration`) sees the same noise for every candidate parameter
+set.
 """
 
 from __future__ import annotations
