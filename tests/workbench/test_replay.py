@@ -122,26 +122,29 @@ def test_every_fn_ids_frag_row_names_its_cause_and_ids(kitti_rrd, sample_rrd):
     assert {"MISS", "DROP", "FP", "FRAG"} <= levels
 
 
-def test_dropped_detections_are_their_own_error_kind(sample_rrd):
+def test_dropped_detections_are_their_own_error_kind(sample_rrd, kitti_rrd):
     errors = column(sample_rrd, "/world/ego/errors", "error")
     kinds = {k for _, cell in errors for k in cell}
     assert {"MISS", "DROP"} <= kinds
     # Every DROP box names the detection that was dropped; that detection was left out by the
-    # LP (lp_value 0) and belongs to no track.
-    det_ids = dict(column(sample_rrd, "/world/ego/errors", "det_id"))
-    detections = {f: (dict(zip(ids, lp, strict=True)), dict(zip(ids, tr, strict=True)))
-                  for (f, ids), (_, lp), (_, tr) in zip(
-                      column(sample_rrd, "/world/ego/detections", "det_id"),
-                      column(sample_rrd, "/world/ego/detections", "lp_value"),
-                      column(sample_rrd, "/world/ego/detections", "track_id"), strict=True)}
-    checked = 0
-    for frame, cell in errors:
-        for kind, det in zip(cell, det_ids[frame], strict=True):
-            if kind == "DROP":
-                lp, track = detections[frame]
-                assert lp[det] == 0 and track[det] == -1
-                checked += 1
-    assert checked > 5
+    # LP (lp_value 0) and belongs to no track. On both recordings: with the PointRCNN-like
+    # detector the sample's first 30 frames have only a few drops.
+    checked = {}
+    for name, rrd in (("sample", sample_rrd), ("kitti", kitti_rrd)):
+        det_ids = dict(column(rrd, "/world/ego/errors", "det_id"))
+        detections = {f: (dict(zip(ids, lp, strict=True)), dict(zip(ids, tr, strict=True)))
+                      for (f, ids), (_, lp), (_, tr) in zip(
+                          column(rrd, "/world/ego/detections", "det_id"),
+                          column(rrd, "/world/ego/detections", "lp_value"),
+                          column(rrd, "/world/ego/detections", "track_id"), strict=True)}
+        checked[name] = 0
+        for frame, cell in column(rrd, "/world/ego/errors", "error"):
+            for kind, det in zip(cell, det_ids[frame], strict=True):
+                if kind == "DROP":
+                    lp, track = detections[frame]
+                    assert lp[det] == 0 and track[det] == -1
+                    checked[name] += 1
+    assert checked["sample"] >= 1 and sum(checked.values()) > 5, checked
 
 
 # ------------------------------------------------------------------- the chain of ids (defect 2)

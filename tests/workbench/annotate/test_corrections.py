@@ -28,7 +28,8 @@ def annotate(capsys, *args) -> int:
 def lone_true_positive(world, results):
     """A TP of sequence 0000 whose result box overlaps no other label of its frame and is one
     the devkit would not ignore unmatched (taller than 25 px, not under a DontCare region):
-    deleting its GT box must turn exactly that match into one false positive."""
+    deleting its GT box must turn exactly that match into one false positive. Its object has
+    at least three more labelled frames (the test renames part of its trajectory)."""
     evaluation = evaluate_dirs(world, results, SEQS, EvalConfig("car"))
     records = evaluation.records
     gt = Sequence(world, "0000").gt
@@ -39,7 +40,8 @@ def lone_true_positive(world, results):
         others = np.nonzero((gt.frame == frame) & (np.arange(len(gt)) != gt_row))[0]
         box = tracks.box2d_px[int(tp.result_index[i])][None]
         tall = box[0, 3] - box[0, 1] > 30
-        if tall and iou_2d(box, gt.box2d_px[others]).max(initial=0.0) < 0.05:
+        later = int(((gt.track_id == tp.gt_id[i]) & (gt.frame > frame)).sum())
+        if tall and later >= 3 and iou_2d(box, gt.box2d_px[others]).max(initial=0.0) < 0.05:
             return evaluation, frame, int(tp.gt_id[i]), gt_row
     raise AssertionError("no isolated true positive in the sample run")
 

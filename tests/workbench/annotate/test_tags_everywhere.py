@@ -47,10 +47,12 @@ def test_replay_logs_tags_on_their_boxes_links_and_corrections(capsys, tmp_path,
              "type=Car,track_id=900,h=1.5,w=1.6,l=4,x=2,y=1.7,z=20,rotation_y=0.3")
     annotate(capsys, "--db", db, "auto", "--results", sim_results)
     rrd = tmp_path / "tagged.rrd"
-    assert replay_main(["--data", str(world_root), "--seq", "0000", "--frames", "0:10",
+    # Frames 0-19: the tracker's first errors on this world (the automatic tags' events) come
+    # at frame 18 with the PointRCNN-calibrated detector.
+    assert replay_main(["--data", str(world_root), "--seq", "0000", "--frames", "0:20",
                         "--max-points", "500", "--save", str(rrd), "--db", str(db)]) == 0
     with AnnotationStore(db, readonly=True) as store:
-        expected = [a for a in store.query(seq="0000") if a.frames.start < 10]
+        expected = [a for a in store.query(seq="0000") if a.frames.start < 20]
     logged = column(rrd, "/annotations/log", "TextLog:text")
     assert len(logged) == len(expected) and len(expected) > 7
     levels = {v[0] for _, v in column(rrd, "/annotations/log", "TextLog:level")}
@@ -72,7 +74,7 @@ def test_replay_logs_tags_on_their_boxes_links_and_corrections(capsys, tmp_path,
     assert half[5][0][1] == pytest.approx(3.5 / 2)            # the corrected height
     assert sorted(rows_per_frame(rrd, "/world/ego/annotations/links")) == [5, 6]
     auto_frames = rows_per_frame(rrd, "/world/ego/annotations/auto")
-    assert auto_frames and min(auto_frames) >= 0 and max(auto_frames) <= 10
+    assert auto_frames and min(auto_frames) >= 0 and max(auto_frames) <= 20
 
 
 def test_tags_by_event_groups_failures_by_tag_with_the_human_auto_split(capsys, tmp_path,
