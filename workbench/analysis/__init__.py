@@ -8,4 +8,7 @@
 - :mod:`.events`: error events in words and running counts.
 - :mod:`.explain`: one causal explanation per error event (why it happened: the detection,
   the tracker's decision, the causing link), for the replay and the report.
+- :mod:`.detector_stats`: how a detector behaves against the labels (recall by condition,
+  scores, box errors, false positives), for any labels and detections: PointRCNN on KITTI and
+  the simulated detector alike.
 """

@@ -347,12 +347,20 @@ class DetectorTables:
                        for r in self.table(name)] for name in self.names}
 
 
+#: Cells of :func:`composition_weights`: distance bins x occlusion levels 0-3.
+N_CELLS = 4 * len(DISTANCE.bin_labels)
+
+
+def cells_of(distance_m: np.ndarray, occlusion: np.ndarray) -> np.ndarray:
+    """(N,) cell of each object for :func:`composition_weights`: its distance bin x its
+    occlusion level (0-3), ``4 * bin + level``; -1 outside every distance bin."""
+    d = DISTANCE.bin_index(distance_m)
+    return np.where(d < len(DISTANCE.bin_labels), d * 4 + np.clip(occlusion, 0, 3), -1)
+
+
 def composition_cells(records: DetectionRecords) -> np.ndarray:
-    """(G,) cell of each labelled object for :func:`composition_weights`: its distance bin x
-    its occlusion level (0-3); -1 outside every distance bin."""
-    d = DISTANCE.bin_index(records.gt_distance_m)
-    occ = np.clip(records.gt_occlusion, 0, 3)
-    return np.where(d < len(DISTANCE.bin_labels), d * 4 + occ, -1)
+    """(G,) :func:`cells_of` the records' labelled objects."""
+    return cells_of(records.gt_distance_m, records.gt_occlusion)
 
 
 def composition_weights(records: DetectionRecords, reference: DetectionRecords
@@ -369,10 +377,9 @@ def composition_weights(records: DetectionRecords, reference: DetectionRecords
     """
     cells = composition_cells(records)
     ref_cells = composition_cells(reference)
-    n_cells = len(DISTANCE.bin_labels) * 4
-    ref_per_frame = np.bincount(ref_cells[ref_cells >= 0], minlength=n_cells) / max(
+    ref_per_frame = np.bincount(ref_cells[ref_cells >= 0], minlength=N_CELLS) / max(
         reference.n_frames, 1)
-    own = np.bincount(cells[cells >= 0], minlength=n_cells) / max(records.n_frames, 1)
+    own = np.bincount(cells[cells >= 0], minlength=N_CELLS) / max(records.n_frames, 1)
     with np.errstate(divide="ignore", invalid="ignore"):
         per_cell = np.where(own > 0, ref_per_frame / own, 0.0)
     w = np.where(cells >= 0, per_cell[np.maximum(cells, 0)], 0.0)

@@ -56,8 +56,6 @@ from workbench.sim.world import IMU_HEIGHT_M
 
 #: The lighting conditions of ``scenes.json`` that count as daytime (like KITTI's train split).
 DAYTIME = ("day", "overcast")
-KITTI_TRAIN_SEQUENCES = ("0000", "0002", "0003", "0004", "0005", "0007", "0009", "0011", "0017",
-                         "0020")
 _TRUTH_FLOATS = ("distance_m", "occluded_fraction", "truncation", "luminance", "darkness")
 _TRUTH_INTS = ("frame", "track_id", "occlusion", "lidar_points", "detected")
 
@@ -116,7 +114,7 @@ def load_world(root: str | Path, lightings: Sequence[str] | None = DAYTIME
             continue
         name = entry["sequence"]
         labels = load_tracking_file(root / "training" / "label_02" / f"{name}.txt")
-        objects = labels[labels.cls != "DontCare"]
+        objects = labels[~labels.is_dontcare]
         truth = _read_truth(root / "sim_truth" / f"{name}.csv")
         if not (np.array_equal(truth["frame"], objects.frame)
                 and np.array_equal(truth["track_id"], objects.track_id)):
@@ -176,11 +174,14 @@ def measure_world(seqs: Sequence[WorldSequence], cls: str = "Car",
     return stats.DetectionRecords.concatenate(parts)
 
 
-def measure_kitti(root: str | Path, cls: str = "Car",
-                  names: Sequence[str] = KITTI_TRAIN_SEQUENCES,
+def measure_kitti(root: str | Path, cls: str = "Car", names: Sequence[str] | None = None,
                   detector_name: str = "pointrcnn") -> stats.DetectionRecords:
-    """Records of ``cls`` on the KITTI train split (``root/detections/{detector}/{cls}``)."""
+    """Records of ``cls`` on the labelled sequences of a KITTI root (default: every sequence
+    with a label file; ten on ``../shared/kitti``) with the detections of
+    ``root/detections/{detector_name}/{cls}``."""
     root = Path(root)
+    if names is None:
+        names = sorted(p.stem for p in (root / "training" / "label_02").glob("*.txt"))
     return stats.measure_folder(root, root / "detections" / detector_name
                                 / tracked_class(cls).name, names, cls)
 
@@ -188,8 +189,9 @@ def measure_kitti(root: str | Path, cls: str = "Car",
 # ------------------------------------------------------------------------------- fitting
 @dataclass(frozen=True, eq=False)
 class Design:
-    """The generated objects of one class the fit predicts for: (N,) distance (m), occluded
-    fraction, occlusion level, truncation fraction, LIDAR points, darkness, box height (px)."""
+    """The objects of one class (``class_name``) the fit predicts for, the generated world's
+    and stand-ins (:meth:`for_fit`): (N,) distance (m), occluded fraction, occlusion level,
+    truncation fraction, LIDAR points, darkness, box height (px)."""
 
     distance_m: np.ndarray
     occluded_fraction: np.ndarray
@@ -198,7 +200,7 @@ class Design:
     lidar_points: np.ndarray
     dark: np.ndarray
     height_px: np.ndarray
-    cls: str
+    class_name: str
 
     @classmethod
     def from_world(cls, seqs: Sequence[WorldSequence], name: str) -> Design:
@@ -229,7 +231,7 @@ class Design:
         names = ("distance_m", "occluded_fraction", "occlusion", "truncation", "lidar_points",
                  "dark", "height_px")
         return cls(*(np.concatenate([getattr(p, n) for p in parts]) for n in names),
-                   parts[0].cls)
+                   parts[0].class_name)
 
     @classmethod
     def for_fit(cls, seqs: Sequence[WorldSequence], ref: stats.DetectionRecords, name: str,
@@ -248,7 +250,7 @@ class Design:
                           for k, x in enumerate((0.05, 0.3, 0.7))]
         ref_cells = np.where(ref.gt_occlusion <= 2, stats.composition_cells(ref), -1)
         cells = world.cells()
-        have = np.bincount(cells[cells >= 0], minlength=4 * len(stats.DISTANCE.bin_labels))
+        have = np.bincount(cells[cells >= 0], minlength=stats.N_CELLS)
         thin = np.flatnonzero(have < min_rows)
         rows = np.flatnonzero(np.isin(ref_cells, thin) & (ref_cells >= 0))
         if not len(rows):
@@ -256,10 +258,8 @@ class Design:
         return cls.concatenate([world, cls.stand_ins(ref, name, rows, level_fraction)])
 
     def cells(self) -> np.ndarray:
-        """(N,) distance bin x occlusion level cell (:func:`stats.composition_cells`)."""
-        d = stats.DISTANCE.bin_index(self.distance_m)
-        return np.where(d < len(stats.DISTANCE.bin_labels), d * 4 + np.clip(self.occlusion, 0, 3),
-                        -1)
+        """(N,) distance bin x occlusion level cell (:func:`stats.cells_of`)."""
+        return stats.cells_of(self.distance_m, self.occlusion)
 
 
 @dataclass(frozen=True)
@@ -316,7 +316,8 @@ def _with(model: ClassModel, names: Sequence[str], x: np.ndarray) -> ClassModel:
 def _p_detect(design: Design, model: ClassModel) -> np.ndarray:
     return detector.detection_probability(
         design.distance_m, design.occluded_fraction, design.dark, design.truncation,
-        design.lidar_points, design.cls, DetectorConfig().with_model(design.cls, model))
+        design.lidar_points, design.class_name,
+        DetectorConfig().with_model(design.class_name, model))
 
 
 #: Search bounds of every fitted parameter (physical: noise and its growth never negative, a
@@ -432,8 +433,8 @@ def fit_scores(design: Design, ref: stats.DetectionRecords, model: ClassModel,
 
     def loss(m: ClassModel) -> float:
         mean, sd = detector.score_mean_sd(design.distance_m, design.occluded_fraction,
-                                          design.dark, design.truncation, design.cls,
-                                          cfg.with_model(design.cls, m))
+                                          design.dark, design.truncation, design.class_name,
+                                          cfg.with_model(design.class_name, m))
         s = detector.truncated_normal(mean[:, None], sd[:, None], u)
         total = 0.0
         for t, q in targets:
@@ -470,29 +471,30 @@ def fit_noise(design: Design, ref: stats.DetectionRecords, model: ClassModel) ->
     rng = np.random.default_rng(2)
     z = rng.standard_normal((6, n, _K))
     u_tail = _stratified(n, seed=3)
-    d = np.clip(design.distance_m - detector.NOISE_KNEE_M, 0, None)[:, None]
-    occ, dark = design.occluded_fraction[:, None], design.dark[:, None]
+
+    def noise(m: ClassModel) -> detector.BoxNoise:
+        return detector.box_noise(design.distance_m, design.occluded_fraction, design.dark,
+                                  design.class_name,
+                                  DetectorConfig().with_model(design.class_name, m))
 
     def position(m: ClassModel) -> dict[str, np.ndarray]:
-        tail = np.where(u_tail < m.tail_prob, detector.TAIL_SCALE, 1.0)
-        sigma = tail * (m.lateral_sigma_m + m.lateral_sigma_per_m * d
-                        + m.lateral_sigma_occlusion_m * occ + detector.DARK_NOISE_M * dark)
-        return {"centre": sigma * np.hypot(m.depth_factor * z[0], z[1])}
+        b = noise(m)
+        sigma = np.where(u_tail < b.tail_prob[:, None], detector.TAIL_SCALE, 1.0) \
+            * b.lateral_m[:, None]
+        return {"centre": sigma * np.hypot(b.depth_factor[:, None] * z[0], z[1])}
 
     model = _noise_fit(design, ref, model, POSITION_PARAMS,
                        [("centre", ref.gt_centre_error_m, (0.5, 0.9), FLOOR["error_m"])],
                        position)
 
     def size(m: ClassModel) -> dict[str, np.ndarray]:
-        sigma = m.size_sigma + m.size_sigma_per_m * d + m.size_sigma_occlusion * occ
-        return {"size": np.maximum(sigma, 0) * np.abs(z[2:5]).mean(axis=0)}
+        return {"size": noise(m).size[:, None] * np.abs(z[2:5]).mean(axis=0)}
 
     model = _noise_fit(design, ref, model, SIZE_PARAMS,
                        [("size", ref.gt_size_error, (0.5,), FLOOR["size"])], size)
 
     def yaw(m: ClassModel) -> dict[str, np.ndarray]:
-        sigma = m.yaw_sigma_rad + m.yaw_sigma_per_m * d + m.yaw_sigma_occlusion * occ
-        return {"yaw": np.minimum(np.maximum(sigma, 0) * np.abs(z[5]), np.pi / 2)}
+        return {"yaw": np.minimum(noise(m).yaw_rad[:, None] * np.abs(z[5]), np.pi / 2)}
 
     model = _noise_fit(design, ref, model, YAW_PARAMS,
                        [("yaw", ref.gt_yaw_error_rad, (0.5,), FLOOR["yaw"])], yaw)
@@ -509,9 +511,9 @@ def fit_flips(design: Design, ref: stats.DetectionRecords, model: ClassModel) ->
                             stats._rate, 30, 10)
 
     def loss(m: ClassModel) -> float:
-        rate = np.clip(m.flip_prob + m.flip_prob_per_m
-                       * np.clip(design.distance_m - detector.FLIP_KNEE_M, 0, None)
-                       + m.flip_prob_occlusion * design.occluded_fraction, 0, 1)
+        rate = detector.box_noise(design.distance_m, design.occluded_fraction, design.dark,
+                                  design.class_name,
+                                  DetectorConfig().with_model(design.class_name, m)).flip_prob
         total = 0.0
         for t in targets:
             pred = float((rate[t.rows] * p[t.rows]).sum() / max(p[t.rows].sum(), 1e-12))

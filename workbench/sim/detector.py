@@ -287,6 +287,50 @@ def score_mean_sd(distance_m, occluded_fraction, dark, truncation, cls,
     return mean, np.maximum(p["score_sd"] + p["score_sd_per_m"] * d, 0.05)
 
 
+@dataclass(frozen=True, eq=False)
+class BoxNoise:
+    """Per object (N,): the standard deviations of a true detection's box noise (module
+    docstring) before the heavy tail: ``lateral_m`` across the viewing ray (``depth_factor``
+    times that along it, 0.3 times that in height), ``size`` of the log size factors, ``yaw_rad``;
+    ``tail_prob`` of :data:`TAIL_SCALE` times the centre noise and ``flip_prob`` of a half
+    turn."""
+
+    lateral_m: np.ndarray
+    depth_factor: np.ndarray
+    tail_prob: np.ndarray
+    size: np.ndarray
+    yaw_rad: np.ndarray
+    flip_prob: np.ndarray
+
+
+def box_noise(distance_m, occluded_fraction, dark, cls,
+              config: DetectorConfig = POINTRCNN_LIKE) -> BoxNoise:
+    """The box noise of objects at ``distance_m`` with their occluded fraction, darkness and
+    detected class (N,) each (0 for rows whose class is not detected)."""
+    d = np.asarray(distance_m, np.float64)
+    cls = np.broadcast_to(np.asarray(cls), d.shape)
+    occ = np.clip(np.nan_to_num(np.asarray(occluded_fraction, np.float64), nan=1.0), 0, 1)
+    index = _class_index(cls, config)
+
+    def param(name: str) -> np.ndarray:
+        values = np.array([getattr(config.model(c), name) for c in config.classes] + [0.0])
+        return values[index]
+
+    beyond = np.clip(d - NOISE_KNEE_M, 0, None)
+    return BoxNoise(
+        lateral_m=(param("lateral_sigma_m") + param("lateral_sigma_per_m") * beyond
+                   + param("lateral_sigma_occlusion_m") * occ
+                   + DARK_NOISE_M * np.asarray(dark, np.float64)),
+        depth_factor=param("depth_factor"), tail_prob=param("tail_prob"),
+        size=np.maximum(param("size_sigma") + param("size_sigma_per_m") * beyond
+                        + param("size_sigma_occlusion") * occ, 0.0),
+        yaw_rad=np.maximum(param("yaw_sigma_rad") + param("yaw_sigma_per_m") * beyond
+                           + param("yaw_sigma_occlusion") * occ, 0.0),
+        flip_prob=np.clip(param("flip_prob") + param("flip_prob_per_m")
+                          * np.clip(d - FLIP_KNEE_M, 0, None)
+                          + param("flip_prob_occlusion") * occ, 0.0, 1.0))
+
+
 def truncated_normal(mean: np.ndarray, sd: np.ndarray, u: np.ndarray,
                      lo: float = SCORE_MIN, hi: float = SCORE_MAX) -> np.ndarray:
     """(N,) draws of normals truncated to [lo, hi] by the inverse CDF of uniforms ``u``."""
@@ -348,30 +392,19 @@ def detect_with_conditions(frame: int, labels: BoxesCam, occluded_fraction: np.n
     p_detect = detection_probability(dist, occ, dark, trunc, lidar_points, cls, config)
     detected = (u["detect"] < p_detect) & (cls != "")
 
-    def param(name: str) -> np.ndarray:
-        return _param(cls, config, name, 0.0)
-
-    tail = np.where(u["tail"] < param("tail_prob"), TAIL_SCALE, 1.0)
-    beyond = np.clip(dist - NOISE_KNEE_M, 0, None)
-    sigma = tail * (param("lateral_sigma_m") + param("lateral_sigma_per_m") * beyond
-                    + param("lateral_sigma_occlusion_m") * occ + DARK_NOISE_M * dark)
+    noise = box_noise(dist, occ, dark, cls, config)
+    sigma = np.where(u["tail"] < noise.tail_prob, TAIL_SCALE, 1.0) * noise.lateral_m
     xyz = labels.xyz_cam_m.copy()
     ray = xyz[:, [0, 2]] / np.maximum(np.linalg.norm(xyz[:, [0, 2]], axis=1), 1e-6)[:, None]
     normal = np.stack([-ray[:, 1], ray[:, 0]], axis=1)
-    offset = (ray * (param("depth_factor") * sigma * z["depth"])[:, None]
+    offset = (ray * (noise.depth_factor * sigma * z["depth"])[:, None]
               + normal * (sigma * z["lateral"])[:, None])
     xyz[:, [0, 2]] += offset
     xyz[:, 1] += 0.3 * sigma * z["height"]
-    size_sigma = (param("size_sigma") + param("size_sigma_per_m") * beyond
-                  + param("size_sigma_occlusion") * occ)
-    hwl = labels.hwl_m * np.exp(size_sigma[:, None]
+    hwl = labels.hwl_m * np.exp(noise.size[:, None]
                                 * np.stack([z["size_h"], z["size_w"], z["size_l"]], axis=1))
-    yaw_sigma = (param("yaw_sigma_rad") + param("yaw_sigma_per_m") * beyond
-                 + param("yaw_sigma_occlusion") * occ)
-    flip = u["flip"] < (param("flip_prob") + param("flip_prob_per_m")
-                        * np.clip(dist - FLIP_KNEE_M, 0, None)
-                        + param("flip_prob_occlusion") * occ)
-    ry = labels.rotation_y_rad + yaw_sigma * z["yaw"] + np.pi * flip
+    flip = u["flip"] < noise.flip_prob
+    ry = labels.rotation_y_rad + noise.yaw_rad * z["yaw"] + np.pi * flip
     ry = np.arctan2(np.sin(ry), np.cos(ry))
     mean, sd = score_mean_sd(dist, occ, dark, trunc, cls, config)
     score = truncated_normal(mean, sd, u["score"])
@@ -379,7 +412,7 @@ def detect_with_conditions(frame: int, labels: BoxesCam, occluded_fraction: np.n
                          cls_name=np.where(cls == "", "Car", cls),
                          alpha_rad=_alpha(xyz, ry), score=score)
 
-    dup = detected & (u["duplicate"] < param("duplicate_prob"))
+    dup = detected & (u["duplicate"] < _param(cls, config, "duplicate_prob", 0.0))
     dup_boxes = tp[dup]
     if len(dup_boxes):
         moved = dup_boxes.xyz_cam_m.copy()
