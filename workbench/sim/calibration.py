@@ -28,7 +28,11 @@ level, so the fit does not depend on how the two worlds mix their objects):
 
 Weighted least squares throughout: each cell's squared difference over the sum of both sides'
 squared standard errors and a floor (so a huge reference cell does not demand more than the
-model can give). Reproduce with::
+model can give). Where the world has fewer than 10 objects of a reference cell (no cyclist
+beyond 30 m in the generated streets), the reference's own objects of that cell stand in
+(:meth:`Design.for_fit`); classes with few reference objects fit fewer parameters
+(:data:`SPARSE_FIXED`). Every stage starts from the detector's current parameters, so a rerun
+on the same world gives them back to about three significant digits. Reproduce with::
 
     python -m workbench.generate --out /tmp/calib --seqs 6 --frames 100 --seed 11
     python -m workbench.sim.fit_detector --world /tmp/calib --kitti ../shared/kitti
