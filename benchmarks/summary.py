@@ -30,7 +30,7 @@ BEGIN = "<!-- figures: begin (python -m benchmarks.summary writes this section) 
 END = "<!-- figures: end -->"
 #: The benchmarks, in the order the page lists them.
 NAMES = ("tracker", "learn", "replay", "report", "evaluate", "iou", "annotate", "memory",
-         "batch", "scale", "generate")
+         "batch", "scale", "generate", "detector")
 
 
 def human_bytes(n: float) -> str:

@@ -2,7 +2,7 @@
 
 One measurement for any (labels, detections) pair, so that the same code describes PointRCNN on
 KITTI and the simulated detector on a generated world (:mod:`workbench.sim.calibration` fits the
-latter to the former, ``python -m benchmarks.bench_detector`` prints both).
+latter to the former, ``python -m benchmarks.detector`` prints both).
 
 Association: per frame, :func:`tracker.association.match_to_ground_truth` (one-to-one, maximum
 total 2D IoU over pairs with IoU >= 0.5, the devkit's criterion) between the detections of the
@@ -345,6 +345,15 @@ class DetectorTables:
 
         return {name: [{"bin": r.bin, "n": r.n, "value": clean(r.value), "se": clean(r.se)}
                        for r in self.table(name)] for name in self.names}
+
+    @classmethod
+    def from_dict(cls, tables: dict[str, list[dict]]) -> DetectorTables:
+        """The tables :meth:`as_dict` gave (None back to NaN)."""
+        def value(x):
+            return np.nan if x is None else float(x)
+
+        return cls(tuple(Row(name, row["bin"], int(row["n"]), value(row["value"]),
+                             value(row["se"])) for name, rows in tables.items() for row in rows))
 
 
 #: Cells of :func:`composition_weights`: distance bins x occlusion levels 0-3.
