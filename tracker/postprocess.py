@@ -176,10 +176,27 @@ def _extend_starts(tracks: BoxesCam, n_back: int, num_frames: int) -> BoxesCam:
     return BoxesCam(
         frame=frame, track_id=tracks.track_id[ia], cls=tracks.cls[ia],
         truncation=np.full(len(a), -1.0), occlusion=np.full(len(a), -1, np.int64),
-        alpha_rad=tracks.alpha_rad[ia], box2d_px=back(tracks.box2d_px),
+        alpha_rad=tracks.alpha_rad[ia], box2d_px=_not_inside_out(back(tracks.box2d_px)),
         hwl_m=tracks.hwl_m[ia], xyz_cam_m=back(tracks.xyz_cam_m),
         rotation_y_rad=tracks.rotation_y_rad[ia], score=tracks.score[ia],
     )
+
+
+#: The narrowest image box an extrapolation leaves (pixels).
+MIN_BOX_PX = 1.0
+
+
+def _not_inside_out(box2d_px: np.ndarray) -> np.ndarray:
+    """(M, 4) x1 y1 x2 y2 boxes with each side at least :data:`MIN_BOX_PX` long: a box
+    extrapolated back from a shrinking one (a car entering at the image border) can come out
+    inside out (x1 > x2), which no evaluation can match; such a side becomes MIN_BOX_PX around
+    its centre. Boxes already proper are returned as they are, to the bit."""
+    out = box2d_px.copy()
+    for lo, hi in ((0, 2), (1, 3)):
+        bad = out[:, hi] - out[:, lo] < MIN_BOX_PX
+        centre = 0.5 * (out[bad, lo] + out[bad, hi])
+        out[bad, lo], out[bad, hi] = centre - MIN_BOX_PX / 2, centre + MIN_BOX_PX / 2
+    return out
 
 
 def _interpolate_gaps(tracks: BoxesCam, max_gap: int) -> BoxesCam:

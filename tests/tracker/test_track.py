@@ -345,6 +345,27 @@ def test_track_starts_extend_backwards_at_the_track_velocity():
         postprocess_tracks(late, extend_start_frames=1)
 
 
+def test_a_start_extended_from_a_shrinking_box_is_never_inside_out():
+    """A car entering at the right border: its image box grows by 60 px a frame, so two frames
+    back a straight line would give x1 > x2 (a box no evaluation can match). The extension
+    keeps a 1 px box at the extrapolated centre; the 3D box still follows the line."""
+    truth = scene(n_frames=8, n_objects=1)
+    track = truth[truth.frame >= 3]
+    boxes = track.box2d_px.copy()
+    order = np.argsort(track.frame)
+    for i, row in enumerate(order):            # x1 from 1180 down by 60 px a frame; x2 1241
+        boxes[row] = [1180.0 - 60.0 * i, 150.0, 1241.0, 200.0]
+    out = postprocess_tracks(track.replace(box2d_px=boxes), extend_start_frames=2,
+                             num_frames=8)
+    extended = out.box2d_px[out.frame < 3]
+    assert len(extended) == 2
+    assert (extended[:, 2] - extended[:, 0] >= 1.0).all()
+    assert (extended[:, 3] - extended[:, 1] >= 1.0).all()
+    at1 = extended[out.frame[out.frame < 3] == 1][0]
+    # A straight line: x1 1300 and x2 1241 at frame 1; the box kept is 1 px around 1270.5.
+    np.testing.assert_allclose(at1, [1270.0, 150.0, 1271.0, 200.0])
+
+
 def test_smoothing_fits_a_line_per_track_within_k_frames():
     truth = scene(n_frames=12, n_objects=2)
     rng = np.random.default_rng(3)

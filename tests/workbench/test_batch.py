@@ -687,10 +687,14 @@ def test_a_batch_of_another_classs_detections_is_refused_before_any_task(world_r
     """Pedestrian detection files with the default --cls Car (a batch that would track
     nothing and report every car missed) and a misspelt --data: exit 2, one line, no OUT."""
     out = tmp_path / "batch"
+    from tracker.kitti import load_detections
+
     dets = world_root / "detections" / "sim" / "Pedestrian"
+    held = sum(len(load_detections(p)) for p in sorted(dets.glob("*.txt")))
     for args, expected in (
             (["--data", world_root, "--dets", dets],
-             f"--dets {dets} (2 sequences): no Car detection (the files hold Pedestrian 52)"),
+             f"--dets {dets} (2 sequences): no Car detection (the files hold Pedestrian "
+             f"{held})"),
             (["--data", tmp_path / "kiti"], f"--data {tmp_path / 'kiti'}: no such folder"),
             (["--data", world_root, "--dets", tmp_path / "nowhere"],
              f"--dets {tmp_path / 'nowhere'}: no such folder")):

@@ -415,6 +415,39 @@ def test_cause_competing_track_tells_both_tracks_and_the_flip(tmp_path):
         assert (solve_theta(g, theta_k, "lp").y[g.link_slice][k] > 0.5) == taken, delta
 
 
+def test_cause_competing_track_started_on_a_second_detection(tmp_path):
+    """A keeps its own detection at frame 4 (the link it needs is chosen), but a second,
+    shifted detection of A starts a track of its own there, and A's box at frame 4 is moved off
+    the car (as the output smoothing can): the evaluator matches the new track, an IDS whose
+    cause is two tracks on one object, not a rejected link (the link was chosen)."""
+    world = lanes(tmp_path)
+    world.detect("A")
+    world.detect("A", frames=range(4, 8), label="a", dx_m=0.3)
+    world.detect("B")
+    theta = {f"a{f}": 3.0 for f in range(4, 8)}
+    theta.update({(f"a{f}", f"a{f + 1}"): 3.0 for f in range(4, 7)})
+    theta.update({("A3", "a4"): -3.0})
+    run = world.run(theta)
+    a4, big3, big4 = (world.det(run, n) for n in ("a4", "A3", "A4"))
+    tracks = run.tracks
+    first = int(tracks.track_id[np.flatnonzero(tracks.frame == 3)][0])   # (A alone at 3)
+    row = int(np.flatnonzero((tracks.frame == 4) & (tracks.track_id == first))[0])
+    boxes = tracks.box2d_px.copy()
+    width = boxes[row, 2] - boxes[row, 0]
+    boxes[row, [0, 2]] += 0.7 * width                # A's box at 4 overlaps the car below 0.5
+    table = explained(with_tracks(run, tracks.replace(box2d_px=boxes)))
+    ids = event(table, "IDS", 4, gt_id=1)
+    second = int(ids.records.track_id[0])
+    assert int(ids.last_track_id[0]) == first and second != first
+    line = one_line(ids, "competing_track")
+    assert f"track {first} kept gt 1 (det {big4}) but a second detection, det {a4}, started " \
+           f"track {second}, whose box won" in line
+    text = ids.text[0]
+    assert f"track {first} kept gt 1 by the link det {big3} (frame 3) -> det {big4}" in text
+    assert f"track {second} started at det {a4} (LP y_new 1, theta_det 3.00)" in text
+    assert "rejected" not in text and bool(ids.needed_lp[0] == 1.0)
+
+
 def test_cause_false_detection_and_loose_box(tmp_path):
     world = lanes(tmp_path)
     world.detect("A")
@@ -563,13 +596,14 @@ def test_every_cause_has_a_hand_built_test():
 
 @pytest.fixture(scope="module")
 def simulated():
-    """The sample world's sequence 0000 with its shipped model (interpolation, smoothing,
-    start extension on): tens of IDS and FRAG of every kind."""
+    """The sample world's sequence 0002 (the junction: crossing traffic) with its shipped model
+    (interpolation, smoothing, start extension on): IDS and FRAG of several kinds, competing
+    tracks among them (0000, whose detector fits the model, has none)."""
     from workbench.analysis.run import default_detections
     from workbench.sim.sample_data import ensure_sample_data
 
     root = ensure_sample_data()
-    run = prepare_run(Sequence(root, "0000", default_detections(root, "Car")), "Car")
+    run = prepare_run(Sequence(root, "0002", default_detections(root, "Car")), "Car")
     return run, explained(run)
 
 

@@ -601,8 +601,8 @@ def test_the_headline_is_the_frames_replayed(world_root, tmp_path, capsys):
     fn = int(rest.split("FN ")[1].split(" ")[0])
     assert rest.startswith("0000 Car frames 12-29 of 0-29: ") and fn == whole.fn - t.fn
     events = run.evaluation.records
-    first = int(events.frame[(events.frame >= 12) & (events.kind != "TP")
-                             & (events.kind != "TP_IGNORED")].min())
+    first = int(events.frame[(events.frame >= 12)
+                             & np.isin(events.kind, ["FP", "FN", "IDS", "FRAG"])].min())
     assert f"first error at frame {first};" in rest
 
 
@@ -741,8 +741,11 @@ def test_detections_of_another_class_are_one_clear_line_end_to_end(world_root, t
                           text=True, timeout=120)
     assert proc.returncode == 2, proc.stderr[-2000:]
     errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
+    from tracker.kitti import load_detections
+
+    held = len(load_detections(dets / "0000.txt"))
     assert errors == [f"error: --dets {dets / '0000.txt'}: no Car detection (the file holds "
-                      f"Pedestrian 13); pass --cls Pedestrian, or --dets with Car "
+                      f"Pedestrian {held}); pass --cls Pedestrian, or --dets with Car "
                       f"detections"], proc.stderr
     assert not (tmp_path / "x.rrd").exists()
 

@@ -279,11 +279,14 @@ def test_detections_of_another_class_and_a_misspelt_data_folder_are_one_line(wor
                                                                             tmp_path):
     """Pedestrian detections with the default --cls Car listed every car as an FN event
     (exit 0); ``--data ../shared/kiti`` said 'no sequences'. Both: exit 2, one line."""
+    from tracker.kitti import load_detections
+
     env = {k: v for k, v in os.environ.items() if k != "RERUN"}
     dets = world_root / "detections" / "sim" / "Pedestrian"
+    held = sum(len(load_detections(p)) for p in sorted(dets.glob("*.txt")))
     cases = ((["--data", str(world_root), "--dets", str(dets)],
-              f"--dets {dets} (2 sequences): no Car detection (the files hold Pedestrian 52); "
-              f"pass --cls Pedestrian"),
+              f"--dets {dets} (2 sequences): no Car detection (the files hold Pedestrian "
+              f"{held}); pass --cls Pedestrian"),
              (["--data", str(tmp_path / "kiti")], f"--data {tmp_path / 'kiti'}: no such folder"))
     for args, expected in cases:
         proc = subprocess.run([sys.executable, "-m", "workbench.report", *args, "--out",

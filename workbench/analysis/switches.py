@@ -11,7 +11,9 @@ before t) to g's detection at t. Causes, first that applies:
 - B starts at its detection (no chosen link into it): the needed link was a candidate the LP
   rejected (``rejected_link``, with how far its score must rise) or no candidate at all
   (``no_candidate_link``: gated out, longer than the maximum gap, or pruned as worth less than
-  an end plus a new);
+  an end plus a new); or the needed link was chosen, so A kept g and a second detection of g
+  started B, whose box the evaluator matched over A's (``competing_track``: the decision to
+  flip is B's start);
 - ``wrong_link``: the causing link joins another GT object (or a false detection) to g;
 - ``gap``: a FRAG whose track resumes on the same object (the frames in between had no box
   on g);
@@ -86,6 +88,8 @@ def explain_switch(index: RunIndex, event: dict) -> dict:
                       f"track {track}'s box here was filled in by post-processing"
                       f"{need_text}")
     if k < 0:
+        if needed["needed_is_candidate"] and needed["needed_lp"] > 0.5:
+            return _second_start(index, event, out, result)
         cause = "rejected_link" if needed["needed_is_candidate"] else "no_candidate_link"
         return result(cause, f"track {track} starts at det {anchor}; {need_gist}",
                       f"track {track} starts at det {anchor} (LP y_new 1){need_text}")
@@ -187,6 +191,31 @@ def _competing(index: RunIndex, event: dict, out: dict, result, link: str, flip:
     both = (f"tracks {previous}, {track} both on gt {g} at frame {f0}" if both_there
             else f"track {track} took gt {g} from {previous}")
     return result("competing_track", f"{both}; {gist}", "; ".join(parts))
+
+
+def _second_start(index: RunIndex, event: dict, out: dict, result) -> dict:
+    """Two tracks on one object, the event's new: the last track kept the object (the link it
+    needed was chosen), and a second detection of the object started the event's track, whose
+    box the evaluator matched instead (the last track's box there overlapped less)."""
+    t, g, track, anchor = event["frame"], event["gt_id"], event["track_id"], event["detection"]
+    previous, n_src, n_dst = out["last_track_id"], out["needed_src"], out["needed_dst"]
+    out["other_gt_id"] = g                       # (the other track is on g too)
+    row = index.track_row.get((t, previous), -1) if previous >= 0 else -1
+    a_iou = index.iou_with_gt(index.tracks.box2d_px[row], t, g) if row >= 0 else np.nan
+    a_box = (f"{_box_words(index, previous, t)}, IoU {iou_words(a_iou)}" if row >= 0
+             else "no box there")
+    start = f"new from det {anchor}" + _flip_clause(event["margin"])
+    text = (f"track {previous} kept gt {g} by the link det {n_src} (frame "
+            f"{out['needed_src_frame']}) -> det {n_dst} (score {out['needed_score']:.2f}, LP 1); "
+            f"track {track} started at det {anchor} (LP y_new 1, theta_det "
+            f"{out.get('det_theta', np.nan):.2f}), a second detection on gt {g}; at frame {t} "
+            f"the evaluator matched track {track}'s box (IoU {iou_words(event['iou'])}) over "
+            f"track {previous}'s ({a_box}): keeping det {anchor} as a track of its own is the "
+            f"decision that would have had to flip ({start})")
+    gist = (f"track {previous} kept gt {g} (det {n_dst}) but a second detection, det {anchor}, "
+            f"started track {track}, whose box won (IoU {iou_words(event['iou'])} vs "
+            f"{iou_words(a_iou)})" + _short_flip(event["margin"]))
+    return result("competing_track", gist, text)
 
 
 def _boxes_at_last(index: RunIndex, out: dict, g: int, previous: int, track: int,
