@@ -97,14 +97,14 @@ def test_the_replay_logs_the_analysis_table_as_it_is(world_root, tmp_path, monke
 
     monkeypatch.delenv("RERUN", raising=False)
     rrd = tmp_path / "table.rrd"
-    frames = range(0, 12)
+    frames = range(0, 30)
     assert main(["--data", str(world_root), "--seq", "0000", "--frames",
                  f"{frames.start}:{frames.stop}", "--save", str(rrd), "--max-points",
                  "500"]) == 0
     seq = Sequence(world_root, "0000", world_root / "detections" / "sim" / "Car")
     table = replay_analysis(prepare_run(seq, "Car")).errors
     table = table[(table.records.frame >= frames.start) & (table.records.frame < frames.stop)]
-    assert len(table) > 10
+    assert len(table) >= 5 and len(set(table.error)) >= 2      # several events and kinds
 
     def cells(entity: str, name: str) -> list:
         return [v for _, cell in column(rrd, entity, name) for v in cell]
