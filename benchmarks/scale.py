@@ -5,7 +5,7 @@
         [--json | --out FILE]
 
 Measured on this machine (each figure from the function the batch's executors run,
-:func:`workbench.batch_tasks.run_task`, in this process after one warm-up task, so a worker's
+:func:`workbench.batch.tasks.run_task`, in this process after one warm-up task, so a worker's
 imports are counted once, apart):
 
 - per sequence of the 21 KITTI train sequences (calib and the devkit's frame table exist for
@@ -91,7 +91,7 @@ def folder_bytes(folder: Path) -> int:
 
 def measure_tasks(data: Path, tmp: Path, replay: bool) -> dict:
     from tracker.sequence import KITTI_TRAIN_FRAMES
-    from workbench.batch_tasks import TaskSpec, run_task
+    from workbench.batch.tasks import TaskSpec, run_task
 
     real = data / "detections" / "pointrcnn" / "Car"
     dets = tmp / "dets"
@@ -173,7 +173,7 @@ def measure_ray(workers: int = 2, tasks: int = 400) -> tuple[float, float]:
     collected with at most ``workers`` in flight, as workbench.batch does."""
     import ray
 
-    from workbench.batch import start_ray
+    from workbench.batch.executors import start_ray
 
     _, startup, workers = start_ray(None, workers)
     try:

@@ -1,8 +1,8 @@
-"""``python -m workbench.generate``: the command is :mod:`workbench.sim.generate`."""
+"""``python -m workbench.generate``: see :mod:`workbench.sim.cli.generate`."""
 
 import sys
 
-from workbench.sim.generate import main
+from workbench.sim.cli.generate import main
 
 if __name__ == "__main__":
     sys.exit(main())

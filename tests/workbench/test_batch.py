@@ -16,7 +16,10 @@ import psutil
 import pytest
 
 from tests.conftest import TRAIN_SEQS
-from workbench import batch
+from workbench.batch.cli import build_parser, main, resolve
+from workbench.batch.executors import start_ray
+from workbench.batch.run import Batch
+from workbench.batch.tasks import FAULT_ENV, TEMPORARY
 
 REPO = Path(__file__).resolve().parents[2]
 WORLD_SEQS = ("0000", "0001")
@@ -25,14 +28,14 @@ WORLD_SEQS = ("0000", "0001")
 @pytest.fixture(autouse=True)
 def rerun_enabled(monkeypatch):
     monkeypatch.delenv("RERUN", raising=False)      # RERUN=off would silently write nothing
-    monkeypatch.delenv(batch.FAULT_ENV, raising=False)
+    monkeypatch.delenv(FAULT_ENV, raising=False)
 
 
 @pytest.fixture(scope="module")
 def ray_instance():
     """One local Ray instance with 2 CPUs for the module; the batch uses it as it finds it."""
     ray = pytest.importorskip("ray")
-    started, _, workers = batch.start_ray(None, 2)
+    started, _, workers = start_ray(None, 2)
     assert started and workers == 2
     yield ray
     ray.shutdown()
@@ -56,7 +59,7 @@ def serial(world_root, tmp_path_factory) -> Path:
 
 
 def run_batch(*argv: str) -> int:
-    return batch.main([str(a) for a in argv])
+    return main([str(a) for a in argv])
 
 
 def summary(out: Path) -> dict:
@@ -66,7 +69,7 @@ def summary(out: Path) -> dict:
 def leftovers(out: Path) -> list[str]:
     """Temporaries or partial recordings anywhere under ``out``."""
     return sorted(str(p.relative_to(out)) for p in out.rglob("*")
-                  if batch._TEMPORARY.fullmatch(p.name))
+                  if TEMPORARY.fullmatch(p.name))
 
 
 def recording_contents(rrd: Path) -> dict:
@@ -244,7 +247,7 @@ def test_a_worker_killed_once_is_retried_and_the_output_is_complete(executor, wo
     if executor == "ray":
         request.getfixturevalue("ray_instance")
     marker = tmp_path / "killed-once"
-    monkeypatch.setenv(batch.FAULT_ENV, f"track:0001:{marker}")
+    monkeypatch.setenv(FAULT_ENV, f"track:0001:{marker}")
     out = tmp_path / "batch"
     assert run_batch("--data", world_root, "--out", out, "--executor", executor,
                      "--workers", 2) == 0
@@ -264,7 +267,7 @@ def test_a_worker_killed_once_is_retried_and_the_output_is_complete(executor, wo
     # Without retries the same kill fails the sequence as a crash (exit 1). Ray knows whose
     # worker died: the other sequence completes. A broken local pool cannot tell which of the
     # tasks in flight killed it (concurrent.futures): each of them is charged the crash.
-    monkeypatch.setenv(batch.FAULT_ENV, f"track:0001:{tmp_path / 'killed-again'}")
+    monkeypatch.setenv(FAULT_ENV, f"track:0001:{tmp_path / 'killed-again'}")
     out = tmp_path / "no-retries"
     assert run_batch("--data", world_root, "--out", out, "--executor", executor,
                      "--workers", 2, "--retries", 0) == 1
@@ -370,7 +373,7 @@ def test_the_local_executor_needs_no_ray(world_root, tmp_path):
     """Ray made unimportable: --executor local runs (one and two workers: spawned workers
     import the same modules) and never loads ray; --executor ray says which extra it needs."""
     code = RAY_BLOCKER + (
-        "from workbench.batch import main\n"
+        "from workbench.batch.cli import main\n"
         f"assert main(['--data', {str(world_root)!r}, '--out', {str(tmp_path / 'one')!r}]) == 0\n"
         f"assert main(['--data', {str(world_root)!r}, '--out', {str(tmp_path / 'two')!r}, "
         f"'--workers', '2']) == 0\n"
@@ -486,7 +489,7 @@ def test_a_part_killed_once_is_retried_and_a_bad_part_fails_its_sequence(world_r
     assert track_main(["--data", str(world_root), "--dets", str(dets), "--model", str(model),
                        "--out", str(tmp_path / "serial")]) == 0
     marker = tmp_path / "killed-once"
-    monkeypatch.setenv(batch.FAULT_ENV, f"track:0001:{marker}")
+    monkeypatch.setenv(FAULT_ENV, f"track:0001:{marker}")
     out = tmp_path / "batch"
     assert run_batch("--data", world_root, "--model", model, "--out", out, "--workers", 2,
                      "--split-frames", 16) == 0
@@ -495,7 +498,7 @@ def test_a_part_killed_once_is_retried_and_a_bad_part_fails_its_sequence(world_r
     assert track["attempts"] == 2 and max(p["attempts"] for p in track["parts"]) == 2
     assert (out / "results" / "0001.txt").read_bytes() == \
         (tmp_path / "serial" / "0001.txt").read_bytes()
-    monkeypatch.delenv(batch.FAULT_ENV)
+    monkeypatch.delenv(FAULT_ENV)
 
     bad_dets, bad = corrupt_detections(world_root, tmp_path)
     out = tmp_path / "bad"
@@ -639,7 +642,7 @@ def test_a_worker_plans_a_sequence_once_for_all_its_parts(world_root, tmp_path):
     from tracker.model_io import load_model
     from tracker.sequence import Sequence
     from tracker.track import Tracker
-    from workbench.batch_tasks import _sequence_plan
+    from workbench.batch.tasks import _sequence_plan
 
     root = tmp_path / "data"
     shutil.copytree(world_root, root)
@@ -711,13 +714,13 @@ def test_after_ctrl_c_completed_parts_are_not_called_outputs(world_root, tmp_pat
     """What the batch says after Ctrl-C is counted on disk: parts of a split sequence that
     completed wrote nothing (their windows are stitched when all parts are done), so 'N tasks
     had completed; their outputs are in OUT' was false there."""
-    from workbench.batch_tasks import TaskResult
+    from workbench.batch.tasks import TaskResult
 
-    args = batch.build_parser().parse_args(["--data", str(world_root), "--out",
+    args = build_parser().parse_args(["--data", str(world_root), "--out",
                                             str(tmp_path / "batch")])
-    plan = batch.resolve(args)
+    plan = resolve(args)
     plan.out.mkdir()
-    run = batch.Batch(plan)
+    run = Batch(plan)
     for part in ((0, 2), (2, 4), (4, 6)):
         spec = plan.spec("track", "0000", part)
         run.results[spec.key] = TaskResult("track", "0000")      # ok, and it wrote nothing

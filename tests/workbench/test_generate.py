@@ -23,7 +23,8 @@ from tracker.geometry import rotation_y, truncation_fraction
 from tracker.kitti import load_detections, load_image
 from tracker.sequence import Sequence, list_sequences, objects
 from workbench.sim import detector
-from workbench.sim.generate import GenerateConfig, generate, main
+from workbench.sim.cli.generate import main
+from workbench.sim.generate import GenerateConfig, generate
 from workbench.sim.world import build_world
 
 SEEDS = (CONFIG.seed, 0)

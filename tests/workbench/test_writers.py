@@ -115,10 +115,10 @@ def test_its_own_previous_output_is_replaced_as_documented(world_root, tmp_path,
     """The replay and the report replace their own output without asking (they are views
     rebuilt from the data); the batch and the generator need --overwrite and then replace
     theirs whole; a stamp's entries are exactly what was written the second time."""
-    from workbench import batch
+    from workbench.batch.cli import main as batch
     from workbench.replay.cli import main as replay
     from workbench.report.cli import main as report
-    from workbench.sim.generate import main as generate
+    from workbench.sim.cli.generate import main as generate
 
     monkeypatch.delenv("RERUN", raising=False)
     rrd = tmp_path / "rec" / "0000.rrd"
@@ -138,11 +138,11 @@ def test_its_own_previous_output_is_replaced_as_documented(world_root, tmp_path,
     assert set(read_stamp(out)["entries"]) == {p.name for p in out.iterdir()} - {STAMP}
 
     out = tmp_path / "batch"
-    assert batch.main(["--data", str(world_root), "--out", str(out), "--seqs", "0000"]) == 0
+    assert batch(["--data", str(world_root), "--out", str(out), "--seqs", "0000"]) == 0
     capsys.readouterr()
-    assert batch.main(["--data", str(world_root), "--out", str(out), "--seqs", "0001"]) == 2
+    assert batch(["--data", str(world_root), "--out", str(out), "--seqs", "0001"]) == 2
     assert "pass --overwrite" in capsys.readouterr().err
-    assert batch.main(["--data", str(world_root), "--out", str(out), "--seqs", "0001",
+    assert batch(["--data", str(world_root), "--out", str(out), "--seqs", "0001",
                        "--overwrite"]) == 0
     assert sorted(p.name for p in (out / "results").iterdir()) == ["0001.txt", "config.json"]
 

@@ -39,7 +39,6 @@ removes it again (:mod:`.exchange`). The subcommands are in :mod:`.commands`. Ex
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from tracker.cli.common import run_command
@@ -172,6 +171,3 @@ def _run(args: argparse.Namespace) -> int:
             "auto": commands.auto, "tags": commands.tags, "info": commands.info,
             }[args.command](args)
 
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -189,6 +189,3 @@ def run(args: argparse.Namespace) -> int:
     print(f"report: {index}")
     return 0
 
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,9 +1,4 @@
-"""Generate the simulated sample world in the KITTI tracking layout.
-
-Usage::
-
-    python -m workbench.generate --out DIR [--seqs 3 --frames 100 --seed 0 --lidar-density 1.0]
-                                 [--masks] [--workers 2] [--quiet]
+"""The simulated sample world in the KITTI tracking layout (:func:`generate`).
 
 Output (``NN`` = sequence, ``FFFFFF`` = frame)::
 
@@ -14,28 +9,20 @@ Output (``NN`` = sequence, ``FFFFFF`` = frame)::
     DIR/detections/sim_kitti/{Car,Pedestrian,Cyclist}/00NN.txt  KITTI object format + frame
     DIR/sim_truth/00NN.csv       per labelled object and frame: exact occluded fraction, LIDAR
                                  points, luminance, darkness, whether the detector found it
-    DIR/sim_truth/masks/00NN/FFFFFF.png   (with --masks) uint16 actor id + 1 per pixel, 0 = none
+    DIR/sim_truth/masks/00NN/FFFFFF.png   (with masks) uint16 actor id + 1 per pixel, 0 = none
     DIR/scenes.json, DIR/README.md, DIR/generator_config.json
 
-Deterministic: the same config gives byte-identical files, whatever ``--workers`` (each sequence,
-component and frame draws from its own ``numpy.random.Generator`` seeded by (seed, sequence,
-component, frame); Open3D's per-ray results do not depend on its threads). Timing: about 57 CPU
-seconds for 3 x 100 frames at full LIDAR density, so about 30 s on two idle cores.
-
-The command writes into a temporary folder beside ``DIR`` and renames it into place when done
-(:mod:`tracker.outputs`): an existing non-empty ``DIR`` is refused, before any work, unless it
-is an earlier world of this command holding nothing else and ``--overwrite`` is given, which
-replaces it whole (no stale sequence or frame survives). ``--seed`` is an integer >= 0 (numpy
-seeds from non-negative integers); every option is checked, naming it, before anything is
-written. A complete world ends with ``.stamp`` (the config's hash), so one made with the
-default config at ``sample_data/rendered`` is the sample itself. Worker processes ignore Ctrl-C (the
-parent stops them at once and removes the temporary folder) and exit when their parent dies,
-even by SIGKILL.
+Deterministic: the same config gives byte-identical files, whatever the number of workers (each
+sequence, component and frame draws from its own ``numpy.random.Generator`` seeded by (seed,
+sequence, component, frame); Open3D's per-ray results do not depend on its threads). Timing:
+about 57 CPU seconds for 3 x 100 frames at full LIDAR density, so about 30 s on two idle cores.
+A complete world ends with ``.stamp`` (the config's hash), so one made with the default config
+at ``sample_data/rendered`` is the sample itself. Worker processes ignore Ctrl-C (the parent
+stops them at once) and exit when their parent dies, even by SIGKILL.
 """
 
 from __future__ import annotations
 
-import argparse
 import functools
 import hashlib
 import json
@@ -424,57 +411,5 @@ def generate(out: str | Path, config: GenerateConfig = GenerateConfig(),
     return out
 
 
+#: The writer of a generated world (:mod:`tracker.outputs`), its command.
 WRITER = "python -m workbench.generate"
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m workbench.generate", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", required=True, type=Path, help="output dataset root")
-    parser.add_argument("--seqs", type=int, default=3, help="number of sequences (default 3)")
-    parser.add_argument("--frames", type=int, default=100, help="frames per sequence (100)")
-    parser.add_argument("--seed", type=int, default=0, help="random seed (0)")
-    parser.add_argument("--lidar-density", type=float, default=1.0,
-                        help="fraction of the HDL-64E's 2000 azimuth steps (default 1.0)")
-    parser.add_argument("--masks", action="store_true",
-                        help="also write per-pixel actor masks under sim_truth/masks/")
-    parser.add_argument("--workers", type=int, default=2,
-                        help="worker processes (default 2; output does not depend on it)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    parser.add_argument("--overwrite", action="store_true",
-                        help="replace a non-empty --out (an earlier generated world) whole")
-    return parser
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Entry point; exit codes as in :mod:`tracker.cli.common`."""
-    from tracker.cli.common import run_command
-
-    return run_command(build_parser(), _run, argv)
-
-
-def _run(args: argparse.Namespace) -> int:
-    from tracker.errors import DataError
-    from tracker.outputs import atomic_folder
-
-    checks = (("--seqs", args.seqs, 1 <= args.seqs <= 9999, "an integer in 1..9999"),
-              ("--frames", args.frames, args.frames >= 2, "an integer >= 2"),
-              # numpy seeds its generators from non-negative integers only
-              ("--seed", args.seed, args.seed >= 0, "an integer >= 0"),
-              ("--workers", args.workers, args.workers >= 1, "an integer >= 1"),
-              ("--lidar-density", args.lidar_density, 0 < args.lidar_density <= 4,
-               "a number in (0, 4]"))
-    for option, value, ok, expected in checks:
-        if not ok:
-            raise DataError(f"{option} must be {expected}, got {value}")
-    config = GenerateConfig(args.seqs, args.frames, args.seed, args.lidar_density, args.masks)
-    start = time.perf_counter()
-    with atomic_folder(args.out, args.overwrite, WRITER) as tmp:
-        generate(tmp, config, progress=not args.quiet, workers=args.workers)
-    print(f"wrote {config.num_sequences} sequences x {config.num_frames} frames to {args.out} "
-          f"in {time.perf_counter() - start:.1f} s", file=sys.stderr)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,47 +1,9 @@
-"""The tasks of a batch run: plain functions over one sequence, run by :mod:`workbench.batch`.
-
-A task is one step on one sequence, with plain picklable data in and out (:class:`TaskSpec`,
-:class:`TaskResult`), so any executor runs it unchanged: this process, a process pool, a Ray
-worker on another machine. No Ray here.
-
-- ``track``: track the sequence exactly as ``python -m tracker.track`` does (the same settings
-  function :func:`tracker.cli.track.tracker_settings`, the same ``Tracker`` options, the same
-  writer), so ``OUT/results/NAME.txt`` is the same file to the byte. With ``evaluate`` and a
-  label file, the written file is then evaluated as ``python -m tracker.evaluate`` does
-  (:func:`tracker.metrics.evaluate_dirs`) and the devkit counts come back; the batch combines
-  them in sequence order, which is how the evaluation combines sequences, so the combined
-  metrics equal ``tracker.evaluate`` over the same files.
-- ``track`` of a part (``TaskSpec.windows``): a sequence long enough to be tracked in windows
-  may be split into tasks of consecutive windows (:meth:`tracker.track.Tracker.solve_window`:
-  a window's solve depends on no other window). A part returns its windows' local labels;
-  the batch then runs the sequence's ``track`` task with every window's labels, which stitches
-  them with the tracker's own :class:`tracker.windows.Assembly` and writes and evaluates the file
-  as above: the same bytes as one task (or ``python -m tracker.track``) would write.
-- ``replay``: run ``python -m workbench.replay`` itself (its ``main(argv)``) with ``--save
-  OUT/recordings/NAME.rrd``: the recording is the serial command's (it tracks with the debug
-  records the recording shows: links, LP values, reduced costs; result files do not hold them).
-
-Failure contract: a task does not raise for a problem of its sequence. Bad input (a
-DataError naming the file, line and field; an unreadable file) and bugs come back as a failed
-:class:`TaskResult` carrying the message, so an executor neither retries them (they would fail
-the same way again) nor stops the batch. Only two things escape: KeyboardInterrupt (the batch is
-being stopped) and the death of the process (SIGKILL, the out-of-memory killer), which the
-executor retries (Ray's ``max_retries``; the local pool resubmits).
-
-Outputs are whole or absent: every file is written to its temporary sibling
-(``.NAME.tmp-PID.EXT``, :mod:`tracker.outputs`) and renamed when complete. A task killed midway
-leaves at most such a temporary, never a file under its final name; its retry removes it when
-the killed process is gone (:func:`tracker.outputs.remove_stale_temporaries`), and the batch
-removes any left when it ends. The output of each command a task runs (progress bars, notes)
-is captured, not printed: the batch shows one progress bar, and a failed task's message is the
-command's one-line error.
-
-Fault injection, for the tests and for fire drills on a cluster: ``MOT_BATCH_KILL_ONCE=
-STEP:SEQ:MARKER`` in the environment of ``python -m workbench.batch``. The batch reads it and
-hands it to every task in its spec (Ray does not pass a driver's environment to the workers of
-a cluster). The task STEP (``track`` or ``replay``) of sequence SEQ, in a worker process and
-when the file MARKER does not exist, writes its pid to MARKER, leaves a partial temporary
-output and kills its own process with SIGKILL; the retry finds MARKER and runs normally.
+"""The tasks of a batch run: one step (``track`` or ``replay``) on one sequence as a plain
+function with picklable data in and out (:class:`TaskSpec`, :class:`TaskResult`), so any
+executor runs it unchanged: this process, a pool worker, a Ray worker on another machine (no Ray
+here). ``track`` writes what ``python -m tracker.track`` writes, to the byte (the same settings
+function, tracker options and writer), ``replay`` runs ``python -m workbench.replay`` itself;
+both write whole or absent (:mod:`tracker.outputs`).
 """
 
 from __future__ import annotations
@@ -49,11 +11,11 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import re
 import resource
 import signal
 import socket
 import sys
-import threading
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -66,6 +28,9 @@ STEPS = ("track", "replay")
 FAULT_ENV = "MOT_BATCH_KILL_ONCE"
 RESULTS_DIR = "results"
 RECORDINGS_DIR = "recordings"
+#: Temporaries of tracker.outputs (``.NAME.tmp-PID[.EXT]``, ``.NAME.old-PID``) and the
+#: replay's kept interrupted recordings: none may stay in OUT once the batch has stopped.
+TEMPORARY = re.compile(r"\..+\.(?:tmp|old)-\d+(?:\..*)?|.+\.partial\.rrd")
 
 
 @dataclass(frozen=True)
@@ -158,8 +123,10 @@ def failed_result(spec: TaskSpec, error: str, message: str, attempts: int = 1) -
 
 
 def run_task(spec: TaskSpec, window_labels: list | None = None) -> TaskResult:
-    """Run one task; never raises for its sequence's input or a bug (see the module
-    docstring); KeyboardInterrupt propagates after the task's temporaries are removed.
+    """Run one task. Bad input (a DataError, an unreadable file) and bugs come back as a failed
+    result with a one-line message, so an executor neither retries them (they would fail again)
+    nor stops the batch; only KeyboardInterrupt escapes (after the task's temporaries are
+    removed), or the death of the process, which the executor retries.
 
     ``window_labels``: for a ``track`` task of a split sequence, every window's labels from
     its parts, in window order: the task stitches them instead of solving."""
@@ -342,6 +309,9 @@ def _remove_partial(spec: TaskSpec) -> None:
 
 # ------------------------------------------------------------------------- fault injection
 def _fault_applies(spec: TaskSpec) -> bool:
+    """``spec.fault`` is ``STEP:SEQ:MARKER`` (:data:`FAULT_ENV`, read by the batch and handed to
+    every task: Ray does not pass the driver's environment to a cluster's workers): it applies
+    to that task, in a worker process, while the file MARKER does not exist."""
     if not spec.fault or os.getpid() == spec.driver_pid:
         return False
     step, _, rest = spec.fault.partition(":")
@@ -351,8 +321,8 @@ def _fault_applies(spec: TaskSpec) -> bool:
 
 
 def _maybe_kill(spec: TaskSpec, partial: Path | None) -> None:
-    """The injected fault (module docstring): mark, leave ``partial`` behind (a part of a split
-    sequence writes nothing), SIGKILL self."""
+    """The injected fault: write this pid to MARKER (so the retry runs normally), leave
+    ``partial`` behind (a part of a split sequence writes nothing), SIGKILL self."""
     if not _fault_applies(spec):
         return
     marker = Path(spec.fault.split(":", 2)[2])
@@ -361,28 +331,18 @@ def _maybe_kill(spec: TaskSpec, partial: Path | None) -> None:
     os.kill(os.getpid(), signal.SIGKILL)
 
 
-# ------------------------------------------------------------------- local worker processes
-def worker_init(parent_pid: int) -> None:
-    """Start of a local pool worker: leave Ctrl-C to the batch (which terminates the pool at
-    once) and die with the batch even when it is SIGKILLed (Linux's PR_SET_PDEATHSIG, and a
-    thread watching the parent elsewhere), so no worker outlives it holding memory."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    # tqdm's default lock is a multiprocessing lock, a named semaphore registered with the
-    # batch's resource tracker: a worker terminated mid-task would leave it to be reported as
-    # leaked at exit. The bars of a worker go to a captured buffer: a thread lock will do.
-    from tqdm import tqdm
+def remove_temporaries(out: Path) -> list[Path]:
+    """Remove every temporary the batch's tasks may have left in ``out`` (killed workers,
+    cancelled tasks). Only called once no task of the batch runs any more."""
+    from tracker.outputs import remove_entry
 
-    tqdm.set_lock(threading.RLock())
-    with contextlib.suppress(OSError, AttributeError):
-        import ctypes
+    removed = []
+    for folder in (out, out / RESULTS_DIR, out / RECORDINGS_DIR):
+        if not folder.is_dir():
+            continue
+        for entry in folder.iterdir():
+            if TEMPORARY.fullmatch(entry.name):
+                remove_entry(entry)
+                removed.append(entry)
+    return removed
 
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)     # PR_SET_PDEATHSIG
-    if os.getppid() != parent_pid:      # the parent died before prctl took effect
-        os._exit(1)
-
-    def watch() -> None:
-        while os.getppid() == parent_pid:
-            time.sleep(0.5)
-        os._exit(1)
-
-    threading.Thread(target=watch, daemon=True).start()
