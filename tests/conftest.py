@@ -1,4 +1,5 @@
-"""Shared fixtures: the real KITTI train split beside the checkout (skipped when absent)."""
+"""Shared fixtures: the real KITTI train split beside the checkout (skipped when absent), a
+headless browser, a tiny simulated world, commands run in this process."""
 
 from __future__ import annotations
 
@@ -62,3 +63,35 @@ def kitti_root() -> Path:
     if not (SHARED_KITTI / "training" / "label_02").is_dir():
         pytest.skip(f"real KITTI data not found at {SHARED_KITTI}")
     return SHARED_KITTI
+
+
+@pytest.fixture
+def call(capsys, monkeypatch):
+    """Run a command's ``main(argv)`` in this process (the same ``run_command`` wrapper as
+    ``python -m``, without a fresh interpreter's start-up): ``call("tracker.track", ...)``
+    returns its code and output as a ``CompletedProcess`` (:data:`tests.commands.MAINS`)."""
+    import importlib
+    import subprocess
+
+    from tests.commands import MAINS
+
+    monkeypatch.delenv("RERUN", raising=False)
+
+    def run(module: str, *args) -> subprocess.CompletedProcess:
+        capsys.readouterr()
+        code = importlib.import_module(MAINS[module]).main([str(a) for a in args])
+        out, err = capsys.readouterr()
+        return subprocess.CompletedProcess([module, *args], code, out, err)
+
+    return run
+
+
+@pytest.fixture(scope="session")
+def tiny_world(tmp_path_factory) -> Path:
+    """One simulated sequence of 12 frames (LIDAR, images, oxts, labels, detections); tests
+    that change it work on a copy."""
+    from workbench.sim.generate import GenerateConfig, generate
+
+    return generate(tmp_path_factory.mktemp("tiny") / "world",
+                    GenerateConfig(num_sequences=1, num_frames=12, seed=1, lidar_density=0.1),
+                    progress=False, workers=1)

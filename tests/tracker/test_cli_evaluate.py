@@ -4,10 +4,14 @@ contradicting --cls, a folder without results, a typo in a path are one line, ex
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 
-from tests.test_reliability import assert_user_error, run_cli, write_calib_file, write_root
+from tests.commands import assert_user_error, run_cli
+from tests.synthetic import LABEL, write_calib_file, write_root
+from tracker.boxes import BoxesCam
+from tracker.kitti import write_results
 from tracker.outputs import write_stamp
 
 PEDESTRIAN = "detections/pointrcnn/Pedestrian"
@@ -107,3 +111,54 @@ def test_a_deeply_nested_manifest_is_one_line(kitti_root, tmp_path):
     (res / "config.json").write_text("[" * 100_000 + "]" * 100_000)
     assert_user_error(evaluate("--data", kitti_root, "--results", res),
                       str(res / "config.json"), "nested")
+
+
+# ----------------------------- labels and results outside the sequence, empty labels, stale files
+def test_a_label_frame_typo_is_an_error_not_ten_million_frames(call, kitti_root, tmp_path):
+    root = tmp_path / "kitti"
+    (root / "training" / "label_02").mkdir(parents=True)
+    shutil.copytree(kitti_root / "training" / "calib", root / "training" / "calib")
+    lines = (kitti_root / "training" / "label_02" / "0000.txt").read_text().splitlines()
+    lines[40] = "10000000 " + lines[40].split(" ", 1)[1]
+    (root / "training" / "label_02" / "0000.txt").write_text("\n".join(lines) + "\n")
+    results = tmp_path / "results"
+    results.mkdir()
+    (results / "0000.txt").write_text("")
+    out = call("tracker.evaluate", "--data", root, "--results", results, "--seqs", "0000")
+    assert_user_error(out, "label_02/0000.txt:41: field frame: 10000000 is outside the "
+                           "sequence (frames 0..153, the KITTI train split's frame table)")
+    write_results(results / "0000.txt", BoxesCam.create(
+        xyz_cam_m=[[1, 1, 10]], hwl_m=[[1, 1, 1]], rotation_y_rad=[0], frame=[154],
+        track_id=[1], score=[1.0]))
+    (root / "training" / "label_02" / "0000.txt").write_text(LABEL + "\n")
+    out = call("tracker.evaluate", "--data", root, "--results", results, "--seqs", "0000")
+    assert_user_error(out, "results/0000.txt:1: field frame: 154 is outside the sequence")
+
+
+def test_an_empty_label_file_says_there_is_no_ground_truth(call, kitti_root, tmp_path):
+    root = tmp_path / "kitti"
+    (root / "training" / "label_02").mkdir(parents=True)
+    shutil.copytree(kitti_root / "training" / "calib", root / "training" / "calib")
+    (root / "training" / "label_02" / "0000.txt").write_text("")
+    results = tmp_path / "results"
+    results.mkdir()
+    (results / "0000.txt").write_text("")
+    out = call("tracker.evaluate", "--data", root, "--results", results, "--seqs", "0000")
+    assert out.returncode == 0, out.stderr
+    assert "note: no ground truth of class car" in out.stderr
+    total = next(line for line in out.stdout.splitlines() if line.startswith("TOTAL"))
+    assert total.split()[1] == "n/a" and "inf" not in out.stdout
+    assert "155 frames" in out.stdout            # N + 1 of the frame table, not one frame
+
+
+def test_evaluate_warns_about_result_files_the_manifest_does_not_list(call, tmp_path):
+    root = tmp_path / "data"
+    dets = write_root(root, {"0000": 15, "0002": 15}, labels=True)
+    out = tmp_path / "results"
+    assert call("tracker.track", "--data", root, "--dets", dets, "--out", out, "--seqs",
+                   "0000").returncode == 0
+    shutil.copy(out / "0000.txt", out / "0002.txt")      # a stale file from another run
+    ev = call("tracker.evaluate", "--data", root, "--results", out)
+    assert ev.returncode == 0, ev.stderr
+    assert f"warning: {out / '0002.txt'} is not listed in {out / 'config.json'}" in ev.stderr
+    assert "0000.txt is not listed" not in ev.stderr

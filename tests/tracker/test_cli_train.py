@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from tests.test_reliability import assert_user_error, listing, run_cli, write_root
+from tests.commands import assert_user_error, listing, run_cli
+from tests.synthetic import write_root
 from tracker.outputs import read_stamp, write_stamp
 
 WRITER = "python -m tracker.train"

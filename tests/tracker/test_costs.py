@@ -7,9 +7,12 @@ from dataclasses import fields, replace
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
+from tests.synthetic import scene
 from tracker.association import match_to_ground_truth
-from tracker.boxes import BoxesCam
+from tracker.boxes import MAX_ABS_SCORE, MAX_ABS_XZ_M, MAX_SIZE_M, BoxesCam
 from tracker.costs import (
     DET_FEATURE_NAMES,
     LINK_FEATURE_NAMES,
@@ -23,6 +26,8 @@ from tracker.costs import (
 )
 from tracker.fit import fit_logistic
 from tracker.graph import GraphConfig, build_graph
+from tracker.model_io import default_model_path, load_model
+from tracker.solve import solve
 
 
 def cars(frames, xs, zs, score=5.0, yaw=0.0, lengths=4.0) -> BoxesCam:
@@ -149,3 +154,59 @@ def test_exact_iou_on_the_bound_features_equals_the_features_to_the_last_bit():
         assert (expected.iou_bev > 0).any()
         for f in fields(expected):
             np.testing.assert_array_equal(getattr(exact, f.name), getattr(expected, f.name))
+
+
+# -------------------------------------------------- bounded costs: one outlier moves nothing else
+EXTREMES = {          # rows far from everything, values an outlier might carry
+    "score 1e15": dict(xyz=[300.0, 1.6, 300.0], score=1e15),
+    "score -1e15": dict(xyz=[300.0, 1.6, 300.0], score=-1e15),
+    "x 1e17": dict(xyz=[1e17, 1.6, 20.0], score=5.0),
+    "z 1e17 and size 1e6": dict(xyz=[0.0, 1.6, 1e17], score=5.0, hwl=[1e6, 1e6, 1e6]),
+    "at the limits": dict(xyz=[-MAX_ABS_XZ_M, 1.6, MAX_ABS_XZ_M], score=MAX_ABS_SCORE,
+                          hwl=[MAX_SIZE_M] * 3),
+}
+
+
+def with_row(dets: BoxesCam, frame: int, xyz, score, hwl=(1.5, 1.6, 3.9)) -> BoxesCam:
+    row = BoxesCam.create(xyz_cam_m=[xyz], hwl_m=[hwl], rotation_y_rad=[0.1], frame=[frame],
+                          cls_name=["Car"], score=[score], box2d_px=[[10, 150, 60, 200]])
+    both = BoxesCam.concatenate([dets, row])
+    return both[np.argsort(both.frame, kind="stable")]
+
+
+def assignment(dets: BoxesCam, solver: str, model: SpatialCostModel
+               ) -> tuple[set, set, np.ndarray]:
+    """(chosen detections, chosen links) as position keys, and theta, of one exact solve."""
+    graph = build_graph(dets, GraphConfig(max_gap=3))
+    costs = model.costs(graph)
+    sol = solve(graph, costs, solver)
+    key = [(int(f), *np.round(x, 6).tolist()) for f, x in zip(graph.detections.frame,
+                                                                  graph.detections.xyz_cam_m,
+                                                                  strict=True)]
+    chosen = {key[i] for i in np.flatnonzero(sol.y[graph.det_slice])}
+    link_on = np.flatnonzero(sol.y[graph.link_slice])
+    links = {(key[graph.link_src[i]], key[graph.link_dst[i]]) for i in link_on}
+    return chosen, links, costs.vector()
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1), which=st.sampled_from(sorted(EXTREMES)),
+       frame=st.integers(0, 19))
+def test_one_extreme_row_changes_no_other_assignment(seed, which, frame):
+    """Costs are bounded by construction: an outlier the readers would reject, given to the
+    cost model and the solvers directly, moves nothing else, and LP and MCF still agree."""
+    model, _ = load_model(default_model_path("Car"))
+    dets = scene(np.random.default_rng(seed))
+    extreme = EXTREMES[which]
+    polluted = with_row(dets, frame, extreme["xyz"], extreme["score"],
+                        extreme.get("hwl", (1.5, 1.6, 3.9)))
+    row_key = (frame, *np.round(np.asarray(extreme["xyz"], float), 6).tolist())
+    results = {}
+    for solver in ("lp", "mcf"):
+        base_det, base_link, _ = assignment(dets, solver, model)
+        det, link, theta = assignment(polluted, solver, model)
+        assert np.abs(theta).max() <= 1e4       # saturated features: bounded theta
+        assert det - {row_key} == base_det, solver
+        assert link == base_link, solver        # the outlier is isolated: it has no link
+        results[solver] = (det, link)
+    assert results["lp"] == results["mcf"]

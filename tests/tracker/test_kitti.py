@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from tests.conftest import TRAIN_SEQS
+from tests.synthetic import LABEL, scene
 from tracker.boxes import BoxesCam, BoxesError
 from tracker.calib import kitti_reference_calib, load_calib, write_calib
 from tracker.errors import DataError
@@ -20,9 +21,6 @@ from tracker.kitti import (
 )
 from tracker.oxts import load_oxts, oxts_to_poses, poses_to_oxts, write_oxts
 from tracker.sequence import KITTI_TRAIN_FRAMES, Sequence
-
-LABEL = ("0 3 Car 0 1 -1.793451 296.744956 161.752147 455.226042 292.372804 2.000000 1.823255 "
-         "4.433886 -4.552284 1.858523 13.410495 -2.115488")
 
 
 @pytest.mark.parametrize("seq", TRAIN_SEQS)
@@ -205,3 +203,95 @@ def test_reference_calib_projects_like_real_sequence_0000(kitti_root):
     ref = kitti_reference_calib()
     assert np.allclose(real.P2, ref.P2, atol=1e-6)
     assert np.allclose(real.Tr_velo_to_cam, ref.Tr_velo_to_cam)
+
+
+# ------------------------ strict readers: plausible values, a score column, integers, calib, oxts
+@pytest.mark.parametrize("field, value, column", [
+    ("score", "1e15", 6), ("x", "1e17", 10), ("z", "-600", 12), ("h", "31", 7),
+    ("rotation_y", "400", 13),
+])
+def test_detections_outside_the_plausible_range_are_rejected(tmp_path, field, value, column):
+    dets = scene(np.random.default_rng(0))
+    path = tmp_path / "0000.txt"
+    write_detections(path, dets)
+    lines = path.read_text().splitlines()
+    parts = lines[7].split(",")
+    parts[column] = value
+    lines[7] = ",".join(parts)
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(DataError, match=r"0000.txt:8: field .*plausible range"):
+        load_detections(path)
+
+
+def test_detections_without_a_score_column_name_the_format(tmp_path):
+    dets = scene(np.random.default_rng(0))
+    object_format = tmp_path / "object.txt"
+    write_detections(object_format, dets, "kitti")
+    lines = [" ".join(line.split()[:-1]) for line in object_format.read_text().splitlines()]
+    object_format.write_text("\n".join(lines) + "\n")
+    with pytest.raises(DataError, match=r"object.txt:1: no score column: read as KITTI object "
+                                        r"format .* got 16 fields"):
+        load_detections(object_format)
+    labels = tmp_path / "labels.txt"
+    write_tracking_file(labels, dets.replace(track_id=np.arange(len(dets))), with_score=False)
+    with pytest.raises(DataError, match=r"labels.txt:1: no score column: read as KITTI "
+                                        r"tracking format .* got 17 fields"):
+        load_detections(labels)
+
+
+@pytest.mark.parametrize("line, match", [
+    ("0 9223372036854775808 " + LABEL[4:], r"field track_id: 9223372036854775808 is out of "),
+    ("2.7 " + LABEL[2:], r"field frame: not an integer \('2.7'\)"),
+    ("1e308 " + LABEL[2:], r"field frame: not an integer \('1e308'\)"),
+    ("-1 " + LABEL[2:], r"field frame: -1 is out of range"),
+    (LABEL.replace("Car 0 1", "Car 0 1.5"), r"field occluded: not an integer"),
+])
+def test_integer_fields_are_strict(tmp_path, line, match):
+    path = tmp_path / "labels.txt"
+    path.write_text(LABEL + "\n" + line + "\n")
+    with pytest.raises(DataError, match=r"labels.txt:2: " + match):
+        load_tracking_file(path)
+
+
+def test_integral_decimals_and_big_ids_are_read_exactly(tmp_path):
+    path = tmp_path / "labels.txt"
+    path.write_text(LABEL + "\n" + "1.0 9007199254740993 " + LABEL[4:] + "\n")
+    boxes = load_tracking_file(path)
+    assert boxes.frame.tolist() == [0, 1]
+    assert boxes.track_id.tolist() == [3, 2**53 + 1]           # no float rounding
+
+
+def test_pointrcnn_type_id_must_be_an_integer(tmp_path):
+    path = tmp_path / "0000.txt"
+    good = "0,2,298.3,165.1,458.2,293.4,8.29,1.96,1.81,4.75,-4.57,1.84,13.53,-2.11,-1.78"
+    path.write_text(good + "\n" + good.replace("0,2,", "0,2.5,", 1) + "\n")
+    with pytest.raises(DataError, match=r"0000.txt:2: field type_id: not an integer"):
+        load_detections(path)
+
+
+def test_a_singular_calibration_is_one_message(tmp_path):
+    from tracker.calib import load_calib
+
+    path = tmp_path / "calib.txt"
+    write_calib(path, kitti_reference_calib())
+    text = path.read_text().splitlines()
+    text[4] = "R_rect " + " ".join(["0"] * 9)
+    path.write_text("\n".join(text) + "\n")
+    with pytest.raises(DataError, match=r"calib.txt:5: field R0_rect: not a rotation"):
+        load_calib(path)
+
+
+@pytest.mark.parametrize("row, column, value, snippet", [
+    (3, 0, "nan", "field lat: NaN or infinite"),
+    (3, 1, "inf", "field lon: NaN or infinite"),
+    (3, 0, "91", "field lat: latitude beyond"),
+    (3, 0, "1e308", "field lat: latitude beyond"),
+    (3, 1, "8.41", "the position jumps"),         # a one-line GPS glitch of ~700 m
+])
+def test_oxts_glitches_name_the_line(tmp_path, row, column, value, snippet):
+    rows = [["49.0", f"{8.4 + 1e-6 * i:.7f}", "110"] + ["0"] * 27 for i in range(6)]
+    rows[row][column] = value
+    path = tmp_path / "oxts.txt"
+    path.write_text("".join(" ".join(r) + "\n" for r in rows))
+    with pytest.raises(DataError, match=f"oxts.txt:{row + 1}: .*{snippet}"):
+        load_oxts(path)

@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.test_reliability import assert_user_error, run_cli, scene, write_root
+from tests.commands import assert_user_error, run_cli
+from tests.synthetic import scene, write_root
 from tracker.boxes import BoxesCam
 from tracker.errors import DataError
 from tracker.kitti import load_detections, load_tracking_file, write_detections

@@ -56,15 +56,20 @@ def small_config(branches=("geometry", "appearance"), **changes) -> TrainConfig:
 
 def errors_before_and_after(sequences, config):
     """Match-net error on the sequences' candidate pairs (one threshold for all of them, the
-    best one) before and after training, and the training result."""
+    best one) before and after training, and the training result.
+
+    The untrained error depends on the seed: a random net's geometry branch already separates
+    some pairs (0.3 % to 8.2 % of these 292 pairs wrong at torch seeds 0-9, against 8.2 % for
+    scoring every pair alike), so the tests state what training achieves as a ratio of it."""
     windows = make_windows(sequences, config.window, config.effective_stride, config.tracker,
                            config.velocity_modes)
     pairs = [candidate_pairs(s, TRACKER.graph) for s in sequences]
     before = matching_error(new_net(config, sequences, windows), pairs, pairs)
     result = train(sequences, config)
-    # The untrained net scores every pair alike: its error is the minority class's share.
+    # The untrained net errs (a ratio of its error measures the training) and, at the best
+    # threshold, does no worse than scoring every pair alike (the minority class's share).
     negatives = 1 - np.concatenate([p.positive for p in pairs]).mean()
-    assert before == pytest.approx(min(negatives, 1 - negatives), abs=0.02)
+    assert 0 < before <= min(negatives, 1 - negatives) + 1e-9, before
     return before, matching_error(result.net, pairs, pairs), result
 
 

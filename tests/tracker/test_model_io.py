@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.test_reliability import assert_user_error, run_cli, write_root
+from tests.commands import assert_user_error, run_cli
+from tests.synthetic import write_root
 from tracker.costs import SpatialCostModel
 from tracker.costs.learned import HEADER, MAX_WEIGHT_BYTES, write_learned_file
 from tracker.errors import ConfigError, DataError
@@ -278,3 +279,24 @@ def test_a_training_run_folder_as_model_names_its_model_file(world, tmp_path):
     assert_user_error(track_with(world, tmp_path, run),
                       f"{run}: a folder, expected a model file (a training run? its model is "
                       f"{run / 'model.npz'})")
+
+
+# ------------------------------------------- a model file of the wrong shape, through the command
+@pytest.mark.parametrize("content, snippet", [
+    ("[1, 2]", "expected an object"),
+    ('{"cost_model": {}, "tracker": {"graph": null}}', "graph settings must be an object"),
+    ('{"cost_model": {}, "tracker": {"window": 10.5}}', "window must be an integer"),
+    ('{"cost_model": {}, "tracker": {"solver": "bogus"}}', "solver must be one of lp, mcf"),
+    ('{"cost_model": {}, "tracker": {"velocity_span": -2}}', "velocity_span must be >= 1"),
+    ('{"cost_model": {}, "tracker": {"windw": 10}}', "unknown setting(s) windw"),
+    ('{"cost_model": {"det_weights": "abc"}}', "det_weights must be a list"),
+    ('{"cost_model": {"det_bias": "x"}}', "det_bias must be a finite number"),
+    ("{not json", "not JSON"),
+])
+def test_a_model_file_of_the_wrong_shape_is_one_message(call, tmp_path, content, snippet):
+    model = tmp_path / "model.json"
+    model.write_text(content)
+    dets = write_root(tmp_path / "data", {"0000": 10})
+    out = call("tracker.track", "--data", tmp_path / "data", "--dets", dets, "--out",
+                  tmp_path / "r", "--model", model)
+    assert_user_error(out, str(model), snippet)

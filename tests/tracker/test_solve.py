@@ -8,10 +8,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import Bounds, LinearConstraint, milp
 
+from tests.synthetic import scene
 from tracker.boxes import BoxesCam
-from tracker.costs import Costs
+from tracker.costs import Costs, SpatialCostModel
 from tracker.graph import GraphConfig, build_graph
-from tracker.solve import Solution, solve, solve_loss_augmented
+from tracker.solve import THETA_LIMIT, Solution, solve, solve_loss_augmented
 
 
 def random_graph(seed: int, n_frames: int, per_frame: int, max_gap: int):
@@ -166,3 +167,24 @@ def test_reduced_costs_can_be_skipped_without_changing_the_solution():
     fast = solve(graph, costs, "mcf", reduced_costs=False)
     np.testing.assert_array_equal(fast.y, full.y)
     assert np.isnan(fast.reduced_cost).all() and not np.isnan(full.reduced_cost).any()
+
+
+# ------------------------------------------------------------------------- theta beyond the limit
+def test_theta_beyond_the_limit_is_clipped_not_scaled():
+    """One theta of 1e15 in a hand-made window: the others keep their assignment."""
+    from tracker.costs import Costs
+
+    dets = scene(np.random.default_rng(3))
+    graph = build_graph(dets, GraphConfig(max_gap=2))
+    model = SpatialCostModel()
+    costs = model.costs(graph)
+    base = solve(graph, costs, "mcf").y
+    theta_det = costs.theta_det.copy()
+    theta_det[0] = 1e15
+    huge = Costs(theta_det, costs.theta_link, costs.theta_new, costs.theta_end)
+    for solver in ("lp", "mcf"):
+        y = solve(graph, huge, solver).y
+        assert y[0] == 1 and THETA_LIMIT < 1e15
+        # Detection 0 was selected before too (or becomes a track of its own): every other
+        # detection keeps its value.
+        assert np.array_equal(y[1:graph.n_det], base[1:graph.n_det]), solver

@@ -122,7 +122,7 @@ def evaluate_json(data: Path, results: Path, seqs, capsys) -> dict:
     return json.loads(capsys.readouterr().out)
 
 
-# ------------------------------------------------------------------- the same as serial
+# -------------------------------------------------------- the same outputs as the serial commands
 @pytest.mark.slow
 def test_ray_batch_gives_the_serial_commands_outputs(world_root, serial, ray_instance, tmp_path,
                                                     capsys):
@@ -189,7 +189,121 @@ def test_combined_metrics_equal_tracker_evaluate_on_the_train_split(kitti_root, 
         assert by_name[name]["mota"] == metrics["mota"]
 
 
-# -------------------------------------------------------------------------------- faults
+def test_the_batch_chooses_the_tracking_model_as_tracker_track_does(world_root, tmp_path,
+                                                                   capsys):
+    """Detections without image boxes: tracker.track falls back to the spatial model (the
+    learned one needs 2D boxes); the batch makes the same choice, once, so its result files
+    and manifest are the command's."""
+    import numpy as np
+
+    from tracker.cli.track import main as track_main
+    from tracker.kitti import load_detections, write_detections
+
+    dets = tmp_path / "dets"
+    for name in WORLD_SEQS:
+        boxes = load_detections(world_root / "detections" / "sim" / "Car" / f"{name}.txt")
+        write_detections(dets / f"{name}.txt", boxes.replace(box2d_px=np.zeros((len(boxes), 4))))
+    assert track_main(["--data", str(world_root), "--dets", str(dets),
+                       "--out", str(tmp_path / "serial")]) == 0
+    assert "using the spatial model" in capsys.readouterr().err
+    out = tmp_path / "batch"
+    assert run_batch("--data", world_root, "--dets", dets, "--out", out, "--workers", 2) == 0
+    assert "using the spatial model" in capsys.readouterr().err
+    for name in WORLD_SEQS:
+        assert (out / "results" / f"{name}.txt").read_bytes() == \
+            (tmp_path / "serial" / f"{name}.txt").read_bytes()
+    ours = json.loads((out / "results" / "config.json").read_text())
+    theirs = json.loads((tmp_path / "serial" / "config.json").read_text())
+    assert ours["model_path"] == theirs["model_path"] and ours["model_path"].endswith(".json")
+
+
+def test_the_printed_evaluate_command_runs_as_printed(world_root, tmp_path, capsys):
+    """A batch over some of the sequences (and a class other than Car) prints the
+    tracker.evaluate command of its combined metrics with --data, --seqs and --cls: run as
+    printed, it prints the same TOTAL row (without --seqs it failed on a result file the batch
+    never wrote)."""
+    import shlex
+
+    out = tmp_path / "batch"
+    assert run_batch("--data", world_root, "--out", out, "--seqs", "0001", "--cls",
+                     "pedestrian", "--dets", world_root / "detections/sim/Pedestrian") == 0
+    printed = capsys.readouterr().out.splitlines()
+    intro = next(line for line in printed if line.startswith("combined metrics"))
+    command = intro.split("the same as ", 1)[1].rstrip("):")
+    argv = shlex.split(command)
+    assert argv[:3] == ["python", "-m", "tracker.evaluate"]
+    assert argv[argv.index("--seqs") + 1] == "0001" and argv[argv.index("--cls") + 1] == \
+        "Pedestrian"
+    proc = subprocess.run([sys.executable, *argv[1:]], cwd=REPO, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    total = next(line for line in printed if line.startswith("TOTAL"))
+    assert total in proc.stdout.splitlines()
+
+
+# ------------------------------------------------------------------ options and the output folder
+def test_options_are_checked_and_an_earlier_folder_is_never_lost(world_root, tmp_path, capsys):
+    out = tmp_path / "batch"
+    assert run_batch("--data", world_root, "--out", out, "--do", "evaluate") == 2
+    assert "--do evaluate needs track" in capsys.readouterr().err
+    assert run_batch("--data", world_root, "--out", out, "--do", "track,fly") == 2
+    assert run_batch("--data", world_root, "--out", out, "--seqs", "0000,0009") == 2
+    assert "0009" in capsys.readouterr().err
+    assert run_batch("--data", world_root, "--out", out, "--workers", 0) == 2
+    assert run_batch("--data", world_root, "--out", out, "--address", "auto") == 2
+    assert not out.exists()                                  # nothing written by a refusal
+
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("keep me")
+    assert run_batch("--data", world_root, "--out", other, "--overwrite") == 2
+    assert "not an output of this project's commands" in capsys.readouterr().err
+    assert (other / "notes.txt").read_text() == "keep me"
+
+    assert run_batch("--data", world_root, "--out", out, "--seqs", "0000") == 0
+    first = (out / "results" / "0000.txt").read_bytes()
+    assert run_batch("--data", world_root, "--out", out) == 2                 # not empty
+    assert (out / "results" / "0000.txt").read_bytes() == first
+    # A batch writing the folder right now (its flock held): refused, nothing deleted.
+    import fcntl
+
+    fd = os.open(out, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        assert run_batch("--data", world_root, "--out", out, "--overwrite") == 2
+        assert "another batch is writing it" in capsys.readouterr().err
+        assert (out / "results" / "0000.txt").read_bytes() == first
+    finally:
+        os.close(fd)
+    assert run_batch("--data", world_root, "--out", out, "--seqs", "0001", "--overwrite") == 0
+    assert sorted(p.name for p in (out / "results").iterdir()) == ["0001.txt", "config.json"]
+
+
+def test_a_batch_of_another_classs_detections_is_refused_before_any_task(world_root, tmp_path):
+    """Pedestrian detection files with the default --cls Car (a batch that would track
+    nothing and report every car missed) and a misspelt --data: exit 2, one line, no OUT."""
+    out = tmp_path / "batch"
+    from tracker.kitti import load_detections
+
+    dets = world_root / "detections" / "sim" / "Pedestrian"
+    held = sum(len(load_detections(p)) for p in sorted(dets.glob("*.txt")))
+    for args, expected in (
+            (["--data", world_root, "--dets", dets],
+             f"--dets {dets} (2 sequences): no Car detection (the files hold Pedestrian "
+             f"{held})"),
+            (["--data", tmp_path / "kiti"], f"--data {tmp_path / 'kiti'}: no such folder"),
+            (["--data", world_root, "--dets", tmp_path / "nowhere"],
+             f"--dets {tmp_path / 'nowhere'}: no such folder")):
+        proc = subprocess.run([sys.executable, "-m", "workbench.batch", *map(str, args),
+                               "--out", str(out)], cwd=REPO, capture_output=True, text=True,
+                              timeout=120)
+        assert proc.returncode == 2, proc.stderr[-2000:]
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith(f"error: {expected}"), proc.stderr
+    assert not out.exists()
+
+
+# -------------------------------------------------------------- faults: bad input, killed workers
 def corrupt_detections(world_root: Path, tmp_path: Path) -> tuple[Path, Path]:
     """A detections folder whose 0001.txt has a bad number on line 3 (0000.txt intact)."""
     dets = tmp_path / "dets"
@@ -278,6 +392,7 @@ def test_a_worker_killed_once_is_retried_and_the_output_is_complete(executor, wo
     assert not (out / "results" / "0001.txt").exists() and leftovers(out) == []
 
 
+# ----------------------------------------------------------------------------------------- Ctrl-C
 def fleet(world_root: Path, root: Path, copies: int) -> Path:
     """A data root of ``copies`` sequences, each a link to one of the world's (more tasks
     than workers, so a batch of it is still running when interrupted)."""
@@ -358,78 +473,56 @@ def test_ctrl_c_stops_the_whole_batch_within_seconds(executor, world_root, tmp_p
             p.name for p in (out / "results").glob("*.txt"))
 
 
-# -------------------------------------------------------------------------- no Ray needed
-RAY_BLOCKER = """
-import importlib.abc, sys
-class Block(importlib.abc.MetaPathFinder):
-    def find_spec(self, name, path=None, target=None):
-        if name.split('.')[0] == 'ray':
-            raise ImportError(f'{name} is not installed')
-sys.meta_path.insert(0, Block())
-"""
-
-
-def test_the_local_executor_needs_no_ray(world_root, tmp_path):
-    """Ray made unimportable: --executor local runs (one and two workers: spawned workers
-    import the same modules) and never loads ray; --executor ray says which extra it needs."""
-    code = RAY_BLOCKER + (
-        "from workbench.batch.cli import main\n"
-        f"assert main(['--data', {str(world_root)!r}, '--out', {str(tmp_path / 'one')!r}]) == 0\n"
-        f"assert main(['--data', {str(world_root)!r}, '--out', {str(tmp_path / 'two')!r}, "
-        f"'--workers', '2']) == 0\n"
-        f"assert main(['--data', {str(world_root)!r}, '--out', {str(tmp_path / 'ray')!r}, "
-        f"'--executor', 'ray']) == 2\n"
-        "print('ray loaded:', any(m.split('.')[0] == 'ray' for m in sys.modules))\n")
-    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
-                         timeout=300)
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert "ray loaded: False" in out.stdout
-    assert "--executor ray needs ray" in out.stderr and "mot-workbench[scale]" in out.stderr
-    assert not (tmp_path / "ray").exists()
-    for name in WORLD_SEQS:
-        assert (tmp_path / "one" / "results" / f"{name}.txt").read_bytes() == \
-            (tmp_path / "two" / "results" / f"{name}.txt").read_bytes()
-
-
-# ------------------------------------------------------------------ options and the folder
-def test_options_are_checked_and_an_earlier_folder_is_never_lost(world_root, tmp_path, capsys):
+@pytest.mark.slow
+def test_ctrl_c_before_any_output_says_nothing_was_written(world_root, tmp_path):
+    """Ctrl-C while the first task (a replay) runs: nothing is written but summary.json, and
+    the batch says exactly that."""
     out = tmp_path / "batch"
-    assert run_batch("--data", world_root, "--out", out, "--do", "evaluate") == 2
-    assert "--do evaluate needs track" in capsys.readouterr().err
-    assert run_batch("--data", world_root, "--out", out, "--do", "track,fly") == 2
-    assert run_batch("--data", world_root, "--out", out, "--seqs", "0000,0009") == 2
-    assert "0009" in capsys.readouterr().err
-    assert run_batch("--data", world_root, "--out", out, "--workers", 0) == 2
-    assert run_batch("--data", world_root, "--out", out, "--address", "auto") == 2
-    assert not out.exists()                                  # nothing written by a refusal
-
-    other = tmp_path / "other"
-    other.mkdir()
-    (other / "notes.txt").write_text("keep me")
-    assert run_batch("--data", world_root, "--out", other, "--overwrite") == 2
-    assert "not an output of this project's commands" in capsys.readouterr().err
-    assert (other / "notes.txt").read_text() == "keep me"
-
-    assert run_batch("--data", world_root, "--out", out, "--seqs", "0000") == 0
-    first = (out / "results" / "0000.txt").read_bytes()
-    assert run_batch("--data", world_root, "--out", out) == 2                 # not empty
-    assert (out / "results" / "0000.txt").read_bytes() == first
-    # A batch writing the folder right now (its flock held): refused, nothing deleted.
-    import fcntl
-
-    fd = os.open(out, os.O_RDONLY)
+    proc = subprocess.Popen([sys.executable, "-m", "workbench.batch", "--data", str(world_root),
+                             "--out", str(out), "--do", "replay"], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
-        assert run_batch("--data", world_root, "--out", out, "--overwrite") == 2
-        assert "another batch is writing it" in capsys.readouterr().err
-        assert (out / "results" / "0000.txt").read_bytes() == first
+        deadline = time.monotonic() + 120
+        while not list((out / "recordings").glob(".*.tmp-*.rrd")):
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "no replay started"
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, stderr = proc.communicate(timeout=60)
     finally:
-        os.close(fd)
-    assert run_batch("--data", world_root, "--out", out, "--seqs", "0001", "--overwrite") == 0
-    assert sorted(p.name for p in (out / "results").iterdir()) == ["0001.txt", "config.json"]
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, stderr[-3000:]
+    assert f"interrupted: 0 of 2 tasks had completed, but no output was written: {out} " \
+        f"holds only summary.json" in stderr, stderr[-3000:]
+    assert sorted(p.name for p in out.rglob("*") if p.is_file()) == [".written-by.json",
+                                                                     "summary.json"]
 
 
-# ----------------------------------------------------------------- per-window tasks
+def test_after_ctrl_c_completed_parts_are_not_called_outputs(world_root, tmp_path):
+    """What the batch says after Ctrl-C is counted on disk: parts of a split sequence that
+    completed wrote nothing (their windows are stitched when all parts are done), so 'N tasks
+    had completed; their outputs are in OUT' was false there."""
+    from workbench.batch.tasks import TaskResult
+
+    args = build_parser().parse_args(["--data", str(world_root), "--out",
+                                            str(tmp_path / "batch")])
+    plan = resolve(args)
+    plan.out.mkdir()
+    run = Batch(plan)
+    for part in ((0, 2), (2, 4), (4, 6)):
+        spec = plan.spec("track", "0000", part)
+        run.results[spec.key] = TaskResult("track", "0000")      # ok, and it wrote nothing
+    run._write_summary()
+    line = run._interrupted_line(12)
+    assert line.startswith("interrupted: 3 of 12 tasks had completed, but no output was "
+                           f"written: {plan.out} holds only summary.json"), line
+    assert "3 completed part(s) of split sequences are not kept" in line
+
+
+# --------------------------------------------------------------- long sequences: tasks of windows
 def windowed_model(tmp_path: Path, window: int, overlap: int) -> Path:
     """The shipped spatial Car model with the tracker set to windows of ``window`` frames."""
     model = json.loads((REPO / "tracker" / "models" / "spatial_car.json").read_text())
@@ -543,6 +636,36 @@ def test_a_kitti_length_sequence_beyond_the_whole_sequence_limit_splits(kitti_ro
 
 
 @pytest.mark.slow
+def test_a_worker_plans_a_sequence_once_for_all_its_parts(world_root, tmp_path):
+    """The parts of one long sequence reuse the process's last plan; a changed detection file
+    (size or modification time) or other settings plan again."""
+    import shutil
+    from dataclasses import replace
+
+    from tracker.model_io import load_model
+    from tracker.sequence import Sequence
+    from tracker.track import Tracker
+    from workbench.batch.tasks import _sequence_plan
+
+    root = tmp_path / "data"
+    shutil.copytree(world_root, root)
+    dets = root / "detections" / "sim" / "Car"
+    model, config = load_model(Path(__file__).resolve().parents[2] / "tracker" / "models"
+                               / "spatial_car.json")
+    tracker = Tracker(model, config)
+    first = _sequence_plan(tracker, Sequence(root, "0000", dets))
+    assert _sequence_plan(tracker, Sequence(root, "0000", dets)) is first
+    other = Tracker(model, replace(config, min_score=0.5))
+    assert _sequence_plan(other, Sequence(root, "0000", dets)) is not first
+    path = dets / "0000.txt"
+    lines = path.read_text().splitlines(keepends=True)
+    path.write_text("".join(lines[: len(lines) // 2]))
+    again = _sequence_plan(tracker, Sequence(root, "0000", dets))
+    assert again is not first and len(again.detections) < len(first.detections)
+
+
+# ---------------------------- Ray: a cluster at an address, an instance of its own, no Ray at all
+@pytest.mark.slow
 def test_the_batch_joins_a_running_ray_cluster_at_its_address(world_root, serial, tmp_path):
     """A Ray head started apart (``ray start --head --block``, as on a cluster's head node) and
     the batch, in its own process, joining it with ``--address HOST:PORT``: the tasks run in
@@ -604,156 +727,33 @@ def test_without_an_address_the_batch_starts_its_own_ray_instance(world_root, se
         (serial / "results" / "0000.txt").read_bytes()
 
 
-def test_the_batch_chooses_the_tracking_model_as_tracker_track_does(world_root, tmp_path,
-                                                                   capsys):
-    """Detections without image boxes: tracker.track falls back to the spatial model (the
-    learned one needs 2D boxes); the batch makes the same choice, once, so its result files
-    and manifest are the command's."""
-    import numpy as np
+RAY_BLOCKER = """
+import importlib.abc, sys
+class Block(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split('.')[0] == 'ray':
+            raise ImportError(f'{name} is not installed')
+sys.meta_path.insert(0, Block())
+"""
 
-    from tracker.cli.track import main as track_main
-    from tracker.kitti import load_detections, write_detections
 
-    dets = tmp_path / "dets"
+def test_the_local_executor_needs_no_ray(world_root, tmp_path):
+    """Ray made unimportable: --executor local runs (one and two workers: spawned workers
+    import the same modules) and never loads ray; --executor ray says which extra it needs."""
+    code = RAY_BLOCKER + (
+        "from workbench.batch.cli import main\n"
+        f"assert main(['--data', {str(world_root)!r}, '--out', {str(tmp_path / 'one')!r}]) == 0\n"
+        f"assert main(['--data', {str(world_root)!r}, '--out', {str(tmp_path / 'two')!r}, "
+        f"'--workers', '2']) == 0\n"
+        f"assert main(['--data', {str(world_root)!r}, '--out', {str(tmp_path / 'ray')!r}, "
+        f"'--executor', 'ray']) == 2\n"
+        "print('ray loaded:', any(m.split('.')[0] == 'ray' for m in sys.modules))\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "ray loaded: False" in out.stdout
+    assert "--executor ray needs ray" in out.stderr and "mot-workbench[scale]" in out.stderr
+    assert not (tmp_path / "ray").exists()
     for name in WORLD_SEQS:
-        boxes = load_detections(world_root / "detections" / "sim" / "Car" / f"{name}.txt")
-        write_detections(dets / f"{name}.txt", boxes.replace(box2d_px=np.zeros((len(boxes), 4))))
-    assert track_main(["--data", str(world_root), "--dets", str(dets),
-                       "--out", str(tmp_path / "serial")]) == 0
-    assert "using the spatial model" in capsys.readouterr().err
-    out = tmp_path / "batch"
-    assert run_batch("--data", world_root, "--dets", dets, "--out", out, "--workers", 2) == 0
-    assert "using the spatial model" in capsys.readouterr().err
-    for name in WORLD_SEQS:
-        assert (out / "results" / f"{name}.txt").read_bytes() == \
-            (tmp_path / "serial" / f"{name}.txt").read_bytes()
-    ours = json.loads((out / "results" / "config.json").read_text())
-    theirs = json.loads((tmp_path / "serial" / "config.json").read_text())
-    assert ours["model_path"] == theirs["model_path"] and ours["model_path"].endswith(".json")
-
-
-@pytest.mark.slow
-def test_a_worker_plans_a_sequence_once_for_all_its_parts(world_root, tmp_path):
-    """The parts of one long sequence reuse the process's last plan; a changed detection file
-    (size or modification time) or other settings plan again."""
-    import shutil
-    from dataclasses import replace
-
-    from tracker.model_io import load_model
-    from tracker.sequence import Sequence
-    from tracker.track import Tracker
-    from workbench.batch.tasks import _sequence_plan
-
-    root = tmp_path / "data"
-    shutil.copytree(world_root, root)
-    dets = root / "detections" / "sim" / "Car"
-    model, config = load_model(Path(__file__).resolve().parents[2] / "tracker" / "models"
-                               / "spatial_car.json")
-    tracker = Tracker(model, config)
-    first = _sequence_plan(tracker, Sequence(root, "0000", dets))
-    assert _sequence_plan(tracker, Sequence(root, "0000", dets)) is first
-    other = Tracker(model, replace(config, min_score=0.5))
-    assert _sequence_plan(other, Sequence(root, "0000", dets)) is not first
-    path = dets / "0000.txt"
-    lines = path.read_text().splitlines(keepends=True)
-    path.write_text("".join(lines[: len(lines) // 2]))
-    again = _sequence_plan(tracker, Sequence(root, "0000", dets))
-    assert again is not first and len(again.detections) < len(first.detections)
-
-
-# ------------------------------------------------------- a newcomer's mistakes (issue 19)
-def test_the_printed_evaluate_command_runs_as_printed(world_root, tmp_path, capsys):
-    """A batch over some of the sequences (and a class other than Car) prints the
-    tracker.evaluate command of its combined metrics with --data, --seqs and --cls: run as
-    printed, it prints the same TOTAL row (without --seqs it failed on a result file the batch
-    never wrote)."""
-    import shlex
-
-    out = tmp_path / "batch"
-    assert run_batch("--data", world_root, "--out", out, "--seqs", "0001", "--cls",
-                     "pedestrian", "--dets", world_root / "detections/sim/Pedestrian") == 0
-    printed = capsys.readouterr().out.splitlines()
-    intro = next(line for line in printed if line.startswith("combined metrics"))
-    command = intro.split("the same as ", 1)[1].rstrip("):")
-    argv = shlex.split(command)
-    assert argv[:3] == ["python", "-m", "tracker.evaluate"]
-    assert argv[argv.index("--seqs") + 1] == "0001" and argv[argv.index("--cls") + 1] == \
-        "Pedestrian"
-    proc = subprocess.run([sys.executable, *argv[1:]], cwd=REPO, capture_output=True,
-                          text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    total = next(line for line in printed if line.startswith("TOTAL"))
-    assert total in proc.stdout.splitlines()
-
-
-def test_a_batch_of_another_classs_detections_is_refused_before_any_task(world_root, tmp_path):
-    """Pedestrian detection files with the default --cls Car (a batch that would track
-    nothing and report every car missed) and a misspelt --data: exit 2, one line, no OUT."""
-    out = tmp_path / "batch"
-    from tracker.kitti import load_detections
-
-    dets = world_root / "detections" / "sim" / "Pedestrian"
-    held = sum(len(load_detections(p)) for p in sorted(dets.glob("*.txt")))
-    for args, expected in (
-            (["--data", world_root, "--dets", dets],
-             f"--dets {dets} (2 sequences): no Car detection (the files hold Pedestrian "
-             f"{held})"),
-            (["--data", tmp_path / "kiti"], f"--data {tmp_path / 'kiti'}: no such folder"),
-            (["--data", world_root, "--dets", tmp_path / "nowhere"],
-             f"--dets {tmp_path / 'nowhere'}: no such folder")):
-        proc = subprocess.run([sys.executable, "-m", "workbench.batch", *map(str, args),
-                               "--out", str(out)], cwd=REPO, capture_output=True, text=True,
-                              timeout=120)
-        assert proc.returncode == 2, proc.stderr[-2000:]
-        lines = proc.stderr.strip().splitlines()
-        assert len(lines) == 1 and lines[0].startswith(f"error: {expected}"), proc.stderr
-    assert not out.exists()
-
-
-def test_after_ctrl_c_completed_parts_are_not_called_outputs(world_root, tmp_path):
-    """What the batch says after Ctrl-C is counted on disk: parts of a split sequence that
-    completed wrote nothing (their windows are stitched when all parts are done), so 'N tasks
-    had completed; their outputs are in OUT' was false there."""
-    from workbench.batch.tasks import TaskResult
-
-    args = build_parser().parse_args(["--data", str(world_root), "--out",
-                                            str(tmp_path / "batch")])
-    plan = resolve(args)
-    plan.out.mkdir()
-    run = Batch(plan)
-    for part in ((0, 2), (2, 4), (4, 6)):
-        spec = plan.spec("track", "0000", part)
-        run.results[spec.key] = TaskResult("track", "0000")      # ok, and it wrote nothing
-    run._write_summary()
-    line = run._interrupted_line(12)
-    assert line.startswith("interrupted: 3 of 12 tasks had completed, but no output was "
-                           f"written: {plan.out} holds only summary.json"), line
-    assert "3 completed part(s) of split sequences are not kept" in line
-
-
-@pytest.mark.slow
-def test_ctrl_c_before_any_output_says_nothing_was_written(world_root, tmp_path):
-    """Ctrl-C while the first task (a replay) runs: nothing is written but summary.json, and
-    the batch says exactly that."""
-    out = tmp_path / "batch"
-    proc = subprocess.Popen([sys.executable, "-m", "workbench.batch", "--data", str(world_root),
-                             "--out", str(out), "--do", "replay"], cwd=REPO,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
-    try:
-        deadline = time.monotonic() + 120
-        while not list((out / "recordings").glob(".*.tmp-*.rrd")):
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "no replay started"
-            time.sleep(0.05)
-        os.killpg(proc.pid, signal.SIGINT)
-        _, stderr = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    assert proc.returncode == 130, stderr[-3000:]
-    assert f"interrupted: 0 of 2 tasks had completed, but no output was written: {out} " \
-        f"holds only summary.json" in stderr, stderr[-3000:]
-    assert sorted(p.name for p in out.rglob("*") if p.is_file()) == [".written-by.json",
-                                                                     "summary.json"]
+        assert (tmp_path / "one" / "results" / f"{name}.txt").read_bytes() == \
+            (tmp_path / "two" / "results" / f"{name}.txt").read_bytes()

@@ -1,5 +1,7 @@
 """The simulated sample world: loads through the foundation, sensors agree with the labels, the
-simulated detector's errors follow the conditions, output is deterministic.
+simulated detector's errors follow the conditions, output is deterministic; the command
+(python -m workbench.generate: its checks, the writer rule, Ctrl-C) and the sample rendered on
+first use.
 
 Small worlds (2 sequences x 30 frames, half LIDAR density, with masks) at two seeds: the
 generator's claims must hold for any draw, not for one. Sequence 0000 is the daytime street,
@@ -10,17 +12,23 @@ from __future__ import annotations
 
 import hashlib
 import json
+import signal
+import subprocess
+import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import psutil
 import pytest
 
+from tests.commands import REPO, assert_user_error, start_cli, wait_for
 from tests.workbench.conftest import CONFIG, FRAMES
 from tracker.boxes import BoxesCam
 from tracker.calib import kitti_reference_calib
 from tracker.geometry import rotation_y, truncation_fraction
-from tracker.kitti import load_detections, load_image
+from tracker.kitti import load_detections, load_image, load_seqmap
 from tracker.sequence import Sequence, list_sequences, objects
 from workbench.sim import detector
 from workbench.sim.cli.generate import main
@@ -76,7 +84,7 @@ def _points_in_boxes(points_cam: np.ndarray, boxes: BoxesCam, margin_m: float = 
     return counts
 
 
-# --------------------------------------------------------------------------- loading
+# ---------------------------------------------------------------------------------------- loading
 @pytest.mark.slow
 def test_loads_through_the_foundation_loaders(world: Path) -> None:
     assert list_sequences(world) == ["0000", "0001"]
@@ -128,7 +136,7 @@ def test_scores_are_logits_and_labels_follow_kitti_conventions(world: Path) -> N
     assert len(dontcare) > 0 and (dontcare.height_px < 14.0).all()
 
 
-# --------------------------------------------------------------------------- camera
+# ----------------------------------------------------------------------------------------- camera
 def test_gt_boxes_fall_on_rendered_object_pixels(world: Path) -> None:
     import cv2
 
@@ -187,7 +195,7 @@ def test_night_is_dark_noisy_and_has_an_exposure_jump(world: Path) -> None:
     assert np.argmax(ratio) + 1 == start and ratio[start - 1] > 1.3
 
 
-# --------------------------------------------------------------------------- LIDAR
+# ------------------------------------------------------------------------------------------ LIDAR
 def test_lidar_points_fall_inside_gt_boxes_fewer_when_occluded_or_far(world: Path) -> None:
     seq = Sequence(world, "0000")
     truth = _truth(world, "0000")
@@ -268,7 +276,7 @@ def test_occlusion_labels_agree_with_ray_hits(world: Path) -> None:
     assert np.quantile(frac_errors, 0.9) < 0.08
 
 
-# --------------------------------------------------------------------------- detector
+# --------------------------------------------------------------------------------------- detector
 def _match(gt: BoxesCam, dets: BoxesCam) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Greedy BEV-centre matching within one frame: (G,) matched flags, (G,) centre errors,
     (D,) detection matched flags."""
@@ -362,7 +370,7 @@ def test_darkness_raises_the_miss_probability_of_the_detector_model() -> None:
         assert harder[0] > detector.difficulty(dark=np.array([0.0]), **near)[0], name
 
 
-# --------------------------------------------------------------------------- determinism, CLI
+# ----------------------------------------------------------------------- determinism and metadata
 def _digest(root: Path) -> dict[str, str]:
     return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
             for p in sorted(root.rglob("*")) if p.is_file()}
@@ -396,6 +404,59 @@ def test_scenes_metadata_describes_the_failure_modes(world: Path) -> None:
     assert "Sequence 0000" in readme and "exposure_jump" in readme
 
 
+# -------------------------------------------------- the command: options, the writer rule, Ctrl-C
+def test_a_negative_seed_is_one_line(tmp_path: Path) -> None:
+    """``--seed -1`` was an internal error (numpy seeds from non-negative integers only)."""
+    proc = subprocess.run([sys.executable, "-m", "workbench.generate", "--out",
+                           str(tmp_path / "w"), "--seed", "-1"], cwd=REPO, capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip().splitlines() == ["error: --seed must be an integer >= 0, got -1"]
+    assert not (tmp_path / "w").exists()
+
+
+def test_a_sequence_count_out_of_range_is_one_line(call):
+    generate = call("workbench.generate", "--out", "/nonexistent-dir/x", "--seqs", "0")
+    assert_user_error(generate, "--seqs")
+
+
+def test_generate_refuses_an_existing_world_or_replaces_it_whole(call, tmp_path):
+    out = tmp_path / "world"
+    args = ["--seqs", "1", "--frames", "2", "--lidar-density", "0.05", "--workers", "1",
+            "--quiet"]
+    assert call("workbench.generate", "--out", out, *args).returncode == 0
+    assert load_seqmap(out / "training" / "seqmap.txt") == {"0000": 2}
+    stale = out / "training" / "label_02" / "0007.txt"
+    stale.write_text("stale\n")
+    assert_user_error(call("workbench.generate", "--out", out, *args), "earlier output")
+    assert stale.exists()
+    assert call("workbench.generate", "--out", out, "--overwrite", *args).returncode == 0
+    assert not stale.exists() and (out / "training" / "label_02" / "0000.txt").is_file()
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_a_render_at_once_with_one_line(tmp_path):
+    out = tmp_path / "world"
+    proc = start_cli("workbench.generate", "--out", out, "--seqs", "1", "--frames", "20",
+                     "--lidar-density", "0.05", "--workers", "2", "--quiet")
+    tmp = tmp_path / f".world.tmp-{proc.pid}"
+    wait_for(lambda: any(tmp.glob("training/image_02/0000/*.png")) or proc.poll() is not None,
+             what="the workers' first frames")
+    assert proc.poll() is None
+    workers = psutil.Process(proc.pid).children(recursive=True)
+    for p in [psutil.Process(proc.pid), *workers]:   # a terminal's Ctrl-C reaches them all
+        p.send_signal(signal.SIGINT)
+    start = time.monotonic()
+    _, err = proc.communicate(timeout=30)
+    assert time.monotonic() - start < 5.0
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and err.strip().splitlines() == ["interrupted"]
+    assert not out.exists() and not tmp.exists()
+    _, alive = psutil.wait_procs(workers, timeout=10)
+    assert not alive
+
+
+# -------------------------------------------------------------- the sample, rendered on first use
 def test_ensure_sample_data_renders_once_and_regenerates_when_stale(tmp_path: Path,
                                                                     capsys) -> None:
     from workbench.sim.sample_data import STAMP_NAME, ensure_sample_data
@@ -416,22 +477,9 @@ def test_ensure_sample_data_renders_once_and_regenerates_when_stale(tmp_path: Pa
     assert stamp.read_text().strip() == config.stamp()
 
 
-# ------------------------------------------------------- a newcomer's mistakes (issue 19)
-def test_a_negative_seed_is_one_line(tmp_path: Path) -> None:
-    """``--seed -1`` was an internal error (numpy seeds from non-negative integers only)."""
-    import subprocess
-    import sys
-
-    repo = Path(__file__).resolve().parents[2]
-    proc = subprocess.run([sys.executable, "-m", "workbench.generate", "--out",
-                           str(tmp_path / "w"), "--seed", "-1"], cwd=repo, capture_output=True,
-                          text=True, timeout=60)
-    assert proc.returncode == 2, proc.stderr
-    assert proc.stderr.strip().splitlines() == ["error: --seed must be an integer >= 0, got -1"]
-    assert not (tmp_path / "w").exists()
-
-
 SMALL = GenerateConfig(num_sequences=1, num_frames=2, lidar_density=0.1)
+
+
 SMALL_ARGS = ["--seqs", "1", "--frames", "2", "--lidar-density", "0.1", "--workers", "1",
               "--quiet"]
 
@@ -478,3 +526,45 @@ def test_an_out_of_date_sample_never_takes_what_it_did_not_write(tmp_path: Path,
     assert "out of date" in capsys.readouterr().err
     assert (root / STAMP_NAME).read_text().strip() == SMALL.stamp()
     assert read_stamp(root)["written_by"] == "python -m workbench.generate"
+
+
+RENDER = ("import sys; from pathlib import Path; "
+          "from workbench.sim.generate import GenerateConfig; "
+          "from workbench.sim.sample_data import ensure_sample_data; "
+          "ensure_sample_data(Path(sys.argv[1]), GenerateConfig(num_sequences=1, "
+          "num_frames=20, seed=2, lidar_density=0.05), workers=2)")
+
+
+def start_render(root: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-c", RENDER, str(root)], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+@pytest.mark.slow
+def test_killed_render_leaves_no_workers_and_two_next_renders_clean_up_once(tmp_path):
+    root = tmp_path / "sample" / "rendered"
+    killed = start_render(root)
+    stale = root.parent / f".rendered.tmp-{killed.pid}"
+    wait_for(lambda: any(stale.glob("training/image_02/0000/*.png")) or killed.poll() is not None,
+             what="the workers' first frames")
+    assert killed.poll() is None
+    workers = psutil.Process(killed.pid).children(recursive=True)
+    assert workers
+    killed.kill()                                    # SIGKILL: no cleanup code runs
+    killed.communicate(timeout=10)
+    _, alive = psutil.wait_procs(workers, timeout=10)
+    assert not alive, f"workers outlived their parent: {alive}"
+    assert stale.is_dir()                            # left behind, for the next start
+    # Two first renders at once: the first removes the stale folder and renders, the second
+    # waits for its lock and then uses that sample.
+    first = start_render(root)
+    wait_for(lambda: (root.parent / f".rendered.tmp-{first.pid}").exists()
+             or first.poll() is not None, what="the first render")
+    second = start_render(root)
+    errs = [p.communicate(timeout=300)[1] for p in (first, second)]
+    assert [first.returncode, second.returncode] == [0, 0], errs
+    assert "removed 1 temporary folder(s) of an interrupted render" in errs[0]
+    assert sum("rendering the simulated KITTI world" in e for e in errs) == 1, errs
+    assert "waiting for it" in errs[1]
+    assert not stale.exists() and (root / ".stamp").is_file()
+    assert sorted(p.name for p in root.parent.iterdir()) == [".rendered.lock", "rendered"]

@@ -1,0 +1,42 @@
+"""The commands' one wrapper (tracker.cli.common): exit codes, an internal error in one line
+(its traceback only with --debug), sequence names checked alike by every command."""
+
+from __future__ import annotations
+
+import pytest
+
+from tests.commands import assert_user_error, listing
+from tests.synthetic import write_root
+from tracker.cli.common import run_command
+
+
+def test_exit_codes_internal_error_one_line_traceback_only_with_debug(capsys):
+    import argparse
+
+    def broken(_args):
+        raise RuntimeError("a bug")
+
+    assert run_command(argparse.ArgumentParser(), broken, []) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "internal error: RuntimeError: a bug" in err
+    with pytest.raises(RuntimeError):
+        run_command(argparse.ArgumentParser(), broken, ["--debug"])
+
+
+def test_sequence_names_are_checked_by_every_command(call, tmp_path):
+    root = tmp_path / "data"
+    dets = write_root(root, {"0000": 10, "0002": 10})
+    (tmp_path / "x.txt").write_text("outside\n")
+    out = tmp_path / "results"
+    for module, extra in (("tracker.track", ["--dets", dets, "--out", out]),
+                          ("tracker.evaluate", ["--results", out]),
+                          ("tracker.fit", ["--dets", dets, "--out", tmp_path / "m.json"])):
+        assert_user_error(call(module, "--data", root, *extra, "--seqs", "../x"),
+                          "--seqs: sequence name '../x'")
+    assert (tmp_path / "x.txt").read_text() == "outside\n"
+    assert_user_error(call("workbench.replay", "--data", root, "--seq", "../x"),
+                      "--seq: sequence name '../x'")
+    ok = call("tracker.track", "--data", root, "--dets", dets, "--out", out,
+                 "--seqs", "0000, 0002", "--cls", "car")
+    assert ok.returncode == 0, ok.stderr
+    assert listing(out) == ["0000.txt", "0002.txt", "config.json"]
