@@ -263,8 +263,8 @@ class Batch:
             return
         if len(seqs) > REPORT_NOTE_SEQUENCES:
             print(f"note: the report holds every sequence's analysis in memory (about "
-                  f"{REPORT_MB_PER_SEQUENCE} MB per KITTI-length sequence, benchmarks/"
-                  f"bench_scale.py): {len(seqs)} sequences need about "
+                  f"{REPORT_MB_PER_SEQUENCE} MB per KITTI-length sequence, python -m "
+                  f"benchmarks.scale): {len(seqs)} sequences need about "
                   f"{len(seqs) * REPORT_MB_PER_SEQUENCE / 1000:.0f} GB, on this process",
                   file=sys.stderr)
         target = plan.out / REPORT_DIR
@@ -286,7 +286,7 @@ class Batch:
                 run_main(report_main, argv, "python -m workbench.report")
             os.rename(tmp / REPORT_DIR, target)
             self.report.update(status="ok", error=None, output=str(target / "index.html"))
-        except Exception as exc:                    # _CommandFailed: the report's own message
+        except Exception as exc:                    # CommandError: the report's own message
             self.report["error"] = getattr(exc, "kind", "internal")
             self.report["message"] = getattr(exc, "message", f"{type(exc).__name__}: {exc}")
         finally:
