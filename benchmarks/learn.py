@@ -93,7 +93,7 @@ def timed_model(inner):
 def tracking_speed(model, config, sequences) -> tuple[float, float]:
     """(frames per second, cost-model milliseconds per frame) over ``sequences``."""
     from tracker.costs import SequenceSensors
-    from tracker.track import Tracker
+    from tracker.tracking import Tracker
 
     for seq in sequences:                     # read the tables first: no file reading timed
         _ = seq.detections, seq.num_frames, seq.T_world_from_cam

@@ -83,7 +83,7 @@ def bench_speed(data: Path, model, config, repeat: int) -> dict:
     import tracker.geometry as geometry
     from tracker.sequence import Sequence
     from tracker.solve import SOLVERS
-    from tracker.track import Tracker
+    from tracker.tracking import Tracker
 
     dets_dir = data / "detections" / "pointrcnn" / "Car"
     names = sorted(p.stem for p in dets_dir.glob("*.txt"))
@@ -146,7 +146,7 @@ def bench_sequence(data: Path, model, config, repeat: int, name: str = "0020") -
     from tracker.graph import build_graph
     from tracker.sequence import Sequence
     from tracker.solve import solve
-    from tracker.track import Tracker
+    from tracker.tracking import Tracker
 
     seq = Sequence(data, name, data / "detections" / "pointrcnn" / "Car")
     dets = seq.detections
@@ -209,7 +209,7 @@ def bench_quality(data: Path, model, config, model_path: Path) -> dict:
     detections, as ``python -m tracker.track`` then ``python -m tracker.evaluate`` give it."""
     from tracker.metrics import EvalConfig, evaluate
     from tracker.sequence import Sequence
-    from tracker.track import Tracker
+    from tracker.tracking import Tracker
 
     dets_dir = data / "detections" / "pointrcnn" / "Car"
     names = sorted({p.stem for p in (data / "training" / "label_02").glob("*.txt")}

@@ -27,6 +27,7 @@ from hypothesis import strategies as st
 from tracker.boxes import MAX_ABS_SCORE, MAX_ABS_XZ_M, MAX_SIZE_M, BoxesCam
 from tracker.calib import kitti_reference_calib, write_calib
 from tracker.cli.common import run_command
+from tracker.config import LONG_SEQUENCE_WINDOW, TrackerConfig, effective_window
 from tracker.costs import SpatialCostModel
 from tracker.errors import DataError
 from tracker.graph import GraphConfig, build_graph
@@ -44,8 +45,7 @@ from tracker.outputs import STAMP, write_stamp
 from tracker.oxts import load_oxts
 from tracker.sequence import Sequence
 from tracker.solve import THETA_LIMIT, solve
-from tracker.track import Tracker, TrackerConfig
-from tracker.windows import LONG_SEQUENCE_WINDOW, effective_window
+from tracker.tracking import Tracker
 
 REPO = Path(__file__).resolve().parents[1]
 CAR_DETS = "detections/pointrcnn/Car"

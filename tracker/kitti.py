@@ -23,7 +23,7 @@ Reading is strict, and every error names the file, the line and the field: integ
 (frame, track id, occlusion, type id) must be integers in :data:`INT_FIELD_RANGES`, every other
 number finite, class names known (any case); detections must carry a score and lie inside the
 plausible range of :func:`tracker.boxes.check_detection_limits`. Files are read through
-:mod:`tracker.textfile` (UTF-8 text, in chunks).
+:mod:`tracker.tables` (typed columns; UTF-8 text in chunks, :mod:`tracker.textfile`).
 
 Repeated rows are refused, naming the line of the repeat and of the first occurrence:
 
@@ -46,7 +46,6 @@ Repeated rows are refused, naming the line of the repeat and of the first occurr
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -54,7 +53,8 @@ import numpy as np
 from tracker.boxes import BoxesCam, BoxesError, check_detection_limits
 from tracker.classes import CLASS_BY_LOWER, KITTI_CLASSES, POINTRCNN_TYPE_IDS
 from tracker.errors import DataError
-from tracker.textfile import iter_line_chunks, iter_lines
+from tracker.tables import Table, parse_int, read_table
+from tracker.textfile import iter_lines
 
 TRACKING_FIELDS = ("frame", "track_id", "type", "truncated", "occluded", "alpha", "x1", "y1",
                    "x2", "y2", "h", "w", "l", "x", "y", "z", "rotation_y", "score")
@@ -78,139 +78,23 @@ _OPTIONAL_SCORE = "-1"      # a tracking line without the 18th field has score -
 
 
 # ----------------------------------------------------------------------------------- parsing
-@dataclass(frozen=True, eq=False)
-class _Table:
-    """The parsed rows of a file: (N,) line numbers, (N,) field counts, one array per field."""
-
-    path: Path
-    line: np.ndarray
-    n_fields: np.ndarray
-    columns: dict[str, np.ndarray]
-
-    def where(self, row: int) -> str:
-        return f"{self.path}:{int(self.line[row])}"
-
-
 def _read_table(path: Path, names: tuple[str, ...], counts: tuple[int, ...], sep: str | None,
-                what: str, max_frame: int | None = None, frames_source: str = "") -> _Table:
-    """Parse the non-blank lines of a file: field counts checked, every field typed.
-
-    Fields named in :data:`INT_FIELD_RANGES` are strict integers, ``type`` a KITTI class (any
-    case), every other field a finite float. A line with fewer than ``max(counts)`` fields gets
-    -1 for the missing trailing fields (only the optional score can be missing). ``max_frame``:
+                what: str, max_frame: int | None = None, frames_source: str = "") -> Table:
+    """:func:`tracker.tables.read_table` with KITTI's typing: fields named in
+    :data:`INT_FIELD_RANGES` are strict integers, ``type`` a KITTI class (any case), every
+    other field a finite float; a missing trailing score is -1 (the devkit's). ``max_frame``:
     the sequence's last frame when known (``frames_source`` says where it came from), a tighter
-    bound of the frame field than :data:`MAX_FRAME`. Read in chunks: memory is the output arrays
-    plus one chunk of text.
-    """
-    frame_bound = None if max_frame is None else \
-        (max_frame, f"is outside the sequence (frames 0..{max_frame}, "
-                    f"{frames_source or 'its frame count'})")
-    width = max(counts)
-    lines, n_fields, parts = [], [], {name: [] for name in names[:width]}
-    for chunk in iter_line_chunks(path, what):
-        rows, chunk_lines = [], []
-        for line_no, text in chunk:
-            if not text.strip():
-                continue
-            fields = [p.strip() for p in text.split(sep)] if sep else text.split()
-            if len(fields) not in counts:
-                want = " or ".join(str(c) for c in counts)
-                raise DataError(f"{path}:{line_no}: expected {want} fields "
-                                f"({' '.join(names[:width])}), got {len(fields)}")
-            rows.append(fields)
-            chunk_lines.append(line_no)
-        if not rows:
-            continue
-        line = np.asarray(chunk_lines, np.int64)
-        sizes = np.fromiter((len(r) for r in rows), np.int64, len(rows))
-        if (sizes < width).any():
-            rows = [r + [_OPTIONAL_SCORE] * (width - len(r)) for r in rows]
-        for i, name in enumerate(names[:width]):
-            parts[name].append(_parse_column(path, line, [r[i] for r in rows], name,
-                                             frame_bound if name == "frame" else None))
-        lines.append(line)
-        n_fields.append(sizes)
-    if not lines:
-        return _Table(path, np.zeros(0, np.int64), np.zeros(0, np.int64),
-                      {name: _empty_column(name) for name in names[:width]})
-    return _Table(path, np.concatenate(lines), np.concatenate(n_fields),
-                  {name: np.concatenate(p) for name, p in parts.items()})
-
-
-def _empty_column(name: str) -> np.ndarray:
-    if name == "type":
-        return np.zeros(0, "<U16")
-    return np.zeros(0, np.int64 if name in INT_FIELD_RANGES else np.float64)
-
-
-def _parse_column(path: Path, line: np.ndarray, texts: list[str], name: str,
-                  bound: tuple[int, str] | None = None) -> np.ndarray:
-    if name == "type":
-        return _parse_classes(path, line, texts)
-    if name in INT_FIELD_RANGES:
-        return _parse_ints(path, line, texts, name, bound)
-    return _parse_floats(path, line, texts, name)
-
-
-def _parse_floats(path: Path, line: np.ndarray, texts: list[str], name: str) -> np.ndarray:
-    try:
-        values = np.array(texts, dtype=np.float64)
-    except ValueError:
-        values = np.empty(len(texts))
-        for r, text in enumerate(texts):     # row by row only to name the offending line
-            try:
-                values[r] = float(text)
-            except ValueError:
-                raise DataError(f"{path}:{line[r]}: field {name}: not a number ({text!r})"
-                                ) from None
-    bad = ~np.isfinite(values)
-    if bad.any():
-        r = int(np.argmax(bad))
-        raise DataError(f"{path}:{line[r]}: field {name}: NaN or infinite ({texts[r]!r})")
-    return values
-
-
-def _parse_ints(path: Path, line: np.ndarray, texts: list[str], name: str,
-                bound: tuple[int, str] | None = None) -> np.ndarray:
-    """Strict integers (or integral decimals like ``3.0``) within :data:`INT_FIELD_RANGES`
-    (``bound``: a tighter upper bound and the words that explain it)."""
-    lo, hi = INT_FIELD_RANGES[name]
-    rule = f"is out of range [{lo}, {hi}]"
-    if bound is not None and bound[0] < hi:
-        hi, rule = bound
-    try:
-        values = np.array(texts, dtype=np.int64)
-    except (ValueError, OverflowError):
-        values = np.empty(len(texts), np.int64)
-        for r, text in enumerate(texts):
-            values[r] = _parse_int(path, int(line[r]), text, name, lo, 2**63 - 1)
-    bad = (values < lo) | (values > hi)
-    if bad.any():
-        r = int(np.argmax(bad))
-        raise DataError(f"{path}:{line[r]}: field {name}: {texts[r]} {rule}")
-    return values
-
-
-def _parse_int(path: Path, line_no: int, text: str, name: str, lo: int, hi: int) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        try:
-            number = float(text)
-        except ValueError:
-            raise DataError(f"{path}:{line_no}: field {name}: not an integer ({text!r})"
-                            ) from None
-        if not (np.isfinite(number) and number == int(number) and abs(number) < 2**53):
-            raise DataError(f"{path}:{line_no}: field {name}: not an integer ({text!r})"
-                            ) from None
-        value = int(number)
-    if not lo <= value <= hi:
-        raise DataError(f"{path}:{line_no}: field {name}: {text} is out of range [{lo}, {hi}]")
-    return value
+    bound of the frame field than :data:`MAX_FRAME`."""
+    bounds = {} if max_frame is None else {
+        "frame": (max_frame, f"is outside the sequence (frames 0..{max_frame}, "
+                             f"{frames_source or 'its frame count'})")}
+    return read_table(path, names, counts, sep, what, INT_FIELD_RANGES, {"type": _parse_classes},
+                      bounds, _OPTIONAL_SCORE)
 
 
 def _parse_classes(path: Path, line: np.ndarray, texts: list[str]) -> np.ndarray:
-    # Look up the few distinct spellings, not every row.
+    """(N,) KITTI class names of a ``type`` column (any case in the file); DataError naming the
+    line of an unknown one. The few distinct spellings are looked up, not every row."""
     raw, index = np.unique(np.asarray(texts, dtype=str), return_inverse=True)
     names = []
     for r, text in enumerate(raw.tolist()):
@@ -223,7 +107,7 @@ def _parse_classes(path: Path, line: np.ndarray, texts: list[str]) -> np.ndarray
     return np.array(names, dtype="<U16")[index.reshape(-1)] if names else np.zeros(0, "<U16")
 
 
-def _build(table: _Table, detections: bool = False, **columns) -> BoxesCam:
+def _build(table: Table, detections: bool = False, **columns) -> BoxesCam:
     """A BoxesCam, re-raising validation errors (and, for ``detections``, the plausible-range
     check :func:`tracker.boxes.check_detection_limits`) with the file and line."""
     try:
@@ -245,11 +129,11 @@ def _boxes_columns(c: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 
 def _tracking_table(path: Path, what: str, max_frame: int | None = None,
-                    frames_source: str = "") -> _Table:
+                    frames_source: str = "") -> Table:
     return _read_table(path, TRACKING_FIELDS, (17, 18), None, what, max_frame, frames_source)
 
 
-def _tracking_boxes(table: _Table, detections: bool = False) -> BoxesCam:
+def _tracking_boxes(table: Table, detections: bool = False) -> BoxesCam:
     c = table.columns
     return _build(table, detections, frame=c["frame"], track_id=c["track_id"],
                   cls_name=c["type"], truncation=c["truncated"], occlusion=c["occluded"],
@@ -272,7 +156,7 @@ def load_tracking_file(path: str | Path, max_frame: int | None = None,
     return _tracking_boxes(table)
 
 
-def _check_one_row_per_track(table: _Table) -> None:
+def _check_one_row_per_track(table: Table) -> None:
     """DataError at the first line (in file order) that repeats the (frame, track id, class)
     of an earlier line; track id -1 (DontCare) may repeat."""
     c = table.columns
@@ -300,7 +184,7 @@ def _class_codes(names: np.ndarray) -> np.ndarray:
     return np.searchsorted(np.array(sorted(KITTI_CLASSES)), names).astype(np.int64)
 
 
-def _check_no_repeated_rows(table: _Table) -> None:
+def _check_no_repeated_rows(table: Table) -> None:
     """DataError at the first line (in file order) equal in every field to an earlier line.
 
     Vectorised: a 64-bit hash of each row's values, the rows sorted by it, and neighbours with
@@ -501,8 +385,8 @@ def load_seqmap(path: str | Path) -> dict[str, int]:
         if len(fields) != 4:
             raise DataError(f"{path}:{line_no}: expected 4 fields (name empty first last), "
                             f"got {len(fields)}")
-        first = _parse_int(path, line_no, fields[2], "first", 0, MAX_FRAME)
-        last = _parse_int(path, line_no, fields[3], "last", 0, MAX_FRAME)
+        first = parse_int(path, line_no, fields[2], "first", 0, MAX_FRAME)
+        last = parse_int(path, line_no, fields[3], "last", 0, MAX_FRAME)
         if last < first or fields[0] in frames:
             problem = "last < first" if last < first else f"sequence {fields[0]} repeated"
             raise DataError(f"{path}:{line_no}: {problem}")

@@ -15,7 +15,7 @@ Two kinds, told apart by their content (not their name):
 Anything else is "not a model file", one line naming it: a pickle (a torch ``.pt`` included:
 pickles are never loaded), other binary data, text that is not JSON or nests too deep
 (:func:`tracker.textfile.parse_json`). Every setting has a range, checked when the file is read
-(:class:`~tracker.track.TrackerConfig`, :class:`~tracker.graph.GraphConfig`,
+(:class:`~tracker.config.TrackerConfig`, :class:`~tracker.graph.GraphConfig`,
 :class:`~tracker.costs.SpatialCostModel`, :class:`~tracker.nets.NetConfig`), so a model file
 can never make the tracker do something absurd (``extend_start_frames: 1000000`` extrapolated
 every track over the whole sequence).
@@ -30,16 +30,17 @@ installed).
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+import sys
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from tracker.boxes import BoxesCam
 from tracker.classes import tracked_class
+from tracker.config import TrackerConfig
 from tracker.costs import CostModel, SequenceSensors, SpatialCostModel
 from tracker.errors import DataError, check_keys
 from tracker.textfile import iter_lines, parse_json
-from tracker.track import TrackerConfig
 
 ZIP_MAGIC = b"PK\x03\x04"             # a learned model file is a zip archive
 PICKLE_PROTOCOL = 0x80                # the first byte of a pickle of protocol 2 and later
@@ -183,3 +184,37 @@ def choose_model(cls: str, path: str | Path | None = None,
                            f"no fitted model for class {cls}; using untuned defaults")
     model, config = load_model(spatial)
     return ModelChoice(model, config, spatial, note)
+
+
+def tracker_settings(cls: str, model: str | Path | None, overrides: dict[str, Any],
+                     first: Any = None) -> tuple[CostModel, TrackerConfig, Path | None]:
+    """The cost model, the effective :class:`~tracker.config.TrackerConfig` and the model path
+    that ``python -m tracker.track`` uses (``workbench.batch`` uses the same, so their result
+    files are the same to the byte).
+
+    ``cls``: the KITTI class name; ``model``: a model file (None: the class's shipped model,
+    :func:`choose_model`: the learned one when the data have its inputs, judged on ``first``,
+    the run's first :class:`~tracker.sequence.Sequence`; else the spatial one, or the untuned
+    defaults; a note on stderr says which when it falls back); ``overrides``: settings
+    (``solver``, ``window``, ``overlap``) that replace the model file's, None values ignored.
+    A bad setting is a DataError.
+    """
+    detections = sensors = None
+    if first is not None:
+        detections = first.detections.of_class(cls)
+        sensors = SequenceSensors.from_sequence(first)
+    choice = choose_model(cls, model, detections, sensors)
+    if choice.note:
+        print(f"note: {choice.note}", file=sys.stderr)
+    config = choice.config or TrackerConfig()
+    given = {name: value for name, value in overrides.items() if value is not None}
+    try:
+        config = replace(config, cls=cls)
+    except ValueError as exc:
+        raise DataError(str(exc)) from None
+    try:
+        config = replace(config, **given)
+    except ValueError as exc:
+        options = " ".join(f"--{name} {value}" for name, value in given.items())
+        raise DataError(f"{options}: {exc}") from None
+    return choice.model, config, choice.path

@@ -29,12 +29,17 @@ How outputs stay whole:
 The swap itself (rename the old folder aside, rename the new one in, delete the old) holds a
 lock on the parent folder, so two runs finishing at once never interleave: the last one to
 finish wins, whole. Manifests are JSON; :func:`read_manifest` reads one back.
+
+A results folder's manifest (:data:`MANIFEST`, ``config.json``: :func:`build_manifest`, the
+same for ``tracker.track`` and ``workbench.batch``) records what made it, as every output does
+(:func:`settings_record`: the model file, its SHA-256 and the effective tracker settings).
 """
 
 from __future__ import annotations
 
 import contextlib
 import fcntl
+import hashlib
 import json
 import os
 import re
@@ -46,6 +51,10 @@ from typing import Any
 
 from tracker.errors import DataError
 from tracker.textfile import parse_json
+
+#: A results folder's manifest and the command that writes such folders.
+MANIFEST = "config.json"
+WRITER = "python -m tracker.track"
 
 
 def temporary_path(target: str | Path, pid: int | None = None) -> Path:
@@ -290,7 +299,7 @@ def write_manifest(folder: str | Path, name: str, payload: dict[str, Any]) -> Pa
     return path
 
 
-def load_manifest(folder: str | Path, name: str = "config.json") -> dict[str, Any]:
+def load_manifest(folder: str | Path, name: str = MANIFEST) -> dict[str, Any]:
     """The manifest of an output folder ({} when it has none); DataError naming the file when
     it is not a JSON object (for commands that rely on it, unlike :func:`read_manifest`)."""
     path = Path(folder) / name
@@ -307,7 +316,7 @@ def load_manifest(folder: str | Path, name: str = "config.json") -> dict[str, An
     return data
 
 
-def read_manifest(folder: str | Path, name: str = "config.json") -> dict[str, Any] | None:
+def read_manifest(folder: str | Path, name: str = MANIFEST) -> dict[str, Any] | None:
     """The manifest of an output folder, or None when it has none (or it is not JSON)."""
     path = Path(folder) / name
     if not path.is_file():
@@ -317,3 +326,47 @@ def read_manifest(folder: str | Path, name: str = "config.json") -> dict[str, An
     except (ValueError, OSError):           # DataError and UnicodeDecodeError are ValueErrors
         return None
     return data if isinstance(data, dict) else None
+
+
+# ------------------------------------------------------------------ what made an output
+def file_sha256(path: str | Path) -> str:
+    """Hex SHA-256 of a file's bytes (read in 1 MB blocks)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def settings_record(model_path: str | Path | None, config: Any) -> dict[str, Any]:
+    """What made an output, the one record of it (``config.json``, a recording's info,
+    ``metrics.json``): ``model_path`` (str, or None for the untuned defaults),
+    ``model_sha256`` (hex of the file's bytes, or None) and ``tracker``
+    (:meth:`tracker.config.TrackerConfig.to_dict` of ``config``)."""
+    return {"model_path": str(model_path) if model_path is not None else None,
+            "model_sha256": file_sha256(model_path) if model_path is not None else None,
+            "tracker": config.to_dict()}
+
+
+def build_manifest(written_by: str, config: Any, model: Any, model_path: Path | None,
+                   data: str | Path, dets: str | Path, names: list[str],
+                   frames: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The manifest (:data:`MANIFEST`) of a results folder: who wrote it, what made it
+    (:func:`settings_record`, and the cost model's ``to_dict``), the sequences and their
+    result files, and per sequence its frame count, where the count came from and the window
+    that tracked it (``frames[name]``, as :func:`frame_entry` gives)."""
+    return {"written_by": written_by, **settings_record(model_path, config),
+            "cost_model": model.to_dict(), "data": str(data), "dets": str(dets),
+            "sequences": list(names), "result_files": [f"{name}.txt" for name in names],
+            "frames": frames}
+
+
+def frame_entry(seq: Any, config: Any) -> dict[str, Any]:
+    """A sequence's entry of the manifest's ``frames``: its frame count, where the count came
+    from, and the window and overlap that tracked it (``seq`` a
+    :class:`tracker.sequence.Sequence`, ``config`` a :class:`tracker.config.TrackerConfig`)."""
+    from tracker.config import effective_window
+
+    window, overlap = effective_window(config, seq.num_frames)
+    return {"num_frames": seq.num_frames, "source": seq.frame_count[1], "window": window,
+            "overlap": overlap}

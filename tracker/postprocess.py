@@ -1,63 +1,107 @@
 """Output post-processing of tracks: drop short or weak tracks, fill gaps, extend starts, smooth.
 
 Applied to a sequence's stitched tracks after the last window (settings chosen on the train
-split, :mod:`tracker.fit` and :mod:`tracker.learn.train`). Every function takes and returns a
-frame-sorted :class:`BoxesCam` with ``track_id`` set. Only smoothing changes kept rows (their
-2D box, 3D location and size); the other steps drop rows or add new ones.
+split by the one output-settings search, :mod:`tracker.learn.output_settings`). Every function
+takes and returns a frame-sorted :class:`BoxesCam` with ``track_id`` set. Only smoothing
+changes kept rows (their 2D box, 3D location and size); the other steps drop rows or add new
+ones. :class:`PostprocessConfig` holds the settings; its defaults turn every step off.
 """
 
 from __future__ import annotations
 
+from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 import numpy as np
 
-from tracker.boxes import BoxesCam
+from tracker.boxes import MAX_ABS_SCORE, BoxesCam
+from tracker.errors import check_int, check_keys, check_number
+from tracker.graph import MAX_GAP_FRAMES
 
-#: The post-processing settings (fields of :class:`tracker.track.TrackerConfig` too) and their
-#: values that leave the tracks as they are.
-NO_POSTPROCESSING: dict[str, Any] = {"min_track_length": 1, "interpolate_max_gap": 0,
-                                     "min_track_score": -1e9, "extend_start_frames": 0,
-                                     "smooth_frames": 0}
-
-
-def postprocess_with(tracks: BoxesCam, settings: Any, num_frames: int | None = None
-                     ) -> BoxesCam:
-    """:func:`postprocess_tracks` with the settings of ``settings`` (an object with the
-    :data:`NO_POSTPROCESSING` attributes, e.g. a :class:`~tracker.track.TrackerConfig`)."""
-    return postprocess_tracks(tracks, num_frames=num_frames,
-                              **{k: getattr(settings, k) for k in NO_POSTPROCESSING})
+#: The most frames a span setting may cover (velocity estimates, track extension, smoothing):
+#: 2 s at KITTI's 10 Hz; a constant-velocity guess over longer is not worth making.
+MAX_SPAN_FRAMES = 20
+#: The longest ``min_track_length`` (10 s): a longer minimum drops nearly every track.
+MAX_TRACK_LENGTH = 100
 
 
-def postprocess_tracks(tracks: BoxesCam, min_track_length: int = 1,
-                       interpolate_max_gap: int = 0, min_track_score: float = -np.inf,
-                       extend_start_frames: int = 0, num_frames: int | None = None,
-                       smooth_frames: int = 0) -> BoxesCam:
+@dataclass(frozen=True)
+class PostprocessConfig:
+    """The output post-processing settings (:func:`postprocess_tracks`); the defaults leave the
+    tracks as they are (``PostprocessConfig()`` is "off", the only such value).
+
+    Every setting has a range, checked when made (a ConfigError names it): wide around every
+    value a fit has chosen, narrow enough that no value makes absurd output
+    (``extend_start_frames`` of a million extrapolated every track over the whole sequence).
+    Frames are KITTI's 10 Hz.
+
+    min_track_length:    output tracks need at least this many rows; 1..:data:`MAX_TRACK_LENGTH`.
+    interpolate_max_gap: fill the frames skipped by links of gap <= this (0 = never);
+                         0..:data:`~tracker.graph.MAX_GAP_FRAMES` (no link is longer).
+    min_track_score:     output tracks need a mean detector score of at least this; None = keep
+                         every track; else within +-:data:`~tracker.boxes.MAX_ABS_SCORE`.
+    extend_start_frames: extrapolate long tracks this many frames before their first box;
+                         0..:data:`MAX_SPAN_FRAMES` (the fit chooses 0-2).
+    smooth_frames:       smooth each output box over its track's boxes within this many frames
+                         (0 = never); 0..:data:`MAX_SPAN_FRAMES` (the fit chooses 0-1).
+    """
+
+    min_track_length: int = 1
+    interpolate_max_gap: int = 0
+    min_track_score: float | None = None
+    extend_start_frames: int = 0
+    smooth_frames: int = 0
+
+    def __post_init__(self) -> None:
+        """ConfigError naming the setting (``postprocess.NAME``) for a wrong type or range."""
+        check_int("postprocess.min_track_length", self.min_track_length, 1, MAX_TRACK_LENGTH)
+        check_int("postprocess.interpolate_max_gap", self.interpolate_max_gap, 0,
+                  MAX_GAP_FRAMES)
+        if self.min_track_score is not None:
+            check_number("postprocess.min_track_score", self.min_track_score, -MAX_ABS_SCORE,
+                         maximum=MAX_ABS_SCORE)
+        check_int("postprocess.extend_start_frames", self.extend_start_frames, 0,
+                  MAX_SPAN_FRAMES)
+        check_int("postprocess.smooth_frames", self.smooth_frames, 0, MAX_SPAN_FRAMES)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Any) -> PostprocessConfig:
+        """From :meth:`to_dict`'s form; ConfigError for an unknown key or a bad value."""
+        return cls(**check_keys("postprocess settings", data, {f.name for f in fields(cls)}))
+
+
+def postprocess_tracks(tracks: BoxesCam, config: PostprocessConfig,
+                       num_frames: int | None = None) -> BoxesCam:
     """Drop short or weak tracks, fill short gaps, optionally extend track starts backwards,
     then optionally smooth.
 
     Args:
         tracks: boxes with ``track_id`` (at most one row per frame and id).
-        min_track_length: tracks with fewer rows are dropped.
-        min_track_score: tracks whose mean detector score is below this are dropped.
-        interpolate_max_gap: a gap of g frames between consecutive rows of a track (g - 1
-            missing frames) is filled when g <= this. Location, size, 2D box and alpha are
-            linear in the frame; the heading interpolates the short way round; the score is
-            the lower of the two ends.
-        extend_start_frames: tracks of at least :data:`EXTEND_MIN_LENGTH` rows get this many
-            boxes before their first one, extrapolated back at the velocity (3D and 2D box)
-            between their first and third rows, within frames [0, num_frames). The detector
-            tends to pick a car up (or score it high enough) a frame after it appears; on the
-            train split one frame back was worth +0.25 MOTA, while extending track ends hurt.
+        config: the steps' settings (:class:`PostprocessConfig`):
+            ``min_track_length``: tracks with fewer rows are dropped;
+            ``min_track_score``: tracks whose mean detector score is below this are dropped;
+            ``interpolate_max_gap``: a gap of g frames between consecutive rows of a track
+            (g - 1 missing frames) is filled when g <= this. Location, size, 2D box and alpha
+            are linear in the frame; the heading interpolates the short way round; the score
+            is the lower of the two ends;
+            ``extend_start_frames``: tracks of at least :data:`EXTEND_MIN_LENGTH` rows get this
+            many boxes before their first one, extrapolated back at the velocity (3D and 2D
+            box) between their first and third rows, within frames [0, num_frames). The
+            detector tends to pick a car up (or score it high enough) a frame after it
+            appears; on the train split one frame back was worth +0.25 MOTA, while extending
+            track ends hurt;
+            ``smooth_frames``: k > 0 replaces every row's 2D box and 3D location by a straight
+            line fitted (least squares over the frame) to the rows of its track within k
+            frames, evaluated at its frame (:func:`_smooth`; rows with fewer than three such
+            rows are kept), and gives every row its track's median 3D size
+            (:func:`_track_sizes`). The detector's boxes of a car jitter from frame to frame
+            while the car moves smoothly and keeps its size; in 5-fold cross-validation on the
+            train split k = 1 gave +0.26 MOTA and +0.8 points of MOTP (2D), and the median
+            size +0.7 points of 3D MOTP (the 2D evaluation does not see sizes).
         num_frames: frames in the sequence (needed for ``extend_start_frames``).
-        smooth_frames: k > 0 replaces every row's 2D box and 3D location by a straight line
-            fitted (least squares over the frame) to the rows of its track within k frames,
-            evaluated at its frame (:func:`_smooth`; rows with fewer than three such rows are
-            kept), and gives every row its track's median 3D size (:func:`_track_sizes`). The
-            detector's boxes of a car jitter from frame to frame while the car moves smoothly
-            and keeps its size; in 5-fold cross-validation on the train split k = 1 gave +0.26
-            MOTA and +0.8 points of MOTP (2D), and the median size +0.7 points of 3D MOTP (the
-            2D evaluation does not see sizes).
 
     Returns:
         Frame-sorted boxes.
@@ -67,18 +111,20 @@ def postprocess_tracks(tracks: BoxesCam, min_track_length: int = 1,
     # Memory: this runs on a whole sequence's tracks (200 bytes a row), so whole copies are
     # made only where rows change: none when no track is dropped, one for the output order.
     ids, index, counts = np.unique(tracks.track_id, return_inverse=True, return_counts=True)
-    mean_score = np.bincount(index, weights=tracks.score) / counts
-    good = ((counts >= min_track_length) & (mean_score >= min_track_score))[index]
+    good = counts >= config.min_track_length
+    if config.min_track_score is not None:
+        good &= np.bincount(index, weights=tracks.score) / counts >= config.min_track_score
+    good = good[index]
     del index
     if not good.all():
         tracks = tracks[good]
     parts = [tracks]
-    if interpolate_max_gap >= 2 and len(tracks):
-        parts.append(_interpolate_gaps(tracks, interpolate_max_gap))
-    if extend_start_frames > 0 and len(tracks):
+    if config.interpolate_max_gap >= 2 and len(tracks):
+        parts.append(_interpolate_gaps(tracks, config.interpolate_max_gap))
+    if config.extend_start_frames > 0 and len(tracks):
         if num_frames is None:
             raise ValueError("extend_start_frames needs num_frames")
-        parts.append(_extend_starts(tracks, extend_start_frames, num_frames))
+        parts.append(_extend_starts(tracks, config.extend_start_frames, num_frames))
     # The output order (frame, then id) is taken before smoothing, which changes no frame or
     # id and gives every row the same values in any row order.
     order = np.lexsort((np.concatenate([p.track_id for p in parts]),
@@ -86,8 +132,8 @@ def postprocess_tracks(tracks: BoxesCam, min_track_length: int = 1,
     if len(parts) > 1 or not np.array_equal(order, np.arange(len(order))):
         tracks = BoxesCam.concatenate(parts, order=order)
     del parts, order
-    if smooth_frames > 0 and len(tracks):
-        tracks = _track_sizes(_smooth(tracks, smooth_frames))
+    if config.smooth_frames > 0 and len(tracks):
+        tracks = _track_sizes(_smooth(tracks, config.smooth_frames))
     return tracks
 
 

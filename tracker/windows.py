@@ -1,8 +1,9 @@
-"""The windows of a sequence and the stitching of their tracks (:mod:`tracker.track`).
+"""The windows of a sequence and the stitching of their tracks (:mod:`tracker.tracking`).
 
 A sequence is solved in windows of frames (``TrackerConfig.window``; ``window = 0``: the whole
-sequence, up to :data:`WHOLE_SEQUENCE_MAX_FRAMES` frames, beyond which windows of
-:data:`LONG_SEQUENCE_WINDOW` are used). Windows of ``window`` frames start every ``window -
+sequence, up to :data:`~tracker.config.WHOLE_SEQUENCE_MAX_FRAMES` frames, beyond which windows
+of :data:`~tracker.config.LONG_SEQUENCE_WINDOW` are used, :func:`tracker.config.
+effective_window`). Windows of ``window`` frames start every ``window -
 overlap`` frames; window w outputs its frames up to the middle of its overlap with window w + 1
 (the last one outputs the rest). Each window is solved on its own; only the stitching of the
 windows' local track labels into the sequence's ids is sequential (:class:`Assembly`), so the
@@ -12,20 +13,12 @@ windows may be solved anywhere and in any order and give the same tracks.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from tracker.boxes import BoxesCam
-from tracker.postprocess import postprocess_with
-
-if TYPE_CHECKING:
-    from tracker.track import TrackerConfig
-
-#: ``window = 0`` (the whole sequence in one solve) applies up to this many frames (the
-#: longest KITTI sequence has 1059); longer sequences get windows of LONG_SEQUENCE_WINDOW.
-WHOLE_SEQUENCE_MAX_FRAMES = 2000
-LONG_SEQUENCE_WINDOW = 500
+from tracker.config import TrackerConfig
+from tracker.postprocess import postprocess_tracks
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,7 +65,8 @@ class Assembly:
     them in parallel); only this part is sequential. A local track of window w takes the id of
     the window-(w - 1) track it shares the most detections with (one-to-one, maximum total
     overlap, by linear assignment); the others get fresh ids, counting from 0 per sequence.
-    The output keeps each window's detections in its output frames, then post-processes them.
+    The output keeps each window's detections in its output frames, then post-processes them
+    (``config.postprocess``).
     """
 
     def __init__(self, plan: WindowPlan, config: TrackerConfig):
@@ -105,11 +99,10 @@ class Assembly:
         """The sequence's post-processed tracks (every window added)."""
         if len(self._rows) != len(self.plan.windows):
             raise ValueError(f"{len(self._rows)} of {len(self.plan.windows)} windows added")
-        cfg = self.config
         rows = np.concatenate(self._rows) if self._rows else np.zeros(0, np.int64)
         ids = np.concatenate(self._ids) if self._ids else np.zeros(0, np.int64)
-        return postprocess_with(self.plan.detections[rows].replace(track_id=ids), cfg,
-                                self.plan.num_frames)
+        return postprocess_tracks(self.plan.detections[rows].replace(track_id=ids),
+                                  self.config.postprocess, self.plan.num_frames)
 
     def _stitch(self, labels: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """Stitched ids (N,) for window-local track labels (N,), -1 = unselected.
@@ -137,15 +130,6 @@ class Assembly:
         mapping[fresh] = self._next_id + np.arange(int(fresh.sum()))
         self._next_id += int(fresh.sum())
         return np.where(labels >= 0, mapping[np.maximum(labels, 0)], -1)
-
-
-def effective_window(config: TrackerConfig, num_frames: int) -> tuple[int, int]:
-    """(window, overlap) used for a sequence of ``num_frames``: the config's, except that
-    ``window = 0`` beyond :data:`WHOLE_SEQUENCE_MAX_FRAMES` frames becomes
-    :data:`LONG_SEQUENCE_WINDOW` (with the config's overlap, at most half of it)."""
-    if config.window == 0 and num_frames > WHOLE_SEQUENCE_MAX_FRAMES:
-        return LONG_SEQUENCE_WINDOW, min(config.overlap, LONG_SEQUENCE_WINDOW // 2)
-    return config.window, config.overlap
 
 
 def window_ranges(num_frames: int, window: int, overlap: int) -> list[tuple[int, int]]:

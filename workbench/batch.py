@@ -224,7 +224,7 @@ def parse_steps(text: str) -> tuple[str, ...]:
 def resolve(args: argparse.Namespace) -> Plan:
     """Every option checked (DataError naming it) before anything is written."""
     from tracker.classes import kitti_class
-    from tracker.cli.track import tracker_settings
+    from tracker.model_io import tracker_settings
     from tracker.outputs import check_output_folder
 
     steps = parse_steps(args.do)
@@ -341,9 +341,10 @@ def split_parts(data: Path, dets: Path | None, names: list[str], cls: str, model
     several windows: consecutive window ranges [first, stop) covering about ``split_frames``
     frames each (at least one window). A sequence whose frame count cannot be read here is
     left whole (its task reports the problem)."""
-    from tracker.cli.track import tracker_settings
+    from tracker.config import effective_window
+    from tracker.model_io import tracker_settings
     from tracker.sequence import Sequence
-    from tracker.windows import effective_window, window_ranges
+    from tracker.windows import window_ranges
 
     with contextlib.redirect_stderr(io.StringIO()):     # its notes are printed by the tasks
         _, config, _ = tracker_settings(cls, model, {})
@@ -566,8 +567,8 @@ class Batch:
         """OUT/results/config.json: tracker.track's manifest over the sequences tracked."""
         if "track" not in self.plan.steps:
             return
-        from tracker.cli.track import MANIFEST, build_manifest, tracker_settings
-        from tracker.outputs import write_manifest
+        from tracker.model_io import tracker_settings
+        from tracker.outputs import MANIFEST, build_manifest, write_manifest
 
         tracked = self._track_results()
         if not tracked:
@@ -742,7 +743,7 @@ class Batch:
         text.insert(1, "-" * max(len(t) for t in text[:1]))
         evaluation = self.evaluation()
         if evaluation is not None:
-            from tracker.cli.evaluate import format_table
+            from tracker.metrics.table import format_table
 
             text += ["", f"combined metrics ({len(evaluation.per_sequence)} sequences with "
                          f"labels; the same as {self.evaluate_command(evaluation)}):",

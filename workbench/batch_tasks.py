@@ -207,12 +207,12 @@ class CommandError(Exception):
 def _track(spec: TaskSpec, result: TaskResult, window_labels: list | None = None) -> None:
     import numpy as np
 
-    from tracker.cli.track import frame_entry, tracker_settings
     from tracker.costs import SequenceSensors
     from tracker.kitti import write_results
-    from tracker.outputs import remove_stale_temporaries, temporary_path
+    from tracker.model_io import tracker_settings
+    from tracker.outputs import frame_entry, remove_stale_temporaries, temporary_path
     from tracker.sequence import Sequence
-    from tracker.track import Tracker
+    from tracker.tracking import Tracker
     from tracker.windows import Assembly
 
     model, config, _ = tracker_settings(spec.cls, spec.model, {})

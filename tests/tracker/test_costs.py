@@ -10,19 +10,17 @@ import pytest
 
 from tracker.association import match_to_ground_truth
 from tracker.boxes import BoxesCam
-from tracker.costs import (
+from tracker.costs import CostContext, Costs, SpatialCostModel
+from tracker.features import (
     DET_FEATURE_NAMES,
     LINK_FEATURE_NAMES,
-    CostContext,
-    Costs,
-    SpatialCostModel,
     detection_features,
     link_features,
     with_exact_iou,
     yaw_difference,
 )
-from tracker.fit import fit_logistic
 from tracker.graph import GraphConfig, build_graph
+from tracker.learn.spatial_fit import fit_logistic
 
 
 def cars(frames, xs, zs, score=5.0, yaw=0.0, lengths=4.0) -> BoxesCam:

@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 
 from tracker.cli.fit import main
+from tracker.config import TrackerConfig
 from tracker.costs import SpatialCostModel
-from tracker.fit import QUICK_GRID, cross_validate_choice, search
 from tracker.graph import GraphConfig
 from tracker.learn.output_settings import OUTPUT_GRID, ScoredSettings
+from tracker.learn.spatial_fit import QUICK_GRID, cross_validate_choice, search
 from tracker.metrics.clear import MotCounts
 from tracker.model_io import load_model
-from tracker.track import TrackerConfig
 
 N_OUTPUT = math.prod(len(v) for v in OUTPUT_GRID.values())      # candidates per setting
 
@@ -66,9 +66,9 @@ def test_search_fills_gaps_up_to_the_graphs_longest_link(kitti_root):
     candidates = search(sequences, SpatialCostModel(), config, QUICK_GRID,
                         progress=lambda done, total: seen.append((done, total)))
     assert seen == [(1, 1)]
-    assert {c.tracker.interpolate_max_gap for c in candidates} == {5}
+    assert {c.tracker.postprocess.interpolate_max_gap for c in candidates} == {5}
     keys = list(OUTPUT_GRID)
-    assert [tuple(getattr(c.tracker, k) for k in keys) for c in candidates] == \
+    assert [tuple(getattr(c.tracker.postprocess, k) for k in keys) for c in candidates] == \
         list(itertools.product(*OUTPUT_GRID.values()))
     assert all(c.model.link_scale == 0.5 and c.tracker.graph.max_gap == 5 for c in candidates)
 
@@ -81,7 +81,7 @@ def test_fit_cli_writes_a_loadable_model(kitti_root, tmp_path, capsys):
     model, config = load_model(out)
     assert model.det_weights[0] > 0           # higher detector scores are more often right
     assert config is not None and config.cls == "Car"
-    assert config.interpolate_max_gap == config.graph.max_gap
+    assert config.postprocess.interpolate_max_gap == config.graph.max_gap
     notes = json.loads(out.read_text())["notes"]
     assert notes["fitted_on"] == ["0003", "0017"] and notes["candidates"] == N_OUTPUT
     captured = capsys.readouterr()
@@ -94,7 +94,7 @@ def test_fit_cli_writes_a_loadable_model(kitti_root, tmp_path, capsys):
     # track them with the file's model and settings and evaluate independently.
     from tracker.metrics import EvalConfig, evaluate
     from tracker.sequence import Sequence
-    from tracker.track import Tracker
+    from tracker.tracking import Tracker
 
     seqs = [Sequence(kitti_root, name, dets) for name in ("0003", "0017")]
     tracker = Tracker(model, config)

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from tracker.boxes import BoxesCam
-from tracker.costs import link_features
+from tracker.features import link_features
 from tracker.graph import GraphConfig, build_graph
 from tracker.learn.hinge import hamming, structured_hinge, task_weights
 from tracker.learn.targets import ground_truth_assignment

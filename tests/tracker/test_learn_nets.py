@@ -8,10 +8,10 @@ import pytest
 import torch
 
 from tracker.boxes import BoxesCam
-from tracker.costs import CostContext, SequenceSensors, link_features
+from tracker.costs import CostContext, SequenceSensors
 from tracker.costs.learned import LearnedCostModel, load_learned_model, save_learned_model
 from tracker.errors import DataError
-from tracker.features import FRONTAL_WH, bev_occupancy, frontal_view
+from tracker.features import FRONTAL_WH, bev_occupancy, frontal_view, link_features
 from tracker.graph import GraphConfig, build_graph
 from tracker.model_io import load_model
 from tracker.nets import (

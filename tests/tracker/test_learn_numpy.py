@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from tests.tracker.test_learn_nets import P2, scene
-from tracker.costs import CostContext, CostModel, SequenceSensors, link_features
+from tracker.costs import CostContext, CostModel, SequenceSensors
 from tracker.costs.learned import (
     FILE_FORMAT,
     LearnedCostModel,
@@ -25,6 +25,7 @@ from tracker.costs.learned import (
     write_learned_file,
 )
 from tracker.errors import DataError
+from tracker.features import link_features
 from tracker.graph import GraphConfig, build_graph
 from tracker.model_io import default_model_path, load_model
 from tracker.nets import (
@@ -172,7 +173,7 @@ def test_the_shipped_model_gives_the_torch_theta_and_tracks_on_kitti(kitti_root)
     """Sequence 0003 with the shipped model: every window's theta within float32 rounding of
     the torch forward, and the tracks of the two backends identical."""
     from tracker.sequence import Sequence
-    from tracker.track import Tracker
+    from tracker.tracking import Tracker
 
     path = default_model_path("Car")
     assert path is not None and path.suffix == ".npz"

@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from tracker.config import TrackerConfig
 from tracker.graph import GraphConfig
 from tracker.learn.output_settings import (
     OUTPUT_GRID,
@@ -17,7 +18,7 @@ from tracker.learn.output_settings import (
     output_candidates,
 )
 from tracker.metrics.clear import MotCounts
-from tracker.track import TrackerConfig
+from tracker.postprocess import PostprocessConfig
 
 
 def counts(fn: int, n_gt: int = 100) -> MotCounts:
@@ -28,14 +29,16 @@ def counts(fn: int, n_gt: int = 100) -> MotCounts:
 
 
 def test_candidates_are_the_grid_with_gaps_filled_up_to_the_longest_link():
-    base = TrackerConfig(graph=GraphConfig(max_gap=5), min_track_score=-3.0, velocity_span=4)
+    base = TrackerConfig(graph=GraphConfig(max_gap=5), velocity_span=4,
+                         postprocess=PostprocessConfig(min_track_score=-3.0))
     candidates = output_candidates(base)
     keys = list(OUTPUT_GRID)
-    assert [tuple(getattr(c, k) for k in keys) for c in candidates] == \
+    assert [tuple(getattr(c.postprocess, k) for k in keys) for c in candidates] == \
         list(itertools.product(*OUTPUT_GRID.values()))
     for c in candidates:       # only the searched settings and the gap filling change
-        assert c.interpolate_max_gap == 5
-        assert replace(c, interpolate_max_gap=0, **{k: getattr(base, k) for k in keys}) == base
+        assert c.postprocess.interpolate_max_gap == 5
+        assert c.postprocess.min_track_score == -3.0
+        assert replace(c, postprocess=base.postprocess) == base
 
 
 def test_best_index_takes_the_first_of_the_best_on_the_names_asked():
@@ -55,12 +58,12 @@ def test_the_choice_is_the_best_of_the_grid_tracked_independently(kitti_root):
     from tracker.metrics import EvalConfig, evaluate
     from tracker.model_io import load_model
     from tracker.sequence import Sequence
-    from tracker.track import Tracker
+    from tracker.tracking import Tracker
 
     dets = kitti_root / "detections" / "pointrcnn" / "Car"
     names = ["0003", "0017"]
     model, shipped = load_model("tracker/models/spatial_car.json")
-    base = replace(shipped, smooth_frames=0, extend_start_frames=0, interpolate_max_gap=0)
+    base = shipped.without_postprocessing()
     chosen = choose_output_settings(model, load_sequences(kitti_root, dets, names), base)
     seqs = [Sequence(kitti_root, n, dets) for n in names]
 
@@ -73,4 +76,4 @@ def test_the_choice_is_the_best_of_the_grid_tracked_independently(kitti_root):
     scores = [mota(c) for c in output_candidates(base)]
     assert len(set(scores)) > 1                       # the grid matters on these sequences
     assert chosen == output_candidates(base)[scores.index(max(scores))]
-    assert chosen.interpolate_max_gap == shipped.graph.max_gap
+    assert chosen.postprocess.interpolate_max_gap == shipped.graph.max_gap

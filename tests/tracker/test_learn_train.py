@@ -12,13 +12,14 @@ import numpy as np
 import pytest
 import torch
 
+from tracker.config import TrackerConfig
 from tracker.costs.learned import LearnedCostModel
 from tracker.learn.data import load_sequences, make_windows
 from tracker.learn.evaluate import sequence_counts, summarise, track_sequences
 from tracker.learn.matching import candidate_pairs
 from tracker.learn.train import TrainConfig, matching_error, new_net, train
 from tracker.nets import NetConfig
-from tracker.track import TrackerConfig
+from tracker.postprocess import PostprocessConfig
 
 FRAMES = 30
 
@@ -146,7 +147,7 @@ def test_train_command_writes_a_model_the_tracker_uses(world, tmp_path, capsys):
     written = json.loads((results / "config.json").read_text())
     assert written["cost_model"]["kind"] == "learned"
     assert written["tracker"]["graph"]["max_gap"] == 12
-    assert written["tracker"]["interpolate_max_gap"] == 12
+    assert written["tracker"]["postprocess"]["interpolate_max_gap"] == 12
     assert written["cost_model"]["notes"]["trained_on"] == ["0000"]
     assert (results / "0000.txt").read_text().strip()
     # Resuming with other settings (a different window) is refused, naming the reason.
@@ -167,7 +168,7 @@ def test_output_settings_are_the_best_of_the_grid_on_the_training_sequences(sequ
     result = train(sequences, small_config(("geometry",), epochs=1))
     chosen = complete_model(result.net, sequences, small_config(("geometry",),
                                                                 fit_output=True)).tracker
-    assert chosen.interpolate_max_gap == TRACKER.graph.max_gap == 3
+    assert chosen.postprocess.interpolate_max_gap == TRACKER.graph.max_gap == 3
     assert chosen.graph == TRACKER.graph and chosen.two_pass == TRACKER.two_pass
 
     model = LearnedCostModel.from_net(result.net)
@@ -177,11 +178,12 @@ def test_output_settings_are_the_best_of_the_grid_on_the_training_sequences(sequ
         return summarise(sequence_counts(sequences, tracks).values())["mota"]
 
     keys = list(OUTPUT_GRID)
-    grid = [replace(TRACKER, interpolate_max_gap=3, **dict(zip(keys, values, strict=True)))
+    grid = [replace(TRACKER, postprocess=PostprocessConfig(
+        interpolate_max_gap=3, **dict(zip(keys, values, strict=True))))
             for values in itertools.product(*OUTPUT_GRID.values())]
     scores = [mota(c) for c in grid]
     first_best = grid[scores.index(max(scores))]
-    assert {k: getattr(chosen, k) for k in keys} == {k: getattr(first_best, k) for k in keys}
+    assert chosen.postprocess == first_best.postprocess
     assert mota(chosen) == max(scores)
 
 

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from tests.test_reliability import assert_user_error, run_cli, write_root
+from tracker.config import TrackerConfig
 from tracker.costs import SpatialCostModel
 from tracker.costs.learned import HEADER, MAX_WEIGHT_BYTES, write_learned_file
 from tracker.errors import ConfigError, DataError
@@ -22,7 +23,6 @@ from tracker.graph import GraphConfig
 from tracker.model_io import load_model
 from tracker.nets import NetConfig
 from tracker.textfile import MAX_JSON_DEPTH
-from tracker.track import TrackerConfig
 
 REPO = Path(__file__).resolve().parents[2]
 MODELS = REPO / "tracker" / "models"
@@ -85,11 +85,14 @@ def test_the_shipped_models_lie_inside_every_range():
 
 
 @pytest.mark.parametrize("section, key, value, snippet", [
-    ("tracker", "extend_start_frames", 1_000_000, "extend_start_frames must be <= 20"),
-    ("tracker", "smooth_frames", 500, "smooth_frames must be <= 20"),
-    ("tracker", "min_track_length", 10**6, "min_track_length must be <= 100"),
-    ("tracker", "interpolate_max_gap", 10**6, "interpolate_max_gap must be <= 100"),
-    ("tracker", "min_track_score", 1e300, "min_track_score must be <= 10000"),
+    ("postprocess", "extend_start_frames", 1_000_000,
+     "postprocess.extend_start_frames must be <= 20"),
+    ("postprocess", "smooth_frames", 500, "postprocess.smooth_frames must be <= 20"),
+    ("postprocess", "min_track_length", 10**6, "postprocess.min_track_length must be <= 100"),
+    ("postprocess", "interpolate_max_gap", 10**6,
+     "postprocess.interpolate_max_gap must be <= 100"),
+    ("postprocess", "min_track_score", 1e300, "postprocess.min_track_score must be <= 10000"),
+    ("tracker", "min_score", -1e9, "min_score must be >= -10000"),
     ("tracker", "window", 10**7, "window must be <= 2000"),
     ("tracker", "cls", "Truck", "cls must be a tracked class"),
     ("graph", "max_gap", 10**4, "graph.max_gap must be <= 100"),
@@ -100,7 +103,7 @@ def test_the_shipped_models_lie_inside_every_range():
 def test_a_model_file_setting_out_of_range_is_one_line_exit_2(world, tmp_path, section, key,
                                                                value, snippet):
     data = shipped_spatial()
-    target = data["tracker"]["graph"] if section == "graph" else data[section]
+    target = data["tracker"][section] if section in ("graph", "postprocess") else data[section]
     target[key] = value
     model = tmp_path / "model.json"
     model.write_text(json.dumps(data))

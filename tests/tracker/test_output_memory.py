@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from tracker.boxes import BoxesCam
-from tracker.postprocess import postprocess_tracks
+from tracker.postprocess import PostprocessConfig, postprocess_tracks
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -54,7 +54,7 @@ def traced_peak(fn) -> tuple[object, int]:
 
 def test_nothing_to_post_process_makes_no_copy():
     tracks = long_tracks(2000, 100)                  # 180,000 rows, 36 MB
-    out, peak = traced_peak(lambda: postprocess_tracks(tracks))
+    out, peak = traced_peak(lambda: postprocess_tracks(tracks, PostprocessConfig()))
     assert out is tracks
     assert peak < 0.3 * nbytes(tracks)               # was 3 copies (filter, join, sort)
 
@@ -64,9 +64,8 @@ def test_post_processing_holds_at_most_the_output_and_its_work_arrays():
     copy, in output order) plus the smoothing's work arrays; concatenating, then sorting,
     and sorted copies for the gaps and the starts took 3.4 copies."""
     tracks = long_tracks(2000, 100)
-    settings = dict(interpolate_max_gap=8, extend_start_frames=1, num_frames=1200,
-                    smooth_frames=1)
-    out, peak = traced_peak(lambda: postprocess_tracks(tracks, **settings))
+    settings = PostprocessConfig(interpolate_max_gap=8, extend_start_frames=1, smooth_frames=1)
+    out, peak = traced_peak(lambda: postprocess_tracks(tracks, settings, num_frames=1200))
     assert len(out) > len(tracks)                    # gaps were filled, starts extended
     assert peak < 2.8 * nbytes(tracks)
 

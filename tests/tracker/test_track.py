@@ -12,12 +12,14 @@ import pytest
 from tracker.boxes import BoxesCam
 from tracker.classes import TRACKED_CLASSES
 from tracker.cli.track import main
+from tracker.config import TrackerConfig
 from tracker.costs import SpatialCostModel
 from tracker.errors import DataError
 from tracker.graph import GraphConfig
 from tracker.model_io import load_model
+from tracker.postprocess import PostprocessConfig as Post
 from tracker.postprocess import postprocess_tracks
-from tracker.track import Tracker, TrackerConfig, estimate_velocities
+from tracker.tracking import Tracker, estimate_velocities
 from tracker.windows import Assembly
 
 
@@ -91,7 +93,8 @@ def test_skip_links_bridge_a_dropped_detection():
     ids_split = split.tracks.track_id[match_rows(truth[keep], split.tracks)]
     assert len(set(ids_split[truth[keep].track_id == 1].tolist())) == 2
 
-    bridged = tracker(graph=GraphConfig(max_gap=3), interpolate_max_gap=3).track_detections(
+    bridged = tracker(graph=GraphConfig(max_gap=3), postprocess=Post(interpolate_max_gap=3)
+                      ).track_detections(
         dets, 20)
     assert len(np.unique(bridged.tracks.track_id)) == 3
     # The gap is filled by an interpolated box between the neighbours.
@@ -233,11 +236,11 @@ def test_postprocess_drops_short_tracks_and_fills_short_gaps_only():
     truth = scene(n_frames=10, n_objects=2)
     holes = truth[~np.isin(truth.frame, [3, 4, 5]) | (truth.track_id == 1)]
     holes = holes[~((holes.track_id == 1) & (holes.frame == 6))]
-    out = postprocess_tracks(holes, min_track_length=1, interpolate_max_gap=3)
+    out = postprocess_tracks(holes, Post(min_track_length=1, interpolate_max_gap=3))
     assert (out.track_id == 1).sum() == 10                # 1-frame gap (6) filled
     assert (out.track_id == 0).sum() == 7                 # 3-frame hole (gap 4) is not
     short = postprocess_tracks(holes[(holes.track_id == 0) | (holes.frame < 2)],
-                               min_track_length=3)
+                               Post(min_track_length=3))
     assert set(short.track_id.tolist()) == {0}
 
 
@@ -245,7 +248,7 @@ def test_model_file_round_trip(tmp_path):
     from tracker.model_io import save_model
 
     model = SpatialCostModel(det_offset=-0.7, link_weights=tuple(np.arange(10.0)))
-    config = TrackerConfig(graph=GraphConfig(max_gap=3), min_track_length=2)
+    config = TrackerConfig(graph=GraphConfig(max_gap=3), postprocess=Post(min_track_length=2))
     save_model(tmp_path / "m.json", model, config)
     loaded, loaded_config = load_model(tmp_path / "m.json")
     assert loaded == model and loaded_config == config
@@ -329,7 +332,7 @@ def test_track_starts_extend_backwards_at_the_track_velocity():
     truth = scene(n_frames=12, n_objects=2)
     late = truth[(truth.frame >= 3) | (truth.track_id == 0)]      # object 1 starts at frame 3
     late = late[(late.frame >= 0)]
-    out = postprocess_tracks(late, extend_start_frames=2, num_frames=12)
+    out = postprocess_tracks(late, Post(extend_start_frames=2), num_frames=12)
     obj1 = out[out.track_id == 1]
     assert obj1.frame.min() == 1 and len(obj1) == 11
     # Frames 1, 2 continue the motion of frames 3..5 backwards (the cars move along z).
@@ -339,10 +342,10 @@ def test_track_starts_extend_backwards_at_the_track_velocity():
     np.testing.assert_allclose(obj1[obj1.frame == 1].xyz_cam_m, first - 2 * v)
     # Object 0 already starts at frame 0: nothing before it; short tracks are left alone.
     assert (out.track_id == 0).sum() == 12
-    short = postprocess_tracks(late[late.frame >= 9], extend_start_frames=2, num_frames=12)
+    short = postprocess_tracks(late[late.frame >= 9], Post(extend_start_frames=2), num_frames=12)
     assert len(short) == len(late[late.frame >= 9])
     with pytest.raises(ValueError, match="num_frames"):
-        postprocess_tracks(late, extend_start_frames=1)
+        postprocess_tracks(late, Post(extend_start_frames=1))
 
 
 def test_a_start_extended_from_a_shrinking_box_is_never_inside_out():
@@ -355,7 +358,7 @@ def test_a_start_extended_from_a_shrinking_box_is_never_inside_out():
     order = np.argsort(track.frame)
     for i, row in enumerate(order):            # x1 from 1180 down by 60 px a frame; x2 1241
         boxes[row] = [1180.0 - 60.0 * i, 150.0, 1241.0, 200.0]
-    out = postprocess_tracks(track.replace(box2d_px=boxes), extend_start_frames=2,
+    out = postprocess_tracks(track.replace(box2d_px=boxes), Post(extend_start_frames=2),
                              num_frames=8)
     extended = out.box2d_px[out.frame < 3]
     assert len(extended) == 2
@@ -372,7 +375,7 @@ def test_smoothing_fits_a_line_per_track_within_k_frames():
     jitter = rng.normal(0.0, 2.0, (len(truth), 4))
     noisy = truth.replace(box2d_px=truth.box2d_px + jitter,
                           xyz_cam_m=truth.xyz_cam_m + np.c_[jitter[:, :1] / 20, 0 * jitter[:, :2]])
-    out = postprocess_tracks(noisy, smooth_frames=2)
+    out = postprocess_tracks(noisy, Post(smooth_frames=2))
     assert np.array_equal(out.frame, noisy.frame) and np.array_equal(out.track_id, noisy.track_id)
     # The scene moves linearly: a local line brings the boxes closer to the truth ...
     before = np.abs(noisy.box2d_px - truth.box2d_px).mean()
@@ -381,36 +384,50 @@ def test_smoothing_fits_a_line_per_track_within_k_frames():
     assert np.abs(out.xyz_cam_m[:, 0] - truth.xyz_cam_m[:, 0]).mean() \
         < 0.8 * np.abs(noisy.xyz_cam_m[:, 0] - truth.xyz_cam_m[:, 0]).mean()
     # ... and keeps an exact line as it is (nothing else changes).
-    np.testing.assert_allclose(postprocess_tracks(truth, smooth_frames=1).box2d_px,
+    np.testing.assert_allclose(postprocess_tracks(truth, Post(smooth_frames=1)).box2d_px,
                                truth.box2d_px, atol=1e-9)
     np.testing.assert_array_equal(out.score, noisy.score)
     # Sizes: each track's median, per dimension (a car keeps its size); no smoothing, no change.
     sized = noisy.replace(hwl_m=noisy.hwl_m * rng.uniform(0.8, 1.2, noisy.hwl_m.shape))
     for tid in (0, 1):
         rows = sized.track_id == tid
-        got = postprocess_tracks(sized, smooth_frames=1)
+        got = postprocess_tracks(sized, Post(smooth_frames=1))
         np.testing.assert_allclose(got.hwl_m[got.track_id == tid],
                                    np.broadcast_to(np.median(sized.hwl_m[rows], 0),
                                                    (rows.sum(), 3)))
-    np.testing.assert_array_equal(postprocess_tracks(sized).hwl_m, sized.hwl_m)
+    np.testing.assert_array_equal(postprocess_tracks(sized, Post()).hwl_m, sized.hwl_m)
     # Each row is the mean of itself and its neighbours (k = 1, three equally spaced rows) of the
     # same track only; a row with fewer than three rows in reach is left alone.
-    one = postprocess_tracks(noisy, smooth_frames=1)
+    one = postprocess_tracks(noisy, Post(smooth_frames=1))
     obj0 = noisy[noisy.track_id == 0]
     np.testing.assert_allclose(one[one.track_id == 0].box2d_px[5], obj0.box2d_px[4:7].mean(0))
     np.testing.assert_array_equal(one[one.track_id == 0].box2d_px[0], obj0.box2d_px[0])
     apart = noisy[(noisy.track_id == 1) & np.isin(noisy.frame, [0, 2, 4])]
-    np.testing.assert_array_equal(postprocess_tracks(apart, smooth_frames=1).box2d_px,
+    np.testing.assert_array_equal(postprocess_tracks(apart, Post(smooth_frames=1)).box2d_px,
                                   apart.box2d_px)
 
 
-def test_post_processing_settings_round_trip_and_old_files_load():
-    config = TrackerConfig(smooth_frames=2, extend_start_frames=1)
-    assert TrackerConfig.from_dict(config.to_dict()) == config
-    old = config.to_dict()
-    del old["smooth_frames"]                     # a model file written before smoothing existed
-    assert TrackerConfig.from_dict(old).smooth_frames == 0
+def test_post_processing_settings_round_trip_and_have_one_off_value():
+    config = TrackerConfig(min_score=-0.5, postprocess=Post(smooth_frames=2, extend_start_frames=1))
+    data = config.to_dict()
+    assert data["postprocess"] == {"min_track_length": 1, "interpolate_max_gap": 0,
+                                   "min_track_score": None, "extend_start_frames": 1,
+                                   "smooth_frames": 2}
+    assert TrackerConfig.from_dict(json.loads(json.dumps(data))) == config
     raw = config.without_postprocessing()
-    assert (raw.smooth_frames, raw.extend_start_frames, raw.graph) == (0, 0, config.graph)
-    with pytest.raises(DataError, match="smooth_frames"):
-        TrackerConfig(smooth_frames=-1)
+    assert raw.postprocess == Post() and (raw.graph, raw.min_score) == (config.graph, -0.5)
+    assert TrackerConfig().min_score is None and Post().min_track_score is None
+    with pytest.raises(DataError, match="postprocess.smooth_frames"):
+        Post(smooth_frames=-1)
+    flat = {**TrackerConfig().to_dict(), "smooth_frames": 1}     # the old flat shape
+    with pytest.raises(DataError, match="unknown setting.*smooth_frames"):
+        TrackerConfig.from_dict(flat)
+    with pytest.raises(DataError, match="min_score must be >= -10000"):
+        TrackerConfig(min_score=-1e9)            # no second spelling of "off"
+
+
+def test_min_score_none_keeps_every_detection_and_a_threshold_drops_the_weak():
+    dets = scene(n_frames=10, n_objects=2, score=-50.0)
+    dets = dets.replace(track_id=np.full(len(dets), -1))
+    assert len(tracker(min_score=None).plan(dets, 10).detections) == len(dets)
+    assert len(tracker(min_score=-49.0).plan(dets, 10).detections) == 0

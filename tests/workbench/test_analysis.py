@@ -68,7 +68,7 @@ def test_every_smoothed_track_box_is_traced_back_to_its_detection(kitti_root, tm
 
     seq = Sequence(kitti_root, "0005", kitti_root / "detections" / "pointrcnn" / "Car")
     run = prepare_run(seq, "Car")
-    assert run.config.smooth_frames >= 1
+    assert run.config.postprocess.smooth_frames >= 1
     exact = DetectionDecisions.from_run(run).detection_of_track_rows(len(run.tracks))
     has = exact >= 0
     moved = has & (np.abs(run.tracks.box2d_px - run.detections.box2d_px[exact]).max(1) > 1e-6)

@@ -638,7 +638,7 @@ def test_a_worker_plans_a_sequence_once_for_all_its_parts(world_root, tmp_path):
 
     from tracker.model_io import load_model
     from tracker.sequence import Sequence
-    from tracker.track import Tracker
+    from tracker.tracking import Tracker
     from workbench.batch_tasks import _sequence_plan
 
     root = tmp_path / "data"

@@ -63,7 +63,8 @@ def test_ground_truth_as_detections_leaves_nothing_to_blame(world_root, model, t
     (extending track starts): no errors, so no blame, and every oracle run is perfect too."""
     cost_model, config = model
     model_path = tmp_path / "model.json"
-    save_model(model_path, cost_model, dataclasses.replace(config, extend_start_frames=0))
+    save_model(model_path, cost_model, dataclasses.replace(
+        config, postprocess=dataclasses.replace(config.postprocess, extend_start_frames=0)))
     dets = tmp_path / "dets"
     dets.mkdir()
     for name in ("0000", "0001"):

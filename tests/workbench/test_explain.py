@@ -16,13 +16,15 @@ import pytest
 
 from tests.workbench.tiny_runs import PLAIN, TinyWorld, event, explained, with_tracks
 from tracker.association import match_to_ground_truth
+from tracker.config import TrackerConfig
 from tracker.costs import CostModel, Costs
 from tracker.geometry import iou_2d
 from tracker.graph import GraphConfig
 from tracker.metrics import EvalConfig, evaluate
+from tracker.postprocess import PostprocessConfig
 from tracker.sequence import Sequence
 from tracker.solve import solve_theta
-from tracker.track import Tracker, TrackerConfig
+from tracker.tracking import Tracker
 from workbench.analysis.blame import candidate_graphs
 from workbench.analysis.decisions import DetectionDecisions
 from workbench.analysis.errors import ErrorTable
@@ -305,7 +307,7 @@ def test_cause_dropped_by_postprocess(tmp_path):
     world = lanes(tmp_path)
     world.detect("A")
     world.detect("B", frames=[0, 1])
-    run = world.run(config=replace(PLAIN, min_track_length=3))
+    run = world.run(config=replace(PLAIN, postprocess=PostprocessConfig(min_track_length=3)))
     drop = event(explained(run), "FN", 1, gt_id=2)
     line = one_line(drop, "dropped_by_postprocess")
     assert drop.error[0] == "DROP" and f"det {world.det(run, 'B1')} was in track" in line
@@ -479,7 +481,8 @@ def test_cause_duplicate_track(tmp_path):
     world.detect("A", frames=[3], dx_m=0.15)
     world.detect("B")
     run = world.run({"A3": 6.0, ("A2", "A3"): -4.5, ("A3", "A4"): -4.5, ("A2", "A4"): 3.0},
-                    replace(PLAIN, graph=GraphConfig(max_gap=2), interpolate_max_gap=2))
+                    replace(PLAIN, graph=GraphConfig(max_gap=2),
+                            postprocess=PostprocessConfig(interpolate_max_gap=2)))
     table = explained(run)
     a3 = world.det(run, "A3")
     fp = table[(table.records.kind == "FP") & (table.detection == a3)]
@@ -498,7 +501,7 @@ def test_cause_filled_box(tmp_path):
     world.car("C", 1.2, 20.0, frames=range(3, 10))
     world.detect("A")
     world.detect("C")
-    run = world.run(config=replace(PLAIN, extend_start_frames=1))
+    run = world.run(config=replace(PLAIN, postprocess=PostprocessConfig(extend_start_frames=1)))
     fp = event(explained(run), "FP", 2)
     line = one_line(fp, "filled_box")
     assert fp.detection[0] == -1 and "a box post-processing made" in line

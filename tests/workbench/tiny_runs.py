@@ -17,13 +17,14 @@ import numpy as np
 from tracker.association import match_to_ground_truth
 from tracker.boxes import BoxesCam
 from tracker.calib import kitti_reference_calib, write_calib
+from tracker.config import TrackerConfig
 from tracker.costs import CostModel, Costs
 from tracker.geometry import project_boxes_to_image
 from tracker.graph import GraphConfig
 from tracker.kitti import write_detections, write_seqmap, write_tracking_file
 from tracker.metrics import EvalConfig, evaluate
 from tracker.sequence import SEQMAP_NAME, Sequence
-from tracker.track import Tracker, TrackerConfig
+from tracker.tracking import Tracker
 from workbench.analysis.errors import ErrorTable
 from workbench.analysis.pipeline import analyse_sequence
 from workbench.analysis.run import RunData

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -33,14 +32,6 @@ from tracker.errors import DataError
 
 if TYPE_CHECKING:
     from tracker.metrics import Evaluation
-
-_COLUMNS = (  # header, ClearMot field, format
-    ("MOTA%", "mota", "pct"), ("MOTP%", "motp", "pct"), ("MODA%", "moda", "pct"),
-    ("Prec%", "precision", "pct"), ("Rec%", "recall", "pct"), ("TP", "tp", "int"),
-    ("FP", "fp", "int"), ("FN", "fn", "int"), ("IDS", "ids", "int"), ("FRAG", "frag", "int"),
-    ("MT", "n_mt", "int"), ("PT", "n_pt", "int"), ("ML", "n_ml", "int"),
-)
-
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m tracker.evaluate", description=__doc__,
@@ -57,32 +48,6 @@ def build_parser() -> argparse.ArgumentParser:
                         help="IoU threshold (default 0.5 in 2d, 0.25 in 3d)")
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
     return parser
-
-
-def _cell(value: float | int, fmt: str) -> str:
-    if fmt == "int":
-        return str(value)
-    return f"{100 * value:.2f}" if math.isfinite(value) else "n/a"     # e.g. MOTA without GT
-
-
-def format_table(evaluation: Evaluation) -> str:
-    """The per-sequence rows and the TOTAL row as aligned text (MT/PT/ML are counts)."""
-    rows = [["seq", *(header for header, _, _ in _COLUMNS)]]
-    items = [*evaluation.per_sequence.items(), ("TOTAL", evaluation.total)]
-    for name, metrics in items:
-        rows.append([name, *(_cell(getattr(metrics, field), fmt) for _, field, fmt in _COLUMNS)])
-    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(cell.ljust(w) if i == 0 else cell.rjust(w)
-                       for i, (cell, w) in enumerate(zip(row, widths, strict=True)))
-             for row in rows]
-    lines.insert(1, "-" * len(lines[0]))
-    lines.insert(len(lines) - 1, "-" * len(lines[0]))
-    config, total = evaluation.config, evaluation.total
-    lines.append(f"class {config.cls}, {config.mode.upper()} IoU >= {config.threshold:g}, "
-                 f"{len(evaluation.per_sequence)} sequences, {total.n_frames} frames (N + 1 "
-                 f"each), {total.n_trajectories} GT trajectories (MT {100 * total.mt:.1f}%, "
-                 f"PT {100 * total.pt:.1f}%, ML {100 * total.ml:.1f}%)")
-    return "\n".join(lines)
 
 
 def to_json(evaluation: Evaluation) -> str:
@@ -106,6 +71,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _run(args: argparse.Namespace) -> int:
     from tracker.metrics import EvalConfig, evaluate_dirs
     from tracker.metrics.io import results_settings, unlisted_result_files
+    from tracker.metrics.table import format_table
     from tracker.outputs import read_stamp
     from tracker.sequence import check_data_root, labelled_sequences, shown_names
 
@@ -158,7 +124,3 @@ def _run(args: argparse.Namespace) -> int:
               file=sys.stderr)
     print(to_json(evaluation) if args.json else format_table(evaluation))
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -138,7 +138,3 @@ def _run(args: argparse.Namespace) -> int:
         print(f"{method:24s} {100 * r.error_rate:8.2f} {100 * r.positive_error_rate:9.2f} "
               f"{100 * r.negative_error_rate:9.2f} {r.errors:7d}")
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -3,7 +3,7 @@
     python -m tracker.fit --data ../shared/kitti --dets ../shared/kitti/detections/pointrcnn/Car \\
         --out runs/spatial_car.json [--cls Car] [--seqs ...] [--quick] [--overwrite]
 
-The method is documented in :mod:`tracker.fit`. Shows a progress bar (stderr) over the
+The method is documented in :mod:`tracker.learn.spatial_fit`. Shows a progress bar (stderr) over the
 search's settings, then prints the train and leave-one-sequence-out MOTA, the chosen settings
 and where the model went. Write under an ignored folder (``runs/``) and copy a model over a
 shipped one (``tracker/models/``) only on purpose.
@@ -43,17 +43,18 @@ def main(argv: list[str] | None = None) -> int:
 def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from tracker import fit
     from tracker.classes import tracked_class
-    from tracker.costs import DET_FEATURE_NAMES, LINK_FEATURE_NAMES, SpatialCostModel
+    from tracker.config import TrackerConfig
+    from tracker.costs import SpatialCostModel
+    from tracker.features import DET_FEATURE_NAMES, LINK_FEATURE_NAMES
     from tracker.graph import GraphConfig
+    from tracker.learn import spatial_fit as fit
     from tracker.learn.data import load_sequences
     from tracker.learn.evaluate import summarise
     from tracker.learn.output_settings import OUTPUT_GRID, best_index
     from tracker.model_io import is_model_file, save_model
     from tracker.outputs import check_output_file
     from tracker.sequence import list_sequences
-    from tracker.track import TrackerConfig
 
     try:
         cls = tracked_class(args.cls).name
@@ -83,22 +84,19 @@ def _run(args: argparse.Namespace) -> int:
     full = summarise(best.counts.values())
     cv = fit.cross_validate_choice(candidates, names)
     notes = {
-        "fitted_on": names, "method": "tracker/fit.py module docstring",
+        "fitted_on": names, "method": "tracker/learn/spatial_fit.py module docstring",
         "train_mota": full["mota"], "train_ids": full["ids"], "train_fp": full["fp"],
         "train_fn": full["fn"], "loso_cv_mota": cv["mota"], "loso_cv_ids": cv["ids"],
         "candidates": len(candidates),
     }
     save_model(args.out, best.model, best.tracker, notes)
     model_fields = set(SpatialCostModel.__dataclass_fields__)
-    chosen = {k: getattr(best.model if k in model_fields else best.tracker, k)
-              for k in (*grid, *OUTPUT_GRID, "interpolate_max_gap")}
+    chosen = {k: getattr(best.model if k in model_fields else best.tracker, k) for k in grid}
+    chosen |= {k: getattr(best.tracker.postprocess, k)
+               for k in (*OUTPUT_GRID, "interpolate_max_gap")}
     print(f"train MOTA {100 * full['mota']:.2f} % (IDS {full['ids']}, FP {full['fp']}, FN "
           f"{full['fn']}); leave-one-sequence-out CV MOTA {100 * cv['mota']:.2f} % (IDS "
           f"{cv['ids']}) over {len(candidates)} candidates, {time.perf_counter() - start:.0f} s")
     print("chosen: " + ", ".join(f"{k} {v}" for k, v in chosen.items()))
     print(f"wrote {args.out}")
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

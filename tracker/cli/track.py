@@ -24,17 +24,13 @@ from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from tracker.cli.common import class_option, run_command, sequence_names
 from tracker.errors import DataError
-
-MANIFEST = "config.json"
-WRITER = "python -m tracker.track"
+from tracker.outputs import MANIFEST, WRITER
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -68,7 +64,14 @@ def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from tracker.kitti import write_results
-    from tracker.outputs import atomic_folder, check_output_folder, write_manifest
+    from tracker.model_io import tracker_settings
+    from tracker.outputs import (
+        atomic_folder,
+        build_manifest,
+        check_output_folder,
+        frame_entry,
+        write_manifest,
+    )
     from tracker.sequence import (
         Sequence,
         check_data_root,
@@ -77,7 +80,7 @@ def _run(args: argparse.Namespace) -> int:
         sequences_with_detections,
         shown_names,
     )
-    from tracker.track import Tracker
+    from tracker.tracking import Tracker
 
     cls = class_option(args.cls)
     dets_dir = check_dets_dir(args.dets)
@@ -132,67 +135,3 @@ def _run(args: argparse.Namespace) -> int:
     print(f"wrote {len(names)} result files ({n_tracks} tracks of {summary[0]}) and {MANIFEST} "
           f"to {out}")
     return 0
-
-
-def tracker_settings(cls: str, model: str | Path | None, overrides: dict[str, Any],
-                     first: Any = None) -> tuple[Any, Any, Path | None]:
-    """The cost model, the effective :class:`~tracker.track.TrackerConfig` and the model path
-    that ``python -m tracker.track`` uses (``workbench.batch`` uses the same, so their result
-    files are the same to the byte).
-
-    ``cls``: the KITTI class name; ``model``: a model file (None: the class's shipped model,
-    :func:`tracker.model_io.choose_model`: the learned one when the data have its inputs,
-    judged on ``first``, the run's first :class:`~tracker.sequence.Sequence`; else the spatial
-    one, or the untuned defaults; a note on stderr says which when it falls back);
-    ``overrides``: settings (``solver``, ``window``, ``overlap``) that replace the model
-    file's, None values ignored. A bad setting is a DataError.
-    """
-    from tracker.costs import SequenceSensors
-    from tracker.model_io import choose_model
-    from tracker.track import TrackerConfig
-
-    detections = sensors = None
-    if first is not None:
-        detections = first.detections.of_class(cls)
-        sensors = SequenceSensors.from_sequence(first)
-    choice = choose_model(cls, model, detections, sensors)
-    if choice.note:
-        print(f"note: {choice.note}", file=sys.stderr)
-    config = choice.config or TrackerConfig()
-    given = {name: value for name, value in overrides.items() if value is not None}
-    try:
-        config = replace(config, cls=cls)
-    except ValueError as exc:
-        raise DataError(str(exc)) from None
-    try:
-        config = replace(config, **given)
-    except ValueError as exc:
-        options = " ".join(f"--{name} {value}" for name, value in given.items())
-        raise DataError(f"{options}: {exc}") from None
-    return choice.model, config, choice.path
-
-
-def build_manifest(written_by: str, config: Any, model: Any, model_path: Path | None,
-                   data: str | Path, dets: str | Path, names: list[str],
-                   frames: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """The manifest (``config.json``) of a result folder: who wrote it, the effective settings,
-    the sequences and their result files, and per sequence its frame count, where the count
-    came from and the window that tracked it (``frames[name]``, as :func:`frame_entry` gives)."""
-    return {"written_by": written_by, "tracker": config.to_dict(),
-            "cost_model": model.to_dict(), "model_path": str(model_path) if model_path else None,
-            "data": str(data), "dets": str(dets), "sequences": list(names),
-            "result_files": [f"{name}.txt" for name in names], "frames": frames}
-
-
-def frame_entry(seq: Any, config: Any) -> dict[str, Any]:
-    """A sequence's entry of the manifest's ``frames``: its frame count, where the count came
-    from, and the window and overlap that tracked it."""
-    from tracker.windows import effective_window
-
-    window, overlap = effective_window(config, seq.num_frames)
-    return {"num_frames": seq.num_frames, "source": seq.frame_count[1], "window": window,
-            "overlap": overlap}
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -136,10 +136,10 @@ def load_observer(name: str, path: str) -> Any:
 
 def training_config(args: argparse.Namespace, cls: str):
     from tracker.classes import tracked_class
+    from tracker.config import TrackerConfig
     from tracker.learn.train import TrainConfig
     from tracker.model_io import load_model
     from tracker.nets import NetConfig
-    from tracker.track import TrackerConfig
 
     base = args.base_model or tracked_class(cls).spatial_model_path
     _, tracker = load_model(base)
@@ -149,7 +149,9 @@ def training_config(args: argparse.Namespace, cls: str):
             raise DataError(f"--max-gap {args.max_gap}: must be at least 1")
         # Windows (long sequences) must overlap by a link's length to stitch across it.
         tracker = replace(tracker, graph=replace(tracker.graph, max_gap=args.max_gap),
-                          first_pass_max_gap=args.max_gap, interpolate_max_gap=args.max_gap,
+                          first_pass_max_gap=args.max_gap,
+                          postprocess=replace(tracker.postprocess,
+                                              interpolate_max_gap=args.max_gap),
                           overlap=max(tracker.overlap, args.max_gap))
     changes: dict[str, Any] = {"mode": args.mode, "tracker": tracker}
     for option, (name, low, high) in OPTION_RANGES.items():
@@ -420,7 +422,3 @@ def cv_report(result, folds) -> dict[str, Any]:
     return {"folds": folds, "by_epoch": by_epoch, "best_epoch": result.best_epoch() + 1,
             "nested": result.nested(), "matching": matching,
             "seconds": [round(f.seconds, 1) for f in result.folds]}
-
-
-if __name__ == "__main__":
-    sys.exit(main())

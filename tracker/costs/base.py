@@ -11,14 +11,11 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 
+from tracker.features import LinkFeatures
 from tracker.graph import DetectionGraph
-
-if TYPE_CHECKING:
-    from tracker.costs.spatial import LinkFeatures
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,7 +93,7 @@ class CostContext:
     link_features: the spatial features of the graph's links for this velocity (computed once
         by the tracker, which keeps them for inspection), or None: compute them.
     link_feature_bounds: the same with ``iou_bev`` at its cheap upper bound
-        (:func:`tracker.costs.spatial.link_features` with ``iou_upper_bound=True``), for
+        (:func:`tracker.features.link_features` with ``iou_upper_bound=True``), for
         :meth:`CostModel.surely_dominated`; or None.
     sensors: the sequence's calibration, poses and images (:class:`SequenceSensors`), or None
         (boxes only). The spatial model ignores it; the learned model runs the branches whose

@@ -64,8 +64,8 @@ import numpy as np
 
 from tracker.boxes import BoxesCam
 from tracker.costs.base import CostContext, CostModel, Costs, SequenceSensors
-from tracker.costs.spatial import link_features
 from tracker.errors import DataError
+from tracker.features import link_features
 from tracker.graph import DetectionGraph
 from tracker.nets.config import NetConfig
 from tracker.nets.inputs import DetectionInputs, LinkInputs, detection_inputs, link_inputs

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from tracker.config import TrackerConfig
 from tracker.costs.learned import LearnedCostModel
 from tracker.learn.data import LabelledSequence
 from tracker.learn.evaluate import sequence_counts, summarise, track_sequences
@@ -34,10 +35,10 @@ from tracker.learn.matching import (
     leave_one_out_errors,
     net_pair_scores,
 )
-from tracker.learn.train import EpochRecord, StepRecord, TrainConfig, TrainedModel, train
+from tracker.learn.records import EpochRecord, StepRecord, TrainedModel
+from tracker.learn.train import TrainConfig, train
 from tracker.metrics.clear import MotCounts
 from tracker.nets import TrackingNet
-from tracker.track import TrackerConfig
 
 
 def default_folds(sequences: list[LabelledSequence], k: int) -> list[list[str]]:

@@ -28,13 +28,15 @@ import numpy as np
 from tracker.association import match_to_ground_truth
 from tracker.boxes import BoxesCam
 from tracker.classes import tracked_class
-from tracker.costs import SequenceSensors, link_features
+from tracker.config import TrackerConfig
+from tracker.costs import SequenceSensors
 from tracker.errors import DataError
+from tracker.features import link_features
 from tracker.graph import DetectionGraph, GraphConfig, build_graph
 from tracker.learn.targets import devkit_ignored, ground_truth_assignment, link_labels
 from tracker.nets.inputs import DetectionInputs, LinkInputs, detection_inputs, link_inputs
 from tracker.sequence import Sequence
-from tracker.track import TrackerConfig, estimate_velocities
+from tracker.tracking import estimate_velocities
 
 VELOCITY_MODES = ("none", "gt")
 

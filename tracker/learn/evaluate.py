@@ -10,12 +10,13 @@ from collections.abc import Iterable
 from typing import Any
 
 from tracker.boxes import BoxesCam
+from tracker.config import TrackerConfig
 from tracker.costs import CostModel
 from tracker.costs.learned import LearnedCostModel
 from tracker.learn.data import LabelledSequence
 from tracker.metrics import EvalConfig, evaluate
 from tracker.metrics.clear import MotCounts, clear_mot
-from tracker.track import Tracker, TrackerConfig
+from tracker.tracking import Tracker
 
 
 def track_sequences(model: CostModel, sequences: Iterable[LabelledSequence],

@@ -34,7 +34,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from tracker.costs import link_features
+from tracker.features import link_features
 from tracker.geometry import pairwise_iou_2d
 from tracker.graph import DetectionGraph, GraphConfig, build_graph
 from tracker.learn.data import LabelledSequence

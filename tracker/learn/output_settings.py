@@ -1,14 +1,15 @@
 """The output post-processing settings of a model, chosen on labelled sequences (numpy only).
 
-One grid and one search serve both fits: the spatial model's (:mod:`tracker.fit`) and the
-learned model's (:mod:`tracker.learn.train`). The sequences are tracked once without
+One grid and one search serve both fits: the spatial model's (:mod:`tracker.learn.spatial_fit`)
+and the learned model's (:mod:`tracker.learn.train`). The sequences are tracked once without
 post-processing; every combination of :data:`OUTPUT_GRID` then post-processes those raw tracks
-(:func:`tracker.postprocess.postprocess_with`) and is counted per sequence by the devkit
+(:func:`tracker.postprocess.postprocess_tracks`) and is counted per sequence by the devkit
 (2D). The choice is the candidate with the best MOTA of the summed counts; of equally good
 ones the first in grid order (itertools.product over the keys as listed), so the simpler
 settings win a tie. Gaps are always filled up to the graph's longest link
-(``interpolate_max_gap = graph.max_gap``; every CV fold chose that when 0 and 4 were on offer
-too), and the remaining post-processing setting, ``min_track_score``, keeps its given value.
+(``postprocess.interpolate_max_gap = graph.max_gap``; every CV fold chose that when 0 and 4
+were on offer too), and the remaining post-processing setting, ``min_track_score``, keeps its
+given value.
 
 Counting each candidate per sequence lets a caller choose on any subset of the sequences
 without tracking again (the spatial fit's leave-one-sequence-out selection does).
@@ -23,14 +24,15 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from tracker.boxes import BoxesCam
+from tracker.config import TrackerConfig
 from tracker.costs import CostModel
 from tracker.learn.data import LabelledSequence
 from tracker.learn.evaluate import sequence_counts, summarise, track_sequences
 from tracker.metrics.clear import MotCounts
-from tracker.postprocess import postprocess_with
-from tracker.track import TrackerConfig
+from tracker.postprocess import postprocess_tracks
 
-#: Tracker settings searched (:mod:`tracker.postprocess`): 2 x 3 x 2 = 12 candidates, about
+#: Post-processing settings searched (:class:`tracker.postprocess.PostprocessConfig` fields):
+#: 2 x 3 x 2 = 12 candidates, about
 #: 0.1 s each on the 10 KITTI train sequences (post-processing and counting, no tracking).
 #: Smoothing stops at 1 frame: 2 was never the best on the Car train split (spatial or learned
 #: model), and offered to the spatial fit it raised the train MOTA of Pedestrian (44.55 ->
@@ -59,9 +61,9 @@ class ScoredSettings:
 def output_candidates(tracker: TrackerConfig) -> list[TrackerConfig]:
     """``tracker`` with every combination of :data:`OUTPUT_GRID`, gaps filled up to
     ``tracker.graph.max_gap``; in grid order (module docstring)."""
-    filled = replace(tracker, interpolate_max_gap=tracker.graph.max_gap)
+    filled = replace(tracker.postprocess, interpolate_max_gap=tracker.graph.max_gap)
     keys = list(OUTPUT_GRID)
-    return [replace(filled, **dict(zip(keys, values, strict=True)))
+    return [replace(tracker, postprocess=replace(filled, **dict(zip(keys, values, strict=True))))
             for values in itertools.product(*(OUTPUT_GRID[k] for k in keys))]
 
 
@@ -72,7 +74,7 @@ def score_output_settings(sequences: Sequence[LabelledSequence], raw: dict[str, 
     frames = {s.name: s.num_frames for s in sequences}
     out = []
     for candidate in output_candidates(tracker):
-        tracks = {n: postprocess_with(raw[n], candidate, frames[n]) for n in frames}
+        tracks = {n: postprocess_tracks(raw[n], candidate.postprocess, frames[n]) for n in frames}
         out.append(ScoredSettings(candidate, sequence_counts(sequences, tracks, tracker.cls)))
     return out
 

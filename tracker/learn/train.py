@@ -28,8 +28,9 @@ With ``pretrain_epochs`` the end2end run starts with that many piecewise (BCE) e
 
 Reproducibility: one ``torch.Generator`` (initialisation) and one ``numpy.random.Generator``
 (window order), both from ``seed``; no global seeding. :func:`train` returns per-step records
-as data (:class:`StepRecord`), passes each to an optional ``on_step`` callback (the workbench's
-Rerun logger is one) and writes resumable checkpoints when given a folder.
+as data (:class:`~tracker.learn.records.StepRecord`), passes each to an optional ``on_step``
+callback (the workbench's Rerun logger is one) and writes resumable checkpoints when given a
+folder.
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from tracker.config import TrackerConfig
 from tracker.costs.learned import LearnedCostModel
 from tracker.geometry import bev_corners
 from tracker.learn.data import VELOCITY_MODES, LabelledSequence, TrainingWindow, make_windows
@@ -57,6 +59,13 @@ from tracker.learn.matching import (
     net_pair_scores,
 )
 from tracker.learn.output_settings import choose_output_settings
+from tracker.learn.records import (
+    EpochRecord,
+    StepRecord,
+    TrainedModel,
+    TrainResult,
+    ValidationView,
+)
 from tracker.nets import (
     DetectionInputs,
     LinkInputs,
@@ -65,7 +74,6 @@ from tracker.nets import (
     TorchLinks,
     TrackingNet,
 )
-from tracker.track import TrackerConfig
 
 MODES = ("end2end", "piecewise")
 NEW_END_GRID = (1.0, 2.0, 3.0, 4.0, 6.0)
@@ -147,74 +155,6 @@ class TrainConfig:
         values["task_weights"] = tuple(values.get("task_weights", (1.0, 1.0, 1.0)))
         values["velocity_modes"] = tuple(values.get("velocity_modes", VELOCITY_MODES))
         return cls(**values)
-
-
-# ------------------------------------------------------------------------------ records
-@dataclass(frozen=True, eq=False)
-class ValidationView:
-    """Where the model still errs on one fixed validation window, for drawing in BEV.
-
-    corners_xz_m: (N, 4, 2) footprints (x, z) in the window's reference camera frame;
-    true_det: (N,) bool; chosen_det: (N,) bool y*_det (loss-augmented); link_src / link_dst:
-    (K,) detection rows of the links where y* differs from y_hat, with ``wrongly_chosen``
-    (K,) bool (True: y* = 1, y_hat = 0; False: wrongly rejected).
-    """
-
-    sequence: str
-    frames: tuple[int, int]
-    corners_xz_m: np.ndarray
-    true_det: np.ndarray
-    chosen_det: np.ndarray
-    link_src: np.ndarray
-    link_dst: np.ndarray
-    wrongly_chosen: np.ndarray
-
-
-@dataclass(frozen=True, eq=False)
-class StepRecord:
-    """One optimiser step. ``loss`` is the hinge (end2end) or the summed BCE (piecewise, and
-    end2end's pre-training epochs) per detection; ``task_loss`` Delta(y*, y_hat) per detection
-    (hinge steps, else None);
-    ``val_matching_error`` / ``val_window`` only on validation steps (else None)."""
-
-    step: int
-    epoch: int
-    loss: float
-    task_loss: float | None
-    theta_new: float
-    theta_end: float
-    val_matching_error: float | None = None
-    val_window: ValidationView | None = None
-
-    def to_json(self) -> dict[str, Any]:
-        return {k: v for k, v in asdict(self).items() if k != "val_window"}
-
-
-@dataclass(frozen=True, eq=False)
-class EpochRecord:
-    """End of an epoch: mean loss, and the validation sequences' devkit figures if any."""
-
-    epoch: int
-    mean_loss: float
-    val: dict[str, Any] | None
-    seconds: float
-
-
-@dataclass(frozen=True, eq=False)
-class TrainedModel:
-    """What tracks: the net and the tracker settings (output post-processing fitted)."""
-
-    net: TrackingNet
-    tracker: TrackerConfig
-
-
-@dataclass(eq=False)
-class TrainResult:
-    net: TrackingNet
-    tracker: TrackerConfig
-    steps: list[StepRecord]
-    epochs: list[EpochRecord]
-    best_epoch: int | None
 
 
 # ------------------------------------------------------------------------------ batching

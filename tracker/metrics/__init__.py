@@ -1,6 +1,6 @@
 """Devkit-exact CLEAR MOT (:mod:`.clear`), per-event records (:mod:`.records`), result-folder
-evaluation (:mod:`.io`), HOTA (:mod:`.hota`) and the identity metrics IDF1 / IDP / IDR
-(:mod:`.identity`)."""
+evaluation (:mod:`.io`), HOTA (:mod:`.hota`), the identity metrics IDF1 / IDP / IDR
+(:mod:`.identity`) and the evaluation as a text table (:mod:`.table`)."""
 
 from tracker.metrics.clear import (
     DEFAULT_CONFIG,

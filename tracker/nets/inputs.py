@@ -34,8 +34,15 @@ import numpy as np
 
 from tracker.boxes import BoxesCam
 from tracker.costs.base import SequenceSensors
-from tracker.costs.spatial import DET_FEATURE_NAMES, LinkFeatures, detection_features
-from tracker.features import FRONTAL_WH, BevGrid, appearance_crops, frontal_view
+from tracker.features import (
+    DET_FEATURE_NAMES,
+    FRONTAL_WH,
+    BevGrid,
+    LinkFeatures,
+    appearance_crops,
+    detection_features,
+    frontal_view,
+)
 from tracker.geometry import bev_corners, in_footprint, pairwise_iou_2d, transform_boxes
 from tracker.graph import DetectionGraph
 

@@ -10,7 +10,7 @@ Every net is a sum of branch outputs fused by one linear (fully connected) layer
 branch's contribution to theta is an exact additive part (shown by the replay):
 
 - ``geometry``: an MLP (one hidden ReLU layer) plus a linear skip on the standardised
-  features (the detection's own features, or the link's :class:`~tracker.costs.LinkFeatures`).
+  features (the detection's own features, or the link's :class:`~tracker.features.LinkFeatures`).
 - ``bev``: the 180 x 200 BEV occupancy grids. The first fully connected layer of a 0/1 grid is
   the sum of the weight rows of its occupied cells (``nn.EmbeddingBag``, mode sum). For a link,
   W [g_src; g_dst] = W_src g_src + W_dst g_dst, so both terms are computed once per detection
@@ -45,7 +45,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from tracker.costs.spatial import LINK_FEATURE_NAMES
+from tracker.features import LINK_FEATURE_NAMES
 from tracker.nets.config import BRANCHES, LAYOUTS, NetConfig
 from tracker.nets.init import init_weights
 from tracker.nets.inputs import (

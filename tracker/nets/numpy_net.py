@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tracker.costs.spatial import LINK_FEATURE_NAMES
+from tracker.features import LINK_FEATURE_NAMES
 from tracker.nets.config import TORCH_FREE_BRANCHES, NetConfig
 from tracker.nets.inputs import (
     BEV_CELLS,

@@ -61,11 +61,12 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from tracker.boxes import BoxesCam
-from tracker.costs import CostContext, CostModel, Costs, SequenceSensors, link_features
+from tracker.costs import CostContext, CostModel, Costs, SequenceSensors
+from tracker.features import link_features
 from tracker.graph import DetectionGraph, build_graph, tracks_from_solution
 from tracker.metrics import EvalConfig, Evaluation, MotCounts, clear_mot, evaluate
 from tracker.solve import Solution, solve_theta
-from tracker.track import Tracker, TrackingOutput, WindowRecord
+from tracker.tracking import Tracker, TrackingOutput, WindowRecord
 from workbench.analysis.run import RunData
 
 ORACLES = ("detector", "matching", "entry_exit")

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tracker.track import TrackingOutput
+from tracker.tracking import TrackingOutput
 
 
 @dataclass(frozen=True, eq=False)

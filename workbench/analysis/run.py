@@ -22,13 +22,14 @@ import numpy as np
 from tracker.association import match_to_ground_truth
 from tracker.boxes import BoxesCam
 from tracker.classes import TRACKED_CLASSES, kitti_class
+from tracker.config import TrackerConfig
 from tracker.costs import CostModel, SequenceSensors
 from tracker.errors import DataError
 from tracker.kitti import load_tracking_file
 from tracker.metrics import EvalConfig, Evaluation, evaluate
 from tracker.model_io import choose_model, default_model_path
 from tracker.sequence import Sequence
-from tracker.track import Tracker, TrackerConfig, TrackingOutput
+from tracker.tracking import Tracker, TrackingOutput
 
 
 @dataclass(frozen=True, eq=False)

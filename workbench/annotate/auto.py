@@ -133,7 +133,7 @@ class RunInfo:
     cls: str
     dets: Path | None
     model: str | None
-    min_score: float
+    min_score: float | None
 
     @classmethod
     def read(cls, results: Path, cls_name: str | None, dets: Path | None) -> RunInfo:
@@ -145,7 +145,7 @@ class RunInfo:
         if dets is None and config.get("dets"):
             dets = Path(config["dets"])
         return cls(results.resolve(), name, dets.resolve() if dets is not None else None,
-                   config.get("model_path"), float(tracker_config.get("min_score", -1e9)))
+                   config.get("model_path"), tracker_config.get("min_score"))
 
 
 def auto_annotations(data_root: Path, results: Path, config: AutoTagConfig = AutoTagConfig(),
@@ -198,7 +198,9 @@ def auto_annotations(data_root: Path, results: Path, config: AutoTagConfig = Aut
             det_file = run.dets / f"{seq}.txt" if run.dets.is_dir() else run.dets
             if det_file.is_file():
                 detections = load_detections(det_file)
-                keep = detections.is_class(run.cls) & (detections.score >= run.min_score)
+                keep = detections.is_class(run.cls)
+                if run.min_score is not None:
+                    keep &= detections.score >= run.min_score
                 detections = detections[keep]
                 for r, box in zip(rows, box2d, strict=True):
                     if records.kind[r] == "FN":
