@@ -42,7 +42,6 @@ from tracker.costs import CostModel, SequenceSensors, SpatialCostModel
 from tracker.errors import DataError, check_keys
 from tracker.textfile import iter_lines, parse_json
 
-ZIP_MAGIC = b"PK\x03\x04"             # a learned model file is a zip archive
 PICKLE_PROTOCOL = 0x80                # the first byte of a pickle of protocol 2 and later
 
 
@@ -75,6 +74,8 @@ def _is_binary(path: Path) -> bool:
 def is_learned_file(path: str | Path) -> bool:
     """True for a zip archive: a learned model file (or a stranger that
     :func:`~tracker.costs.learned.read_learned_file` refuses, naming it)."""
+    from tracker.costs.learned import ZIP_MAGIC
+
     with open(path, "rb") as f:
         return f.read(4) == ZIP_MAGIC
 

@@ -373,7 +373,7 @@ def objects(boxes: BoxesCam) -> BoxesCam:
     return boxes[boxes.cls != DONTCARE]
 
 
-#: Per-sequence notes of :func:`detections_summary` beyond this become one line.
+#: Per-sequence notes of :meth:`ClassPresence.notes` beyond this become one line.
 MAX_NOTES = 5
 
 
@@ -381,43 +381,90 @@ def _held(counts: dict[str, int]) -> str:
     return ", ".join(f"{n:,} {name}" for name, n in counts.items()) or "no detections"
 
 
-def detections_summary(classes: dict[str, dict[str, int]], cls: str, dets_dir: str | Path,
-                       verb: str = "track") -> list[str]:
-    """What the run's detection files held of ``cls`` (``classes``: per sequence, its rows per
-    class, :meth:`BoxesCam.class_counts`): [the headline, then the notes].
+@dataclass(frozen=True)
+class ClassPresence:
+    """What a run's detection (or result) files hold of its class (:func:`class_presence`).
 
-    The headline counts the detections of ``cls`` and those of other classes (ignored). A note
-    names each sequence without a detection of ``cls`` (and what its file holds instead),
-    when others have some (one line for them all beyond :data:`MAX_NOTES`). When no sequence
-    has any, tracking would write empty results that score as if the tracker missed
-    everything: a DataError naming the classes the files hold and the ``--cls`` that would
-    ``verb`` them.
+    cls:          the run's class, KITTI spelling.
+    per_sequence: {sequence: rows that count as ``cls``}, in the run's order.
+    held:         {sequence: {class: rows}} of every file, most first (all classes).
+    counted:      the lower-case class names that count as ``cls``.
+    what:         ``"detection"`` or ``"result"``.
     """
-    n_cls = sum(c.get(cls, 0) for c in classes.values())
-    others: dict[str, int] = {}
-    for counts in classes.values():
-        for name, n in counts.items():
-            if name != cls:
-                others[name] = others.get(name, 0) + n
-    others = dict(sorted(others.items(), key=lambda item: -item[1]))
-    if n_cls == 0:
-        one = len(classes) == 1
-        which = f"{next(iter(classes))}.txt" if one else \
-            f"the {len(classes)} detection files of the run"
-        held = f"{'it holds' if one else 'they hold'} {_held(others)}" if others else \
-            "an empty file" if one else "all empty"
-        tracked = [name for name in others if name.lower() in TRACKED_CLASSES]
-        hint = f"; pass --cls {tracked[0]} to {verb} those" if tracked else ""
-        raise DataError(f"--dets {dets_dir}: no {cls} detections in {which} ({held}){hint}")
-    headline = f"{n_cls:,} {cls} detections"
-    if others:
-        headline += f"; ignored: {_held(others)}"
-    without = [name for name, counts in classes.items() if not counts.get(cls)]
-    if len(without) > MAX_NOTES:
-        notes = [f"no {cls} detections in {len(without)} of {len(classes)} sequences: "
-                 f"{shown_names(without)}"]
+
+    cls: str
+    per_sequence: dict[str, int]
+    held: dict[str, dict[str, int]]
+    counted: tuple[str, ...]
+    what: str = "detection"
+
+    def headline(self) -> str:
+        """``"28,022 Car detections; ignored: 6,648 Pedestrian"`` (the rows of other classes)."""
+        others: dict[str, int] = {}
+        for counts in self.held.values():
+            for name, n in counts.items():
+                if name.lower() not in self.counted:
+                    others[name] = others.get(name, 0) + n
+        others = dict(sorted(others.items(), key=lambda item: -item[1]))
+        line = f"{sum(self.per_sequence.values()):,} {self.cls} {self.what}s"
+        return line + (f"; ignored: {_held(others)}" if others else "")
+
+    def notes(self) -> list[str]:
+        """One line per sequence without a row of the class (what its file holds instead),
+        one line for them all beyond :data:`MAX_NOTES`."""
+        without = [name for name, n in self.per_sequence.items() if not n]
+        if len(without) > MAX_NOTES:
+            return [f"no {self.cls} {self.what}s in {len(without)} of {len(self.held)} "
+                    f"sequences: {shown_names(without)}"]
+        return [f"sequence {name}: no {self.cls} {self.what}s ("
+                + (f"its file holds {_held(self.held[name])})" if self.held[name] else
+                   "empty file)") for name in without]
+
+
+def class_presence(counts: dict[str, dict[str, int]], cls: str, where: str | Path | None,
+                   what: str = "detection", option: str = "--dets",
+                   counted: tuple[str, ...] | None = None, empty_ok: bool = False
+                   ) -> ClassPresence:
+    """The one check that a run has rows of its class, for detections and results alike
+    (``tracker.track``, ``tracker.train``, the replay, the report, the batch).
+
+    ``counts``: per sequence, the rows per class of its file (:meth:`BoxesCam.class_counts`);
+    ``where``: the folder (or file) they were read from, and ``option`` the option that named
+    it, for the message; ``what``: ``"detection"`` or ``"result"``; ``counted``: the
+    lower-case class names that count as ``cls`` (default ``cls`` alone; results of Car also
+    count Van, as the evaluation loads them); ``empty_ok``: files without any row are no
+    contradiction (a replay of one sequence, results: a run may track nothing).
+
+    A run with no row of its class tracks nothing and is scored as every object missed
+    (MOTA 0 %, exit 0), which is never what was meant: most often the files of another class
+    (``--dets .../Pedestrian`` with the default ``--cls Car``). DataError then, naming the
+    files, the classes they hold and the option that fixes it; also when every file is empty
+    (unless ``empty_ok``). An empty file among others is no contradiction (a detector may find
+    nothing in a sequence): :meth:`ClassPresence.notes` names it.
+    """
+    counted = counted or (cls.lower(),)
+    per_sequence = {name: sum(n for c, n in held.items() if c.lower() in counted)
+                    for name, held in counts.items()}
+    presence = ClassPresence(cls, per_sequence, dict(counts), counted, what)
+    if sum(per_sequence.values()):
+        return presence
+    held: dict[str, int] = {}
+    for table in counts.values():
+        for name, n in table.items():
+            held[name] = held.get(name, 0) + n
+    held = dict(sorted(held.items(), key=lambda kv: -kv[1]))
+    names = list(counts)
+    if len(names) == 1 and where is not None and Path(where).is_dir():
+        files = f"{option} {Path(where) / (names[0] + '.txt')}"
     else:
-        notes = [f"sequence {name}: no {cls} detections ("
-                 f"{'its file holds ' + _held(classes[name]) if classes[name] else 'empty file'})"
-                 for name in without]
-    return [headline, *notes]
+        files = f"{option} {where}" + (f" ({len(names)} sequences)" if len(names) > 1 else "")
+    if not held:
+        if empty_ok:
+            return presence
+        raise DataError(f"{files}: no {what}s at all, so nothing of class {cls}")
+    shown = ", ".join(f"{name} {n}" for name, n in held.items())
+    most = max(held, key=held.get)
+    holds = "the file holds" if len(names) == 1 else "the files hold"
+    tracked = [name for name in held if name.lower() in TRACKED_CLASSES]
+    fix = f"pass --cls {(tracked or [most])[0]}, or {option} with {cls} {what}s"
+    raise DataError(f"{files}: no {cls} {what} ({holds} {shown}); {fix}")

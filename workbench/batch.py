@@ -642,7 +642,7 @@ class Batch:
                 run_main(report_main, argv, "python -m workbench.report")
             os.rename(tmp / REPORT_DIR, target)
             self.report.update(status="ok", error=None, output=str(target / "index.html"))
-        except Exception as exc:                    # _CommandFailed: the report's own message
+        except Exception as exc:                    # CommandError: the report's own message
             self.report["error"] = getattr(exc, "kind", "internal")
             self.report["message"] = getattr(exc, "message", f"{type(exc).__name__}: {exc}")
         finally:

@@ -31,13 +31,14 @@ def test_detections_of_another_class_are_refused_and_name_the_class(kitti_root, 
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     proc = track("--data", kitti_root, "--dets", kitti_root / PEDESTRIAN, "--out", out,
                  "--overwrite")
-    assert_user_error(proc, "no Car detections in the 10 detection files of the run (they "
-                      "hold 6,648 Pedestrian); pass --cls Pedestrian")
+    assert_user_error(proc, f"--dets {kitti_root / PEDESTRIAN} (10 sequences): no Car "
+                      "detection (the files hold Pedestrian 6648); pass --cls Pedestrian, or "
+                      "--dets with Car detections")
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     alone = track("--data", kitti_root, "--dets", kitti_root / PEDESTRIAN, "--out",
                   tmp_path / "r", "--seqs", "0000", "--cls", "cyclist")
-    assert_user_error(alone, "no Cyclist detections in 0000.txt (it holds 525 Pedestrian); "
-                      "pass --cls Pedestrian")
+    assert_user_error(alone, f"--dets {kitti_root / PEDESTRIAN / '0000.txt'}: no Cyclist "
+                      "detection (the file holds Pedestrian 525); pass --cls Pedestrian")
     assert not (tmp_path / "r").exists()
 
 

@@ -112,10 +112,10 @@ def test_empty_detection_files_are_refused_naming_the_file(world, tmp_path):
     for name in ("0000", "0001"):
         (dets / f"{name}.txt").write_text("")
     assert_user_error(train(world, tmp_path / "run", dets=dets),
-                      f"--dets {dets}: no Car detections in the 2 detection files of the run "
-                      f"(all empty)")
+                      f"--dets {dets} (2 sequences): no detections at all, so nothing of "
+                      f"class Car")
     assert_user_error(train(world, tmp_path / "run", "--seqs", "0001", dets=dets),
-                      "no Car detections in 0001.txt (an empty file)")
+                      f"--dets {dets / '0001.txt'}: no detections at all")
     assert not (tmp_path / "run").exists()
 
 

@@ -295,7 +295,8 @@ def test_cli_bad_input_exits_2(kitti_root, tmp_path, capsys):
     (tmp_path / "dets" / "0000.txt").write_text("")
     assert main(["--data", str(kitti_root), "--dets", str(tmp_path / "dets"),
                  "--out", str(tmp_path / "out")]) == 2
-    assert "no Car detections in 0000.txt (an empty file)" in capsys.readouterr().err
+    assert (f"--dets {tmp_path / 'dets' / '0000.txt'}: no detections at all, so nothing of "
+            "class Car") in capsys.readouterr().err
     shutil.copy(kitti_root / "detections" / "pointrcnn" / "Car" / "0002.txt", tmp_path / "dets")
     assert main(["--data", str(kitti_root), "--dets", str(tmp_path / "dets"),
                  "--out", str(tmp_path / "out")]) == 0

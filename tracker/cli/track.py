@@ -76,7 +76,7 @@ def _run(args: argparse.Namespace) -> int:
         Sequence,
         check_data_root,
         check_dets_dir,
-        detections_summary,
+        class_presence,
         sequences_with_detections,
         shown_names,
     )
@@ -126,12 +126,12 @@ def _run(args: argparse.Namespace) -> int:
             write_results(tmp / f"{seq.name}.txt", result.tracks)
             n_tracks += len(np.unique(result.tracks.track_id))
             frames[seq.name] = frame_entry(seq, config)
-        summary = detections_summary(classes, cls, dets_dir)     # DataError: none of cls
+        presence = class_presence(classes, cls, dets_dir)     # DataError: none of cls
         write_manifest(tmp, MANIFEST, build_manifest(
             WRITER, config, model, model_path, args.data, dets_dir, names,
             frames))
-    for line in summary[1:]:
+    for line in presence.notes():
         print(f"note: {line}", file=sys.stderr)
-    print(f"wrote {len(names)} result files ({n_tracks} tracks of {summary[0]}) and {MANIFEST} "
-          f"to {out}")
+    print(f"wrote {len(names)} result files ({n_tracks} tracks of {presence.headline()}) and "
+          f"{MANIFEST} to {out}")
     return 0

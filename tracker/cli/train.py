@@ -321,18 +321,18 @@ def check_detections(sequences: list, cls: str, dets: str | Path) -> None:
     """DataError when no sequence has the two detections of ``cls`` a training window needs
     (empty detection files, or files of another class), naming the files and what they hold;
     a note for each sequence without any, when others have some."""
-    from tracker.sequence import Sequence, detections_summary
+    from tracker.sequence import Sequence, class_presence
 
     if all(len(s.detections) >= 2 for s in sequences):
         return
     # Only now are the files read again, for the classes they hold (small: a few hundred kB).
     classes = {s.name: Sequence(s.root, s.name, s.dets_dir).detections.class_counts()
                for s in sequences}
-    summary = detections_summary(classes, cls, dets, verb="train on")   # DataError: none
+    presence = class_presence(classes, cls, dets)      # DataError: none of cls
     if not any(len(s.detections) >= 2 for s in sequences):
-        raise DataError(f"--dets {dets}: {summary[0]} in {len(sequences)} training "
+        raise DataError(f"--dets {dets}: {presence.headline()} in {len(sequences)} training "
                         f"sequence(s): a training window needs two in one sequence")
-    for line in summary[1:]:
+    for line in presence.notes():
         print(f"note: {line}", file=sys.stderr)
 
 

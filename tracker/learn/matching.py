@@ -40,7 +40,6 @@ from tracker.graph import DetectionGraph, GraphConfig, build_graph
 from tracker.learn.data import LabelledSequence
 from tracker.nets.inputs import DetectionInputs, LinkInputs, link_inputs
 
-CLASSIC = ("iou_2d", "box_size", "centre_distance")
 APPEARANCE = ("appearance_cosine", "histogram_correlation", "bhattacharyya", "chi_square")
 
 

@@ -28,7 +28,7 @@ from tracker.errors import DataError
 from tracker.kitti import load_tracking_file
 from tracker.metrics import EvalConfig, Evaluation, evaluate
 from tracker.model_io import choose_model, default_model_path
-from tracker.sequence import Sequence
+from tracker.sequence import Sequence, class_presence
 from tracker.tracking import Tracker, TrackingOutput
 
 
@@ -119,63 +119,15 @@ def check_detections_folder(dets: Path | None, names: list[str], option: str = "
                             f"{missing[0]})")
 
 
-def class_counts(detections: BoxesCam) -> dict[str, int]:
-    """Rows per class name of a detection (or result) table, most frequent first."""
-    if len(detections) == 0:
-        return {}
-    names, counts = np.unique(np.asarray(detections.cls, dtype=str), return_counts=True)
-    order = np.argsort(-counts, kind="stable")
-    return {str(names[i]): int(counts[i]) for i in order}
-
-
 def check_class_present(tables: dict[str, BoxesCam], cls: str, where: Path | None,
                         what: str = "detection", option: str = "--dets",
                         counted: tuple[str, ...] | None = None, empty_ok: bool = False
                         ) -> dict[str, int]:
-    """Per sequence the number of rows of class ``cls``; DataError when the whole run has none.
-
-    ``tables``: every row of each sequence's detection (or result) file, all classes, as read
-    from ``where`` (the folder, for the message); ``what`` / ``option``: what the rows are and
-    the option that names them; ``counted``: the lower-case class names that count as ``cls``
-    (default ``cls`` alone; results of Car also count Van, as the evaluation loads them);
-    ``empty_ok``: files without any row are no contradiction (results: a run may track
-    nothing), only rows of other classes alone are.
-
-    A run with no detection of its class tracks nothing and is scored as every object missed
-    (MOTA 0 %, thousands of FN events, exit 0), which is never what was meant: most often the
-    files of another class (``--dets .../Pedestrian`` with the default ``--cls Car``). The
-    message names the classes the files hold and the option that fixes it; it mirrors
-    ``tracker.track``'s refusal of a run without detections of its class. An empty file is no
-    contradiction (a detector may find nothing in a sequence), but a run of empty files only
-    has nothing to track either.
-    """
-    from tracker.classes import kitti_class
-
-    counted = counted or (cls.lower(),)
-    held_by_sequence = {name: class_counts(t) for name, t in tables.items()}
-    per_sequence = {name: sum(n for c, n in held.items() if c.lower() in counted)
-                    for name, held in held_by_sequence.items()}
-    if sum(per_sequence.values()):
-        return per_sequence
-    held: dict[str, int] = {}
-    for counts in held_by_sequence.values():
-        for name, n in counts.items():
-            held[name] = held.get(name, 0) + n
-    held = dict(sorted(held.items(), key=lambda kv: -kv[1]))
-    names = list(tables)
-    if len(names) == 1 and where is not None and Path(where).is_dir():
-        files = f"{option} {Path(where) / (names[0] + '.txt')}"
-    else:
-        files = f"{option} {where}" + (f" ({len(names)} sequences)" if len(names) > 1 else "")
-    if not held:
-        if empty_ok:
-            return per_sequence
-        raise DataError(f"{files}: no {what}s at all, so nothing of class {cls}")
-    shown = ", ".join(f"{name} {n}" for name, n in held.items())
-    most = max(held, key=held.get)
-    holds = "the file holds" if len(names) == 1 else "the files hold"
-    raise DataError(f"{files}: no {cls} {what} ({holds} {shown}); pass --cls "
-                    f"{kitti_class(most) or most}, or {option} with {cls} {what}s")
+    """Per sequence the number of rows of class ``cls`` in ``tables`` (every row of each
+    sequence's detection or result file, as read from ``where``); DataError when the whole run
+    has none: :func:`tracker.sequence.class_presence`, the check ``tracker.track`` makes."""
+    return class_presence({name: t.class_counts() for name, t in tables.items()}, cls, where,
+                          what, option, counted, empty_ok).per_sequence
 
 
 def check_results(results: Path | None, names: list[str], cls: str,
