@@ -46,6 +46,7 @@ def _run(args: argparse.Namespace) -> int:
     from tracker.classes import tracked_class
     from tracker.config import TrackerConfig
     from tracker.costs import SpatialCostModel
+    from tracker.domain import TrainingData
     from tracker.features import DET_FEATURE_NAMES, LINK_FEATURE_NAMES
     from tracker.graph import GraphConfig
     from tracker.learn import spatial_fit as fit
@@ -89,7 +90,8 @@ def _run(args: argparse.Namespace) -> int:
         "train_fn": full["fn"], "loso_cv_mota": cv["mota"], "loso_cv_ids": cv["ids"],
         "candidates": len(candidates),
     }
-    save_model(args.out, best.model, best.tracker, notes)
+    save_model(args.out, best.model, best.tracker, notes,
+               TrainingData.of_sequences(sequences, cls))
     model_fields = set(SpatialCostModel.__dataclass_fields__)
     chosen = {k: getattr(best.model if k in model_fields else best.tracker, k) for k in grid}
     chosen |= {k: getattr(best.tracker.postprocess, k)

@@ -105,9 +105,10 @@ def _run(args: argparse.Namespace) -> int:
             raise DataError(f"{seq.detections_path}: detection file not found (sequence "
                             f"{seq.name}; detection files of the data's sequences in --dets: "
                             f"{shown_names(with_dets) or 'none'})")
+    # Which model runs and why, and whether these detections fit it: one line each (stderr).
     model, config, model_path = tracker_settings(
         cls, args.model, {name: getattr(args, name) for name in ("solver", "window", "overlap")},
-        sequences[0])
+        sequences)
     # The result files need no duals and no per-window records (memory: one window).
     tracker = Tracker(model, config, reduced_costs=False, keep_records=False)
     total = sum(s.num_frames for s in sequences)

@@ -339,6 +339,7 @@ def check_detections(sequences: list, cls: str, dets: str | Path) -> None:
 def _train(sequences, validation, config, out: Path, resume: bool, effective: dict,
            observer, tqdm, stamp) -> int:
     from tracker.costs.learned import save_learned_model
+    from tracker.domain import TrainingData
     from tracker.learn.train import train
 
     started = time.perf_counter()
@@ -376,7 +377,8 @@ def _train(sequences, validation, config, out: Path, resume: bool, effective: di
              "theta_end": float(result.net.theta_end.detach())}
     if result.epochs and result.epochs[-1].val is not None:
         notes["validation_by_epoch"] = [e.val for e in result.epochs]
-    save_learned_model(out / "model.npz", result.net, result.tracker.to_dict(), notes)
+    save_learned_model(out / "model.npz", result.net, result.tracker.to_dict(), notes,
+                       TrainingData.of_sequences(sequences, config.tracker.cls).to_dict())
     print(f"wrote {out / 'model.npz'}, {out / 'checkpoint.pt'}, {out / 'steps.jsonl'} and "
           f"{out / 'config.json'}")
     return 0
@@ -384,6 +386,7 @@ def _train(sequences, validation, config, out: Path, resume: bool, effective: di
 
 def _cross_validate(sequences, config, out: Path, k: int, effective: dict, observer) -> int:
     from tracker.costs.learned import save_learned_model
+    from tracker.domain import TrainingData
     from tracker.learn.cv import cross_validate, default_folds
     from tracker.outputs import write_manifest
 
@@ -396,8 +399,10 @@ def _cross_validate(sequences, config, out: Path, k: int, effective: dict, obser
         trained = [s.name for s in sequences if s.name not in fold.held_out]
         notes = {"trained_on": trained, "held_out": fold.held_out, "epoch": epoch + 1,
                  "mode": config.mode, "command": effective["command"], "cv_fold": i + 1}
+        training = TrainingData.of_sequences(
+            [s for s in sequences if s.name not in fold.held_out], config.tracker.cls)
         save_learned_model(out / f"fold_{i + 1}" / "model.npz", fold.models[epoch],
-                           fold.trackers[epoch].to_dict(), notes)
+                           fold.trackers[epoch].to_dict(), notes, training.to_dict())
     report = cv_report(result, folds)
     write_manifest(out, "cv.json", report)
     nested = report["nested"]

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tracker.boxes import BoxesCam
 from tracker.features import LinkFeatures
 from tracker.graph import DetectionGraph
 
@@ -109,7 +110,8 @@ class CostContext:
 class CostModel(ABC):
     """Anything that turns a graph into costs.
 
-    ``costs`` is required. ``surely_dominated`` is the optional pruning hook: links the model can
+    ``costs`` is required. ``missing_inputs`` says what a model needs beyond boxes and the data
+    lack (default: nothing). ``surely_dominated`` is the optional pruning hook: links the model can
     tell cheaply, before the exact link features exist, to be dominated
     (:meth:`Costs.dominated_links`); the tracker drops them first. The default rules out none.
     """
@@ -121,3 +123,9 @@ class CostModel(ABC):
     def surely_dominated(self, graph: DetectionGraph, context: CostContext) -> np.ndarray:
         """(L,) bool: links certainly worth less than an end plus a new (default: none)."""
         return np.zeros(graph.n_link, dtype=bool)
+
+    def missing_inputs(self, detections: BoxesCam, sensors: SequenceSensors | None
+                       ) -> list[str]:
+        """What this model needs and the data lack, in words (empty: it runs as trained; the
+        default needs nothing beyond boxes)."""
+        return []

@@ -26,7 +26,9 @@ JSON header::
 
     {"format": "mot-workbench/learned-cost-model", "version": 2,
      "net_config": NetConfig.to_dict(), "tracker": TrackerConfig.to_dict() or None,
-     "notes": {...how it was made...}}
+     "training_data": TrainingData.to_dict() or None, "notes": {...how it was made...}}
+
+(``training_data``: what the model was trained on, :mod:`tracker.domain`).
 
 It is read with ``np.load(allow_pickle=False)``: loading never unpickles anything and needs no
 torch. The zip entries carry a fixed date, so the same weights give the same bytes.
@@ -256,24 +258,26 @@ def _digest(boxes: BoxesCam, with_images: bool) -> bytes:
 class LearnedFile:
     """The checked contents of a model file (module docstring).
 
-    state: {name: float32 array} in the file's order; tracker: TrackerConfig dict or None.
+    state: {name: float32 array} in the file's order; tracker: TrackerConfig dict or None;
+    training_data: TrainingData dict or None.
     """
 
     net_config: NetConfig
     state: dict[str, np.ndarray]
     tracker: dict[str, Any] | None
     notes: dict[str, Any]
+    training_data: dict[str, Any] | None = None
 
 
 def write_learned_file(path: str | Path, config: NetConfig, state: Mapping[str, np.ndarray],
-                       tracker: dict[str, Any] | None, notes: dict[str, Any] | None = None
-                       ) -> None:
+                       tracker: dict[str, Any] | None, notes: dict[str, Any] | None = None,
+                       training_data: dict[str, Any] | None = None) -> None:
     """Write a model file (.npz, module docstring): folders created; whole or absent (a
     temporary sibling renamed into place)."""
     from tracker.outputs import temporary_path
 
     header = {"format": FILE_FORMAT, "version": FILE_VERSION, "net_config": config.to_dict(),
-              "tracker": tracker, "notes": notes or {}}
+              "tracker": tracker, "training_data": training_data, "notes": notes or {}}
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = temporary_path(path)
@@ -296,10 +300,11 @@ def _write_member(archive: zipfile.ZipFile, name: str, array: np.ndarray) -> Non
 
 
 def save_learned_model(path: str | Path, net: Any, tracker: dict[str, Any] | None,
-                       notes: dict[str, Any] | None = None) -> None:
+                       notes: dict[str, Any] | None = None,
+                       training_data: dict[str, Any] | None = None) -> None:
     """Write the model file of a :class:`~tracker.nets.TrackingNet` (.npz; module docstring)."""
     write_learned_file(path, net.config, torch_state_as_arrays(net.state_dict()), tracker,
-                       notes)
+                       notes, training_data)
 
 
 def read_learned_file(path: str | Path) -> LearnedFile:
@@ -344,7 +349,25 @@ def read_learned_file(path: str | Path) -> LearnedFile:
     except (OSError, zipfile.BadZipFile, EOFError) as exc:
         raise DataError(f"{path}: not a readable learned cost model file ({exc})") from None
     return LearnedFile(_net_config(path, header), state, header.get("tracker"),
-                       dict(header.get("notes") or {}))
+                       dict(header.get("notes") or {}), header.get("training_data"))
+
+
+def read_learned_header(path: str | Path) -> dict[str, Any]:
+    """The checked JSON header of a model file alone (the archive's rules of the module
+    docstring, without reading the weights); DataError naming the file."""
+    path = Path(path)
+    try:
+        with zipfile.ZipFile(path) as archive:
+            _check_members(path, archive)
+            with archive.open(f"{HEADER}.npy") as member:
+                text = str(np.lib.format.read_array(member, allow_pickle=False)[()])
+    except DataError:
+        raise
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as exc:
+        raise DataError(f"{path}: not a readable learned cost model file ({exc})") from None
+    header = parse_json(text, path, f"JSON in the {HEADER!r} header")
+    _check_header(path, header, FILE_VERSION)
+    return header
 
 
 def _check_members(path: Path, archive: zipfile.ZipFile) -> None:
@@ -397,7 +420,7 @@ def _check_header(path: Path, header: Any, version: int) -> None:
                         f"code reads version {version} in this container")
     if not isinstance(header.get("net_config"), dict):
         raise DataError(f"{path}: learned model file without a 'net_config' table")
-    for key in ("tracker", "notes"):
+    for key in ("tracker", "notes", "training_data"):
         if header.get(key) is not None and not isinstance(header[key], dict):
             raise DataError(f"{path}: the header's {key!r} must be an object ({{...}}) or "
                             f"null, got {type(header[key]).__name__}")

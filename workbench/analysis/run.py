@@ -14,8 +14,9 @@ scored as every object missed.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -24,10 +25,19 @@ from tracker.boxes import BoxesCam
 from tracker.classes import TRACKED_CLASSES, kitti_class
 from tracker.config import TrackerConfig
 from tracker.costs import CostModel, SequenceSensors
+from tracker.domain import DomainCheck
 from tracker.errors import DataError
 from tracker.kitti import load_tracking_file
 from tracker.metrics import EvalConfig, Evaluation, evaluate
-from tracker.model_io import choose_model, default_model_path
+from tracker.model_io import (
+    ModelChoice,
+    check_model_domain,
+    choose_model,
+    default_model_path,
+    detector_of,
+    effective_config,
+)
+from tracker.outputs import load_manifest, settings_record
 from tracker.sequence import Sequence, class_presence
 from tracker.tracking import Tracker, TrackingOutput
 
@@ -46,7 +56,12 @@ class RunData:
     detection_gt_id: (N,) GT id each detection matches by 2D IoU >= 0.5, or -1.
     model:      the cost model that ran (None for saved results): blame and margins re-solve
                 its windows with it.
-    model_note: why the default (learned) model was not used, or None.
+    choice:     which model ran and why (:class:`tracker.model_io.ModelChoice`; None for
+                saved results).
+    domain:     whether this sequence's detections fit that model
+                (:func:`tracker.model_io.check_model_domain`; None for saved results).
+    settings:   what made the tracks (:func:`tracker.outputs.settings_record`: model path,
+                SHA-256, tracker settings); for saved results their manifest's, None without.
     """
 
     sequence: Sequence
@@ -58,7 +73,21 @@ class RunData:
     evaluation: Evaluation | None
     detection_gt_id: np.ndarray
     model: CostModel | None = None
-    model_note: str | None = None
+    choice: ModelChoice | None = None
+    domain: DomainCheck | None = None
+    settings: dict | None = None
+
+    def model_record(self) -> dict[str, Any]:
+        """What made the tracks, JSON-ready, for the recording and ``metrics.json``:
+        ``model_path``, ``model_sha256``, ``tracker`` (:attr:`settings`; None each without),
+        ``model_choice`` (:meth:`tracker.model_io.ModelChoice.line`) and ``domain_check``
+        (:meth:`tracker.domain.DomainCheck.to_dict`), None for saved results."""
+        settings = self.settings or {}
+        return {"model_path": settings.get("model_path"),
+                "model_sha256": settings.get("model_sha256"),
+                "tracker": settings.get("tracker"),
+                "model_choice": self.choice.line() if self.choice is not None else None,
+                "domain_check": self.domain.to_dict() if self.domain is not None else None}
 
 
 #: Detectors whose folders ``ROOT/detections/NAME/CLS`` are found without ``--dets``, in order:
@@ -142,8 +171,6 @@ def check_results(results: Path | None, names: list[str], cls: str,
     count (Car results may say Van, as the evaluation loads them); empty files are no
     contradiction (a run may track nothing).
     """
-    from tracker.outputs import load_manifest
-
     if results is None:
         return
     results = Path(results)
@@ -186,8 +213,11 @@ def prepare_run(seq: Sequence, cls: str, results: Path | None = None, model: Pat
     if name is None:
         raise DataError(f"unknown class {cls!r}")
     eval_config = eval_config_for(name)
-    tracking, config, cost_model, note = None, None, None, None
+    tracking, config, cost_model, choice, domain, settings = (None,) * 6
     if results is not None:
+        manifest = load_manifest(results if results.is_dir() else results.parent)
+        if manifest:
+            settings = {k: manifest.get(k) for k in ("model_path", "model_sha256", "tracker")}
         path = results / f"{seq.name}.txt" if results.is_dir() else results
         tracks = load_tracking_file(path)
         # The result types the evaluation loads for this class (Car also takes Van).
@@ -197,13 +227,14 @@ def prepare_run(seq: Sequence, cls: str, results: Path | None = None, model: Pat
     else:
         if model is None and default_model_path(name) is None:
             raise DataError(f"no default cost model for class {name!r}: pass --model PATH")
+        # The choice python -m tracker.track makes, and its domain check on this sequence.
         choice = choose_model(name, model, seq.detections.of_class(name),
-                              SequenceSensors.from_sequence(seq))
-        cost_model, fitted, note = choice.model, choice.config, choice.note
-        config = fitted if fitted is not None else TrackerConfig()
-        overrides = {"solver": solver, "window": window, "overlap": overlap}
-        config = replace(config, cls=name,
-                         **{k: v for k, v in overrides.items() if v is not None})
+                              SequenceSensors.from_sequence(seq), detector_of(seq, name))
+        config = effective_config(choice, name, {"solver": solver, "window": window,
+                                                 "overlap": overlap})
+        domain = check_model_domain(choice, name, [seq])
+        cost_model = choice.model
+        settings = settings_record(choice.path, config)
         tracking = Tracker(cost_model, config).track_sequence(seq)
         tracks, detections = tracking.tracks, tracking.detections
     evaluation = None
@@ -213,4 +244,4 @@ def prepare_run(seq: Sequence, cls: str, results: Path | None = None, model: Pat
                               eval_config)
         gt_ids, _ = match_to_ground_truth(detections, seq.gt, name)
     return RunData(seq, name, tracks, detections, tracking, config, evaluation, gt_ids,
-                   cost_model, note)
+                   cost_model, choice, domain, settings)

@@ -278,8 +278,8 @@ def run(args: argparse.Namespace) -> int:
 
     data = prepare_run(seq, cls, args.results, args.model, args.solver, args.window,
                        args.overlap)
-    if data.model_note:
-        print(f"note: {data.model_note}", file=sys.stderr)
+    if data.domain is not None and data.domain.warning():
+        print(data.domain.warning(), file=sys.stderr)
 
     remove_stale_temporaries(rrd)
     tmp = temporary_path(rrd)
@@ -349,6 +349,8 @@ def run(args: argparse.Namespace) -> int:
         rec.disconnect()
         tmp.unlink(missing_ok=True)
     headline = logger.headline(frames)
+    if data.choice is not None:
+        print(data.choice.line())                 # which model ran and why
     if headline is not None:
         print(headline)
     print(f"saved {rrd} ({rrd.stat().st_size / 1e6:.1f} MB, {len(frames)} frames)")

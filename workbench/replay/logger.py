@@ -18,6 +18,7 @@ shows the chain. LIDAR is stored at most :data:`DEFAULT_MAX_POINTS` points a sca
 from __future__ import annotations
 
 import importlib.metadata
+import json
 
 import cv2
 import numpy as np
@@ -168,6 +169,7 @@ class ReplayLogger:
             f"tracks: {len(np.unique(self.data.tracks.track_id))}",
             f"* missing sensors: {', '.join(self.missing) if self.missing else 'none'}",
             f"* mot-workbench {tracker.__version__}, rerun-sdk {rr.__version__}",
+            *self._model_lines(),
         ]
         if ev is not None:
             t = ev.total
@@ -185,7 +187,8 @@ class ReplayLogger:
             workbench_version=np.array([tracker.__version__]),
             torch_version=np.array([_version("torch")]),
             sequence=np.array([self.seq.name]),
-            missing_sensors=np.array([", ".join(self.missing) or "none"])), static=True)
+            missing_sensors=np.array([", ".join(self.missing) or "none"]),
+            **{k: np.array([v]) for k, v in self._model_values().items()}), static=True)
         if self.errors is not None:
             self.errors.log_histograms()
         # Several series per entity (one row per frame instead of one per series), with the
@@ -206,11 +209,33 @@ class ReplayLogger:
         return self.errors.headline(frames) if self.errors is not None else None
 
     def _summary_markdown(self) -> str:
-        """The headline metrics and what the errors come from (the first panel)."""
+        """The headline metrics and what the errors come from (the first panel), then which
+        model ran and whether the detections fit it."""
         if self.errors is None:
-            return "\n".join([f"# {self.seq.name} · {self.data.cls}", "",
+            text = "\n".join([f"# {self.seq.name} · {self.data.cls}", "",
                               "No labels of this class: no metrics."])
-        return self.errors.summary_markdown()
+        else:
+            text = self.errors.summary_markdown()
+        return "\n".join([text, "", *self._model_lines()])
+
+    def _model_lines(self) -> list[str]:
+        """Markdown lines: the model and why, its file and hash, the domain check."""
+        record = self.data.model_record()
+        lines = [f"* {record['model_choice']}"] if record["model_choice"] else []
+        if record["model_path"] is not None:
+            lines.append(f"* model file `{record['model_path']}` (SHA-256 "
+                         f"`{record['model_sha256']}`)")
+        check = record["domain_check"]
+        if check is not None:
+            lines.append(f"* **{check['warning']}**" if check["warning"] else
+                         f"* the detections fit the model: {self.data.domain.statistics()}")
+        return lines
+
+    def _model_values(self) -> dict[str, str]:
+        """The recording's ``info`` values of what made it (:meth:`RunData.model_record`;
+        structured values as JSON)."""
+        return {k: v if isinstance(v, str) else json.dumps(v, sort_keys=True)
+                for k, v in self.data.model_record().items() if v is not None}
 
     # --------------------------------------------------------------------------- frames
     def log_frame(self, t: int) -> None:

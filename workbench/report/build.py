@@ -139,6 +139,7 @@ class ReportData:
     matching: MatchingReport | None = None
     oracle_sources: dict[str, dict[str, int]] = field(default_factory=dict)
     oracle_notes: list[str] = field(default_factory=list)
+    models: list[dict] = field(default_factory=list)
 
     @property
     def has_blame(self) -> bool:
@@ -208,7 +209,8 @@ def collect(options: ReportOptions, progress: Callable[[str], None] | None = Non
                              results=options.results)
     data = ReportData(options, analyses, config, total, per_sequence, hota, errors, histograms,
                       mota_by_oracle, reproduced, decisions, None, timings, tags, identity,
-                      matching, sources, combination_notes(blames) if complete else [])
+                      matching, sources, combination_notes(blames) if complete else [],
+                      models_record(analyses))
     if options.compare is not None:
         start = time.perf_counter()
         data = _with_comparison(data, compare_runs(data, options.compare))
@@ -346,6 +348,27 @@ def compare_runs(data: ReportData, other: Path) -> Comparison:
     return Comparison(str(other), deltas, fixed, introduced)
 
 
+def models_record(analyses: list[SequenceAnalysis]) -> list[dict]:
+    """Per model file that made the report's tracks: what made them
+    (:meth:`workbench.analysis.run.RunData.model_record`), its ``sequences``, and the domain
+    check over all of them pooled (:func:`tracker.model_io.check_model_domain`; per sequence
+    in the recordings)."""
+    from tracker.model_io import check_model_domain
+
+    groups: dict[str | None, list[SequenceAnalysis]] = {}
+    for a in analyses:
+        groups.setdefault(a.run.model_record()["model_path"], []).append(a)
+    out = []
+    for group in groups.values():
+        run = group[0].run
+        record = {**run.model_record(), "sequences": [a.run.sequence.name for a in group]}
+        if run.choice is not None and len(group) > 1:
+            record["domain_check"] = check_model_domain(
+                run.choice, run.cls, [a.run.sequence for a in group]).to_dict()
+        out.append(record)
+    return out
+
+
 # ------------------------------------------------------------------------------ data files
 def blame_counts(errors: ErrorTable, by_code: bool = False) -> dict[str, dict[str, int]]:
     """failure mode -> kind (the devkit's, or with ``by_code`` the finer error code) -> number
@@ -369,6 +392,7 @@ def metrics_payload(data: ReportData) -> dict:
         "mode": o.mode, "detections": str(Path(o.dets).resolve()) if o.dets else None,
         "results": str(Path(o.results).resolve()) if o.results else None,
         "config": data.config.as_dict() if data.config else None,
+        "models": data.models,
         "total": finite_values(data.total.as_dict()) if data.total else None,
         "per_sequence": {k: finite_values(v.as_dict()) for k, v in data.per_sequence.items()},
         "hota": {mode: {"total": finite_values(h.total.as_dict()),

@@ -183,6 +183,11 @@ def run(args: argparse.Namespace) -> int:
         index, data = write_report(options, tmp, args.gallery, progress=step)
     bar.close()
     index = Path(os.path.abspath(out)) / index.name
+    for model in data.models:                # which model ran and why; a domain warning
+        if model["model_choice"]:
+            print(model["model_choice"])
+        if (model["domain_check"] or {}).get("warning"):
+            print(model["domain_check"]["warning"], file=sys.stderr)
     t = data.timings_s
     print(f"{len(options.seqs)} sequence(s), {len(data.errors)} error events in "
           f"{time.perf_counter() - start:.1f} s (blame re-solves {t.get('blame', 0.0):.1f} s)")

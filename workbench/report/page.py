@@ -83,6 +83,11 @@ def _summary(data: ReportData) -> str:
                      + (f", HOTA 3D {cell(h3.total.hota, 'pct')} %" if h3 else "") + ".</p>")
     else:
         lines.append('<p class="note">No labels of the class: no metrics, no errors.</p>')
+    for model in data.models:                # which model ran, why, and whether it fits
+        check = model["domain_check"] or {}
+        lines.append(f"<p>{e(model['model_choice'] or 'saved results')}</p>"
+                     + (f'<p><b>{e(check["warning"])}</b></p>' if check.get("warning")
+                        else ""))
     missing = sorted({k for a in data.analyses for k, v in a.run.sequence.sensors.items()
                       if not v})
     if missing:
