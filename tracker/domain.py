@@ -20,12 +20,16 @@ detections, the quantiles of their scores at :data:`SCORE_PROBABILITIES` and the
    score; fails below :data:`THETA_RANK_MIN` (needs no record: it runs the model).
 
 Thresholds, measured (KITTI train split, PointRCNN Car, the shipped models; the calibrated
-sample world, ``sample_data/``): on KITTI pooled, KS 0.005, outside 1.3 %, rank 0.79 (learned) /
+sample world, ``sample_data/``). KITTI pooled: KS 0.005, outside 1.0 %, rank 0.83 (learned) /
 1.00 (spatial); per KITTI sequence KS 0.04-0.27, outside <= 2.4 %, rank 0.69-0.87, except 0017
-(296 detections, none scoring above 4: KS 0.59, rank 0.35), which fails alone; the sample's
-three sequences pooled KS 0.03, outside 2.8 %, rank 0.74 (learned), each sequence KS <= 0.15.
-KITTI's scores transformed: x0.5 KS 0.38, -3 KS 0.35 / outside 36 %, +3 KS 0.35 / outside
-14 %, x2 outside 45 %, a probability (sigmoid) KS 0.75 / rank -0.3: each fails.
+(296 detections, none scoring above 4: KS 0.59, rank 0.35), which fails alone. The sample's
+three sequences pooled: KS 0.030, outside 2.3 %, rank 0.76 (learned); each sequence KS
+0.11-0.15, outside <= 2.8 %, rank 0.70-0.76: it fits. KITTI's scores transformed: x0.5 KS 0.38
+(rank 0.46), -3 KS 0.35 / outside 36 %, +3 KS 0.35 / outside 14 %, x2 KS 0.37 / outside 45 %,
+a probability (sigmoid) KS 0.75 / rank -0.33: each fails; 0.8 x + 1 (KS 0.18) passes, a change
+the model still reads about right. A spatial model fitted on a small generated world (2 x 30
+frames, the calibrated detector) passes on KITTI (KS 0.07, outside 4.3 %): the calibration made
+the two detectors alike in these statistics.
 """
 
 from __future__ import annotations
@@ -236,17 +240,31 @@ class DomainCheck:
 
 
 def score_ks_distance(scores: np.ndarray, quantiles: np.ndarray) -> float:
-    """KS distance in [0, 1] between (N,) scores and the distribution whose quantiles at
-    :data:`SCORE_PROBABILITIES` are ``quantiles`` (its CDF linear between them, 0 below the
-    first and 1 above the last; a repeated quantile takes its highest probability)."""
-    x = np.sort(np.asarray(scores, np.float64))
-    n = len(x)
-    if n == 0:
+    """KS distance in [0, 1], sup over x of |F_run(x) - F_train(x)|, between (N,) scores and the
+    distribution whose quantiles at :data:`SCORE_PROBABILITIES` are ``quantiles``: its CDF is
+    linear between distinct quantiles, 0 below the first and 1 above the last, and jumps at a
+    repeated one (an atom: many detections at a detector's threshold score). Exact for that
+    CDF: both CDFs are compared just before and at every distinct score."""
+    values, counts = np.unique(np.asarray(scores, np.float64), return_counts=True)
+    if len(values) == 0:
         return 0.0
-    q, last = np.unique(np.asarray(quantiles, np.float64)[::-1], return_index=True)
-    cdf = np.interp(x, q, SCORE_PROBABILITIES[::-1][last], left=0.0, right=1.0)
-    j = np.arange(1, n + 1) / n
-    return float(max(np.max(np.abs(cdf - j)), np.max(np.abs(cdf - (j - 1.0 / n)))))
+    q = np.asarray(quantiles, np.float64)
+    qu, first = np.unique(q, return_index=True)
+    last = len(q) - 1 - np.unique(q[::-1], return_index=True)[1]
+    low, high = SCORE_PROBABILITIES[first], SCORE_PROBABILITIES[last]   # at each distinct q
+    k = np.searchsorted(qu, values, side="right") - 1           # largest qu <= value
+    at = (k >= 0) & (qu[np.maximum(k, 0)] == values)
+    inner = (k >= 0) & (k < len(qu) - 1) & ~at
+    cdf = np.where(k >= len(qu) - 1, 1.0, 0.0)
+    cdf[at] = high[k[at]]
+    kk = k[inner]
+    t = (values[inner] - qu[kk]) / (qu[kk + 1] - qu[kk])
+    cdf[inner] = high[kk] + t * (low[kk + 1] - high[kk])
+    left = cdf.copy()                                           # F_train just below the value
+    left[at] = low[k[at]]
+    ecdf = np.cumsum(counts) / counts.sum()                     # F_run at the value
+    return float(max(np.max(np.abs(ecdf - cdf)),
+                     np.max(np.abs(ecdf - counts / counts.sum() - left))))
 
 
 def rank_correlation(a: np.ndarray, b: np.ndarray) -> float | None:

@@ -50,8 +50,9 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from tracker import classes
 from tracker.boxes import BoxesCam
-from tracker.classes import MODELS_DIR, tracked_class
+from tracker.classes import tracked_class
 from tracker.config import TrackerConfig
 from tracker.costs import CostModel, SequenceSensors, SpatialCostModel
 from tracker.domain import (
@@ -206,7 +207,8 @@ def shipped_models(cls: str) -> list[ShippedModel]:
         return []
     defaults = [tracked.learned_model, tracked.spatial_model]
     found = []
-    for path in sorted([*MODELS_DIR.glob("*.npz"), *MODELS_DIR.glob("*.json")]):
+    folder = classes.MODELS_DIR           # read when called: a test may point it elsewhere
+    for path in sorted([*folder.glob("*.npz"), *folder.glob("*.json")]):
         try:
             training = read_training_data(path)
         except (DataError, OSError):

@@ -149,6 +149,14 @@ def test_train_command_writes_a_model_the_tracker_uses(world, tmp_path, capsys):
     assert written["tracker"]["graph"]["max_gap"] == 12
     assert written["tracker"]["postprocess"]["interpolate_max_gap"] == 12
     assert written["cost_model"]["notes"]["trained_on"] == ["0000"]
+    # The model says what it was trained on: the detector, the class, the one sequence.
+    from tracker.model_io import read_training_data
+    from tracker.sequence import Sequence
+
+    training = read_training_data(run / "model.npz")
+    assert (training.data, training.detector, training.cls, training.sequences) == \
+        (world.name, "sim", "Car", 1)
+    assert training.detections == len(Sequence(world, "0000", dets).detections.of_class("Car"))
     assert (results / "0000.txt").read_text().strip()
     # Resuming with other settings (a different window) is refused, naming the reason.
     assert train_main(["--data", str(world), "--dets", str(dets), "--seqs", "0000",

@@ -233,9 +233,12 @@ class ReplayLogger:
 
     def _model_values(self) -> dict[str, str]:
         """The recording's ``info`` values of what made it (:meth:`RunData.model_record`;
-        structured values as JSON)."""
+        structured values as JSON) and the domain check's warning (empty when it fits)."""
+        record = self.data.model_record()
+        if record["domain_check"] is not None:
+            record["domain_warning"] = record["domain_check"]["warning"] or ""
         return {k: v if isinstance(v, str) else json.dumps(v, sort_keys=True)
-                for k, v in self.data.model_record().items() if v is not None}
+                for k, v in record.items() if v is not None}
 
     # --------------------------------------------------------------------------- frames
     def log_frame(self, t: int) -> None:
