@@ -13,19 +13,17 @@ from hypothesis import strategies as st
 from tests.synthetic import scene
 from tracker.association import match_to_ground_truth
 from tracker.boxes import MAX_ABS_SCORE, MAX_ABS_XZ_M, MAX_SIZE_M, BoxesCam
-from tracker.costs import (
+from tracker.costs import CostContext, Costs, SpatialCostModel
+from tracker.features import (
     DET_FEATURE_NAMES,
     LINK_FEATURE_NAMES,
-    CostContext,
-    Costs,
-    SpatialCostModel,
     detection_features,
     link_features,
     with_exact_iou,
     yaw_difference,
 )
-from tracker.fit import fit_logistic
 from tracker.graph import GraphConfig, build_graph
+from tracker.learn.spatial_fit import fit_logistic
 from tracker.model_io import default_model_path, load_model
 from tracker.solve import solve
 

@@ -8,9 +8,9 @@ import pytest
 
 from tests.synthetic import scene
 from tracker.boxes import BoxesCam
+from tracker.config import LONG_SEQUENCE_WINDOW, TrackerConfig, effective_window
 from tracker.model_io import default_model_path, load_model
-from tracker.track import Tracker, TrackerConfig
-from tracker.windows import LONG_SEQUENCE_WINDOW, effective_window
+from tracker.tracking import Tracker
 
 
 def test_long_sequences_default_to_windows():

@@ -47,6 +47,9 @@ def test_replay_falls_back_to_the_spatial_model_without_2d_boxes(tmp_path, capsy
     rrd = tmp_path / "fallback.rrd"
     assert main(["--data", str(root), "--seq", "0002", "--frames", "0:5", "--dets",
                  str(folder), "--save", str(rrd), "--max-points", "100"]) == 0
-    err = capsys.readouterr().err
-    assert "the learned model needs 2D image boxes" in err and "using the spatial model" in err
+    said = capsys.readouterr()
+    # The choice is the headline's model line (stdout); the domain warning goes to stderr.
+    assert "the learned model needs 2D image boxes" in said.out
+    assert "using the spatial model" in said.out
+    assert "warning: model spatial_car.json was trained on pointrcnn" in said.err
     assert not column(rrd, "/world/ego/links", "part_geometry")

@@ -136,10 +136,10 @@ def load_observer(name: str, path: str) -> Any:
 
 def training_config(args: argparse.Namespace, cls: str):
     from tracker.classes import tracked_class
+    from tracker.config import TrackerConfig
     from tracker.learn.train import TrainConfig
     from tracker.model_io import load_model
     from tracker.nets import NetConfig
-    from tracker.track import TrackerConfig
 
     base = args.base_model or tracked_class(cls).spatial_model_path
     _, tracker = load_model(base)
@@ -149,7 +149,9 @@ def training_config(args: argparse.Namespace, cls: str):
             raise DataError(f"--max-gap {args.max_gap}: must be at least 1")
         # Windows (long sequences) must overlap by a link's length to stitch across it.
         tracker = replace(tracker, graph=replace(tracker.graph, max_gap=args.max_gap),
-                          first_pass_max_gap=args.max_gap, interpolate_max_gap=args.max_gap,
+                          first_pass_max_gap=args.max_gap,
+                          postprocess=replace(tracker.postprocess,
+                                              interpolate_max_gap=args.max_gap),
                           overlap=max(tracker.overlap, args.max_gap))
     changes: dict[str, Any] = {"mode": args.mode, "tracker": tracker}
     for option, (name, low, high) in OPTION_RANGES.items():
@@ -319,24 +321,25 @@ def check_detections(sequences: list, cls: str, dets: str | Path) -> None:
     """DataError when no sequence has the two detections of ``cls`` a training window needs
     (empty detection files, or files of another class), naming the files and what they hold;
     a note for each sequence without any, when others have some."""
-    from tracker.sequence import Sequence, detections_summary
+    from tracker.sequence import Sequence, class_presence
 
     if all(len(s.detections) >= 2 for s in sequences):
         return
     # Only now are the files read again, for the classes they hold (small: a few hundred kB).
     classes = {s.name: Sequence(s.root, s.name, s.dets_dir).detections.class_counts()
                for s in sequences}
-    summary = detections_summary(classes, cls, dets, verb="train on")   # DataError: none
+    presence = class_presence(classes, cls, dets)      # DataError: none of cls
     if not any(len(s.detections) >= 2 for s in sequences):
-        raise DataError(f"--dets {dets}: {summary[0]} in {len(sequences)} training "
+        raise DataError(f"--dets {dets}: {presence.headline()} in {len(sequences)} training "
                         f"sequence(s): a training window needs two in one sequence")
-    for line in summary[1:]:
+    for line in presence.notes():
         print(f"note: {line}", file=sys.stderr)
 
 
 def _train(sequences, validation, config, out: Path, resume: bool, effective: dict,
            observer, tqdm, stamp) -> int:
     from tracker.costs.learned import save_learned_model
+    from tracker.domain import TrainingData
     from tracker.learn.train import train
 
     started = time.perf_counter()
@@ -374,7 +377,8 @@ def _train(sequences, validation, config, out: Path, resume: bool, effective: di
              "theta_end": float(result.net.theta_end.detach())}
     if result.epochs and result.epochs[-1].val is not None:
         notes["validation_by_epoch"] = [e.val for e in result.epochs]
-    save_learned_model(out / "model.npz", result.net, result.tracker.to_dict(), notes)
+    save_learned_model(out / "model.npz", result.net, result.tracker.to_dict(), notes,
+                       TrainingData.of_sequences(sequences, config.tracker.cls).to_dict())
     print(f"wrote {out / 'model.npz'}, {out / 'checkpoint.pt'}, {out / 'steps.jsonl'} and "
           f"{out / 'config.json'}")
     return 0
@@ -382,6 +386,7 @@ def _train(sequences, validation, config, out: Path, resume: bool, effective: di
 
 def _cross_validate(sequences, config, out: Path, k: int, effective: dict, observer) -> int:
     from tracker.costs.learned import save_learned_model
+    from tracker.domain import TrainingData
     from tracker.learn.cv import cross_validate, default_folds
     from tracker.outputs import write_manifest
 
@@ -394,8 +399,10 @@ def _cross_validate(sequences, config, out: Path, k: int, effective: dict, obser
         trained = [s.name for s in sequences if s.name not in fold.held_out]
         notes = {"trained_on": trained, "held_out": fold.held_out, "epoch": epoch + 1,
                  "mode": config.mode, "command": effective["command"], "cv_fold": i + 1}
+        training = TrainingData.of_sequences(
+            [s for s in sequences if s.name not in fold.held_out], config.tracker.cls)
         save_learned_model(out / f"fold_{i + 1}" / "model.npz", fold.models[epoch],
-                           fold.trackers[epoch].to_dict(), notes)
+                           fold.trackers[epoch].to_dict(), notes, training.to_dict())
     report = cv_report(result, folds)
     write_manifest(out, "cv.json", report)
     nested = report["nested"]
@@ -420,7 +427,3 @@ def cv_report(result, folds) -> dict[str, Any]:
     return {"folds": folds, "by_epoch": by_epoch, "best_epoch": result.best_epoch() + 1,
             "nested": result.nested(), "matching": matching,
             "seconds": [round(f.seconds, 1) for f in result.folds]}
-
-
-if __name__ == "__main__":
-    sys.exit(main())

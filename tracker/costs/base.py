@@ -11,14 +11,12 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 
+from tracker.boxes import BoxesCam
+from tracker.features import LinkFeatures
 from tracker.graph import DetectionGraph
-
-if TYPE_CHECKING:
-    from tracker.costs.spatial import LinkFeatures
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,7 +94,7 @@ class CostContext:
     link_features: the spatial features of the graph's links for this velocity (computed once
         by the tracker, which keeps them for inspection), or None: compute them.
     link_feature_bounds: the same with ``iou_bev`` at its cheap upper bound
-        (:func:`tracker.costs.spatial.link_features` with ``iou_upper_bound=True``), for
+        (:func:`tracker.features.link_features` with ``iou_upper_bound=True``), for
         :meth:`CostModel.surely_dominated`; or None.
     sensors: the sequence's calibration, poses and images (:class:`SequenceSensors`), or None
         (boxes only). The spatial model ignores it; the learned model runs the branches whose
@@ -112,7 +110,8 @@ class CostContext:
 class CostModel(ABC):
     """Anything that turns a graph into costs.
 
-    ``costs`` is required. ``surely_dominated`` is the optional pruning hook: links the model can
+    ``costs`` is required. ``missing_inputs`` says what a model needs beyond boxes and the data
+    lack (default: nothing). ``surely_dominated`` is the optional pruning hook: links the model can
     tell cheaply, before the exact link features exist, to be dominated
     (:meth:`Costs.dominated_links`); the tracker drops them first. The default rules out none.
     """
@@ -124,3 +123,9 @@ class CostModel(ABC):
     def surely_dominated(self, graph: DetectionGraph, context: CostContext) -> np.ndarray:
         """(L,) bool: links certainly worth less than an end plus a new (default: none)."""
         return np.zeros(graph.n_link, dtype=bool)
+
+    def missing_inputs(self, detections: BoxesCam, sensors: SequenceSensors | None
+                       ) -> list[str]:
+        """What this model needs and the data lack, in words (empty: it runs as trained; the
+        default needs nothing beyond boxes)."""
+        return []

@@ -34,13 +34,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from tracker.costs import link_features
+from tracker.features import link_features
 from tracker.geometry import pairwise_iou_2d
 from tracker.graph import DetectionGraph, GraphConfig, build_graph
 from tracker.learn.data import LabelledSequence
 from tracker.nets.inputs import DetectionInputs, LinkInputs, link_inputs
 
-CLASSIC = ("iou_2d", "box_size", "centre_distance")
 APPEARANCE = ("appearance_cosine", "histogram_correlation", "bhattacharyya", "chi_square")
 
 

@@ -14,21 +14,32 @@ scored as every object missed.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from tracker.association import match_to_ground_truth
 from tracker.boxes import BoxesCam
 from tracker.classes import TRACKED_CLASSES, kitti_class
+from tracker.config import TrackerConfig
 from tracker.costs import CostModel, SequenceSensors
+from tracker.domain import DomainCheck
 from tracker.errors import DataError
 from tracker.kitti import load_tracking_file
 from tracker.metrics import EvalConfig, Evaluation, evaluate
-from tracker.model_io import choose_model, default_model_path
-from tracker.sequence import Sequence
-from tracker.track import Tracker, TrackerConfig, TrackingOutput
+from tracker.model_io import (
+    ModelChoice,
+    check_model_domain,
+    choose_model,
+    default_model_path,
+    detector_of,
+    effective_config,
+)
+from tracker.outputs import load_manifest, settings_record
+from tracker.sequence import Sequence, class_presence
+from tracker.tracking import Tracker, TrackingOutput
 
 
 @dataclass(frozen=True, eq=False)
@@ -45,7 +56,12 @@ class RunData:
     detection_gt_id: (N,) GT id each detection matches by 2D IoU >= 0.5, or -1.
     model:      the cost model that ran (None for saved results): blame and margins re-solve
                 its windows with it.
-    model_note: why the default (learned) model was not used, or None.
+    choice:     which model ran and why (:class:`tracker.model_io.ModelChoice`; None for
+                saved results).
+    domain:     whether this sequence's detections fit that model
+                (:func:`tracker.model_io.check_model_domain`; None for saved results).
+    settings:   what made the tracks (:func:`tracker.outputs.settings_record`: model path,
+                SHA-256, tracker settings); for saved results their manifest's, None without.
     """
 
     sequence: Sequence
@@ -57,7 +73,21 @@ class RunData:
     evaluation: Evaluation | None
     detection_gt_id: np.ndarray
     model: CostModel | None = None
-    model_note: str | None = None
+    choice: ModelChoice | None = None
+    domain: DomainCheck | None = None
+    settings: dict | None = None
+
+    def model_record(self) -> dict[str, Any]:
+        """What made the tracks, JSON-ready, for the recording and ``metrics.json``:
+        ``model_path``, ``model_sha256``, ``tracker`` (:attr:`settings`; None each without),
+        ``model_choice`` (:meth:`tracker.model_io.ModelChoice.line`) and ``domain_check``
+        (:meth:`tracker.domain.DomainCheck.to_dict`), None for saved results."""
+        settings = self.settings or {}
+        return {"model_path": settings.get("model_path"),
+                "model_sha256": settings.get("model_sha256"),
+                "tracker": settings.get("tracker"),
+                "model_choice": self.choice.line() if self.choice is not None else None,
+                "domain_check": self.domain.to_dict() if self.domain is not None else None}
 
 
 #: Detectors whose folders ``ROOT/detections/NAME/CLS`` are found without ``--dets``, in order:
@@ -118,63 +148,15 @@ def check_detections_folder(dets: Path | None, names: list[str], option: str = "
                             f"{missing[0]})")
 
 
-def class_counts(detections: BoxesCam) -> dict[str, int]:
-    """Rows per class name of a detection (or result) table, most frequent first."""
-    if len(detections) == 0:
-        return {}
-    names, counts = np.unique(np.asarray(detections.cls, dtype=str), return_counts=True)
-    order = np.argsort(-counts, kind="stable")
-    return {str(names[i]): int(counts[i]) for i in order}
-
-
 def check_class_present(tables: dict[str, BoxesCam], cls: str, where: Path | None,
                         what: str = "detection", option: str = "--dets",
                         counted: tuple[str, ...] | None = None, empty_ok: bool = False
                         ) -> dict[str, int]:
-    """Per sequence the number of rows of class ``cls``; DataError when the whole run has none.
-
-    ``tables``: every row of each sequence's detection (or result) file, all classes, as read
-    from ``where`` (the folder, for the message); ``what`` / ``option``: what the rows are and
-    the option that names them; ``counted``: the lower-case class names that count as ``cls``
-    (default ``cls`` alone; results of Car also count Van, as the evaluation loads them);
-    ``empty_ok``: files without any row are no contradiction (results: a run may track
-    nothing), only rows of other classes alone are.
-
-    A run with no detection of its class tracks nothing and is scored as every object missed
-    (MOTA 0 %, thousands of FN events, exit 0), which is never what was meant: most often the
-    files of another class (``--dets .../Pedestrian`` with the default ``--cls Car``). The
-    message names the classes the files hold and the option that fixes it; it mirrors
-    ``tracker.track``'s refusal of a run without detections of its class. An empty file is no
-    contradiction (a detector may find nothing in a sequence), but a run of empty files only
-    has nothing to track either.
-    """
-    from tracker.classes import kitti_class
-
-    counted = counted or (cls.lower(),)
-    held_by_sequence = {name: class_counts(t) for name, t in tables.items()}
-    per_sequence = {name: sum(n for c, n in held.items() if c.lower() in counted)
-                    for name, held in held_by_sequence.items()}
-    if sum(per_sequence.values()):
-        return per_sequence
-    held: dict[str, int] = {}
-    for counts in held_by_sequence.values():
-        for name, n in counts.items():
-            held[name] = held.get(name, 0) + n
-    held = dict(sorted(held.items(), key=lambda kv: -kv[1]))
-    names = list(tables)
-    if len(names) == 1 and where is not None and Path(where).is_dir():
-        files = f"{option} {Path(where) / (names[0] + '.txt')}"
-    else:
-        files = f"{option} {where}" + (f" ({len(names)} sequences)" if len(names) > 1 else "")
-    if not held:
-        if empty_ok:
-            return per_sequence
-        raise DataError(f"{files}: no {what}s at all, so nothing of class {cls}")
-    shown = ", ".join(f"{name} {n}" for name, n in held.items())
-    most = max(held, key=held.get)
-    holds = "the file holds" if len(names) == 1 else "the files hold"
-    raise DataError(f"{files}: no {cls} {what} ({holds} {shown}); pass --cls "
-                    f"{kitti_class(most) or most}, or {option} with {cls} {what}s")
+    """Per sequence the number of rows of class ``cls`` in ``tables`` (every row of each
+    sequence's detection or result file, as read from ``where``); DataError when the whole run
+    has none: :func:`tracker.sequence.class_presence`, the check ``tracker.track`` makes."""
+    return class_presence({name: t.class_counts() for name, t in tables.items()}, cls, where,
+                          what, option, counted, empty_ok).per_sequence
 
 
 def check_results(results: Path | None, names: list[str], cls: str,
@@ -189,8 +171,6 @@ def check_results(results: Path | None, names: list[str], cls: str,
     count (Car results may say Van, as the evaluation loads them); empty files are no
     contradiction (a run may track nothing).
     """
-    from tracker.outputs import load_manifest
-
     if results is None:
         return
     results = Path(results)
@@ -233,8 +213,11 @@ def prepare_run(seq: Sequence, cls: str, results: Path | None = None, model: Pat
     if name is None:
         raise DataError(f"unknown class {cls!r}")
     eval_config = eval_config_for(name)
-    tracking, config, cost_model, note = None, None, None, None
+    tracking, config, cost_model, choice, domain, settings = (None,) * 6
     if results is not None:
+        manifest = load_manifest(results if results.is_dir() else results.parent)
+        if manifest:
+            settings = {k: manifest.get(k) for k in ("model_path", "model_sha256", "tracker")}
         path = results / f"{seq.name}.txt" if results.is_dir() else results
         tracks = load_tracking_file(path)
         # The result types the evaluation loads for this class (Car also takes Van).
@@ -244,13 +227,14 @@ def prepare_run(seq: Sequence, cls: str, results: Path | None = None, model: Pat
     else:
         if model is None and default_model_path(name) is None:
             raise DataError(f"no default cost model for class {name!r}: pass --model PATH")
+        # The choice python -m tracker.track makes, and its domain check on this sequence.
         choice = choose_model(name, model, seq.detections.of_class(name),
-                              SequenceSensors.from_sequence(seq))
-        cost_model, fitted, note = choice.model, choice.config, choice.note
-        config = fitted if fitted is not None else TrackerConfig()
-        overrides = {"solver": solver, "window": window, "overlap": overlap}
-        config = replace(config, cls=name,
-                         **{k: v for k, v in overrides.items() if v is not None})
+                              SequenceSensors.from_sequence(seq), detector_of(seq, name))
+        config = effective_config(choice, name, {"solver": solver, "window": window,
+                                                 "overlap": overlap})
+        domain = check_model_domain(choice, name, [seq])
+        cost_model = choice.model
+        settings = settings_record(choice.path, config)
         tracking = Tracker(cost_model, config).track_sequence(seq)
         tracks, detections = tracking.tracks, tracking.detections
     evaluation = None
@@ -260,4 +244,4 @@ def prepare_run(seq: Sequence, cls: str, results: Path | None = None, model: Pat
                               eval_config)
         gt_ids, _ = match_to_ground_truth(detections, seq.gt, name)
     return RunData(seq, name, tracks, detections, tracking, config, evaluation, gt_ids,
-                   cost_model, note)
+                   cost_model, choice, domain, settings)

@@ -8,6 +8,7 @@ import contextlib
 import io
 import os
 import re
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -96,7 +97,7 @@ def parse_steps(text: str) -> tuple[str, ...]:
 def resolve(args: argparse.Namespace) -> Plan:
     """Every option checked (DataError naming it) before anything is written."""
     from tracker.classes import kitti_class
-    from tracker.cli.track import tracker_settings
+    from tracker.model_io import tracker_settings
     from tracker.outputs import check_output_folder
 
     steps = parse_steps(args.do)
@@ -146,6 +147,7 @@ def resolve(args: argparse.Namespace) -> Plan:
     if model is not None and not model.is_file():
         raise DataError(f"--model {args.model}: not found")
     track_model = model
+    notes = io.StringIO()
     if {"track", "replay", "report"} & set(steps):
         # A bad model file fails here, not per task. The tracking model is chosen once, as
         # python -m tracker.track chooses it: judged on the first sequence (the learned model
@@ -153,10 +155,11 @@ def resolve(args: argparse.Namespace) -> Plan:
         from tracker.sequence import Sequence
 
         first = Sequence(data, names[0], dets) if dets is not None else None
-        _, _, chosen = tracker_settings(cls, model, {}, first)
-        track_model = chosen if model is None else model
         if dets is not None:
             check_class_in_batch(data, dets, names, cls, first)
+        with contextlib.redirect_stderr(notes):   # said once every option has passed
+            _, _, chosen = tracker_settings(cls, model, {}, first)
+        track_model = chosen if model is None else model
     out = check_output_folder(args.out, args.overwrite, WRITER)
     for inside, option in ((data, "--data"), (dets, "--dets")):
         if inside is not None and (out == inside or out in inside.parents):
@@ -169,6 +172,7 @@ def resolve(args: argparse.Namespace) -> Plan:
     parallel = args.executor == "ray" or (args.workers or 1) > 1
     if "track" in steps and args.split_frames and parallel:     # one at a time: no gain
         parts = split_parts(data, dets, names, cls, track_model, args.split_frames)
+    sys.stderr.write(notes.getvalue())
     return Plan(data=data, dets=dets, model=model, track_model=track_model, cls=cls, out=out,
                 steps=steps,
                 sequences=names, labelled=labelled, executor=args.executor,
@@ -213,9 +217,10 @@ def split_parts(data: Path, dets: Path | None, names: list[str], cls: str, model
     several windows: consecutive window ranges [first, stop) covering about ``split_frames``
     frames each (at least one window). A sequence whose frame count cannot be read here is
     left whole (its task reports the problem)."""
-    from tracker.cli.track import tracker_settings
+    from tracker.config import effective_window
+    from tracker.model_io import tracker_settings
     from tracker.sequence import Sequence
-    from tracker.windows import effective_window, window_ranges
+    from tracker.windows import window_ranges
 
     with contextlib.redirect_stderr(io.StringIO()):     # its notes are printed by the tasks
         _, config, _ = tracker_settings(cls, model, {})

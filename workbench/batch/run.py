@@ -211,8 +211,8 @@ class Batch:
         """OUT/results/config.json: tracker.track's manifest over the sequences tracked."""
         if "track" not in self.plan.steps:
             return
-        from tracker.cli.track import MANIFEST, build_manifest, tracker_settings
-        from tracker.outputs import write_manifest
+        from tracker.model_io import tracker_settings
+        from tracker.outputs import MANIFEST, build_manifest, write_manifest
 
         tracked = self._track_results()
         if not tracked:
@@ -387,7 +387,7 @@ class Batch:
         text.insert(1, "-" * max(len(t) for t in text[:1]))
         evaluation = self.evaluation()
         if evaluation is not None:
-            from tracker.cli.evaluate import format_table
+            from tracker.metrics.table import format_table
 
             text += ["", f"combined metrics ({len(evaluation.per_sequence)} sequences with "
                          f"labels; the same as {self.evaluate_command(evaluation)}):",
