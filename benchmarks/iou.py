@@ -5,6 +5,13 @@
 Four cases: 200 x 200 boxes spread over 40 m, 10 m and 3 m (more overlapping pairs, more exact
 polygon clipping), and 1000 x 1000 over 40 m; per case the best of ``--repeat`` calls of
 :func:`tracker.geometry.iou_3d`, ``iou_bev`` and ``iou_2d``, in milliseconds.
+
+The compiled kernel's break-even (where numba is installed), the figure behind
+:data:`tracker.geometry.KERNEL_MIN_PAIRS`: its load as a whole-process cost (median CPU and
+wall seconds of ``--load-runs`` processes that load it and call it once, minus processes that
+import the same without it; its machine code is cached on disk, as in a run), the seconds per
+pair of the numpy code and of the kernel on 200,000 overlapping footprint pairs, and their
+quotient, the pairs after which the kernel has paid for its load.
 """
 
 from __future__ import annotations
@@ -52,7 +59,58 @@ def measure(args) -> dict:
         cases[f"{n}x{n}, {spread:.0f} m"] = {"boxes": n, "spread_m": spread,
                                              "pairs_overlapping": int((iou_bev(a, b) > 0).sum()),
                                              **ms}
-    return {"repeat": args.repeat, "cases": cases}
+    return {"repeat": args.repeat, "cases": cases, "kernel": kernel_break_even(args)}
+
+
+_LOAD = ("import numpy as np, tracker.geometry as g\n"
+         "P = np.array([[[0, 0], [1, 0], [1, 1], [0, 1]]], float)\n")
+
+
+def _process_cost(code: str, runs: int) -> tuple[float, float]:
+    """Median (CPU s, wall s) of ``runs`` processes running ``code`` (``os.wait4``)."""
+    import os
+    import statistics
+    import subprocess
+    import time
+
+    cpu, wall = [], []
+    for _ in range(runs):
+        start = time.perf_counter()
+        proc = subprocess.Popen([sys.executable, "-c", code], cwd=_cli.REPO)
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall.append(time.perf_counter() - start)
+        if os.waitstatus_to_exitcode(status) != 0:
+            raise SystemExit(f"python -c {code!r} failed")
+        cpu.append(usage.ru_utime + usage.ru_stime)
+    return statistics.median(cpu), statistics.median(wall)
+
+
+def kernel_break_even(args) -> dict | None:
+    """The kernel's load against its saving per pair (None without numba)."""
+    import numpy as np
+
+    import tracker.geometry as g
+
+    if g._kernel() is None:
+        return None
+    with_kernel = _process_cost(_LOAD + "g._kernel()(P, P)\n", args.load_runs)
+    without = _process_cost(_LOAD + "g.convex_intersection_area_numpy(P, P)\n", args.load_runs)
+    rng = np.random.default_rng(1)
+    a, b = random_boxes(rng, 2000, 10.0), random_boxes(rng, 2000, 10.0)
+    i, j = g._candidate_pairs(a, b)        # the pairs the tracker clips: circles overlap
+    pick = rng.choice(len(i), size=min(200_000, len(i)), replace=False)
+    P = np.ascontiguousarray(g.bev_corners(a)[i[pick]])
+    Q = np.ascontiguousarray(g.bev_corners(b)[j[pick]])
+    numpy_s = best_of(lambda: g.convex_intersection_area_numpy(P, Q), 3)[0] / len(P)
+    kernel = g._kernel()
+    kernel_s = best_of(lambda: kernel(P, Q), 3)[0] / len(P)
+    load_cpu, load_wall = (with_kernel[0] - without[0]), (with_kernel[1] - without[1])
+    saving = numpy_s - kernel_s
+    return {"load_cpu_s": load_cpu, "load_wall_s": load_wall, "pairs": len(P),
+            "numpy_us_per_pair": 1e6 * numpy_s, "kernel_us_per_pair": 1e6 * kernel_s,
+            "break_even_pairs_cpu": load_cpu / saving if saving > 0 else None,
+            "break_even_pairs_wall": load_wall / saving if saving > 0 else None,
+            "kernel_min_pairs": g.KERNEL_MIN_PAIRS}
 
 
 def table(figures: dict) -> list[str]:
@@ -63,12 +121,24 @@ def table(figures: dict) -> list[str]:
         lines.append(f"{c['boxes']:>4} x {c['boxes']:<4} {c['spread_m']:>9.0f} "
                      f"{c['pairs_overlapping']:>18} {c['iou_3d_ms']:>8.2f} {c['iou_bev_ms']:>8.2f} "
                      f"{c['iou_2d_ms']:>8.2f}")
+    k = figures.get("kernel")
+    if k is None:
+        lines.append("compiled kernel: numba not installed")
+        return lines
+    lines += [f"compiled kernel: load {k['load_cpu_s']:.3f} s CPU / {k['load_wall_s']:.3f} s wall "
+              f"per process; {k['numpy_us_per_pair']:.3f} us per pair in numpy, "
+              f"{k['kernel_us_per_pair']:.3f} us compiled ({k['pairs']:,} pairs)",
+              f"break-even: {k['break_even_pairs_cpu']:,.0f} pairs (CPU), "
+              f"{k['break_even_pairs_wall']:,.0f} (wall); KERNEL_MIN_PAIRS = "
+              f"{k['kernel_min_pairs']:,}"]
     return lines
 
 
 def main(argv: list[str] | None = None) -> int:
     p = _cli.parser(NAME, __doc__)
     p.add_argument("--repeat", type=int, default=20, help="calls per case; the fastest counts")
+    p.add_argument("--load-runs", type=int, default=7,
+                   help="processes per side for the kernel's load cost")
     args = p.parse_args(argv)
     return _cli.run(NAME, argv, args, measure, table)
 

@@ -29,7 +29,7 @@ DOC = _cli.REPO / "docs" / "benchmarks.md"
 BEGIN = "<!-- figures: begin (python -m benchmarks.summary writes this section) -->"
 END = "<!-- figures: end -->"
 #: The benchmarks, in the order the page lists them.
-NAMES = ("tracker", "learn", "replay", "report", "evaluate", "iou", "annotate", "memory",
+NAMES = ("tracker", "process", "learn", "replay", "report", "evaluate", "iou", "annotate", "memory",
          "batch", "scale", "generate", "detector")
 
 

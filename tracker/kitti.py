@@ -270,7 +270,7 @@ DETECTION_FORMATS = {
 
 def detection_format(path: str | Path) -> str | None:
     """The format of a detection file, guessed from its first non-blank line (None: empty)."""
-    for _, text in iter_lines(path, "detection file"):
+    for _, text in iter_lines(path, "detection file", chunk_lines=64):
         if not text.strip():
             continue
         if "," in text:

@@ -58,7 +58,9 @@ def read_table(path: Path, names: tuple[str, ...], counts: tuple[int, ...], sep:
         for line_no, text in chunk:
             if not text.strip():
                 continue
-            fields = [p.strip() for p in text.split(sep)] if sep else text.split()
+            # Fields around a separator keep their spaces: the number parsers accept them
+            # (as float() does), text fields are stripped below.
+            fields = text.split(sep)
             if len(fields) not in counts:
                 want = " or ".join(str(c) for c in counts)
                 raise DataError(f"{path}:{line_no}: expected {want} fields "
@@ -74,6 +76,8 @@ def read_table(path: Path, names: tuple[str, ...], counts: tuple[int, ...], sep:
         for i, name in enumerate(names[:width]):
             texts = [r[i] for r in rows]
             if name in text_parsers:
+                if sep:
+                    texts = [text.strip() for text in texts]
                 parts[name].append(text_parsers[name](path, line, texts))
             elif name in int_ranges:
                 parts[name].append(parse_ints(path, line, texts, name, int_ranges[name],

@@ -76,9 +76,11 @@ def iter_line_chunks(path: str | Path, what: str = "file",
         yield chunk
 
 
-def iter_lines(path: str | Path, what: str = "file") -> Iterator[tuple[int, str]]:
-    """``(line number, text)`` of every line (see :func:`iter_line_chunks`)."""
-    for chunk in iter_line_chunks(path, what):
+def iter_lines(path: str | Path, what: str = "file",
+               chunk_lines: int = CHUNK_LINES) -> Iterator[tuple[int, str]]:
+    """``(line number, text)`` of every line (see :func:`iter_line_chunks`); lines are read
+    ``chunk_lines`` at a time (a reader that stops early: a small chunk)."""
+    for chunk in iter_line_chunks(path, what, chunk_lines):
         yield from chunk
 
 

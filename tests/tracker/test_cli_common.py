@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import argparse
+
 import pytest
 
 from tests.commands import assert_user_error, listing
@@ -40,3 +42,19 @@ def test_sequence_names_are_checked_by_every_command(call, tmp_path):
                  "--seqs", "0000, 0002", "--cls", "car")
     assert ok.returncode == 0, ok.stderr
     assert listing(out) == ["0000.txt", "0002.txt", "config.json"]
+
+
+def test_a_command_runs_with_one_blas_thread_and_train_keeps_the_default():
+    """The tracker's products are small: commands run with one BLAS thread (a second one only
+    spins); the limit is lifted when the command returns, and blas_threads=None (train) keeps
+    the libraries' own pools."""
+    from threadpoolctl import threadpool_info
+
+    def blas_threads(_args) -> int:
+        return max(p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas")
+
+    default = blas_threads(None)
+    assert run_command(argparse.ArgumentParser(), blas_threads, []) == 1
+    assert blas_threads(None) == default
+    assert run_command(argparse.ArgumentParser(), blas_threads, [],
+                       blas_threads=None) == min(default, 255)

@@ -17,10 +17,17 @@ from collections.abc import Callable
 
 from tracker.errors import DataError
 
+#: BLAS threads while a command runs. The tracker's matrix products are small (a window's
+#: links times a few dozen features): a second OpenBLAS thread gains nothing and, spinning
+#: while it waits, costs about a quarter of the CPU time of ``python -m tracker.track``
+#: (measured: benchmarks/process.py). ``python -m tracker.train`` passes None (torch's pools).
+BLAS_THREADS = 1
+
 
 def run_command(parser: argparse.ArgumentParser, command: Callable[[argparse.Namespace], int],
-                argv: list[str] | None = None) -> int:
-    """Parse ``argv`` with ``parser`` (``--debug`` added) and run ``command(args)``.
+                argv: list[str] | None = None, blas_threads: int | None = BLAS_THREADS) -> int:
+    """Parse ``argv`` with ``parser`` (``--debug`` added) and run ``command(args)`` with at
+    most ``blas_threads`` BLAS threads (None: the libraries' defaults).
 
     Returns the exit code of the module docstring; argparse's own usage errors exit 2.
     """
@@ -28,7 +35,12 @@ def run_command(parser: argparse.ArgumentParser, command: Callable[[argparse.Nam
                         help="show the traceback of an internal error")
     args = parser.parse_args(argv)
     try:
-        return command(args)
+        if blas_threads is None:
+            return command(args)
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=blas_threads, user_api="blas"):
+            return command(args)
     except DataError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -115,7 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point; exit codes as in :mod:`tracker.cli.common`."""
-    return run_command(build_parser(), _run, argv)
+    return run_command(build_parser(), _run, argv, blas_threads=None)
 
 
 def load_observer(name: str, path: str) -> Any:
