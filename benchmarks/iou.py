@@ -10,8 +10,9 @@ The compiled kernel's break-even (where numba is installed), the figure behind
 :data:`tracker.geometry.KERNEL_MIN_PAIRS`: its load as a whole-process cost (median CPU and
 wall seconds of ``--load-runs`` processes that load it and call it once, minus processes that
 import the same without it; its machine code is cached on disk, as in a run), the seconds per
-pair of the numpy code and of the kernel on 200,000 overlapping footprint pairs, and their
-quotient, the pairs after which the kernel has paid for its load.
+pair of the numpy code and of the kernel on the footprint pairs the tracker clips on KITTI
+0020 (200,000 random overlapping pairs without KITTI), and their quotient: the pairs after
+which the kernel has paid for its load.
 """
 
 from __future__ import annotations
@@ -85,9 +86,40 @@ def _process_cost(code: str, runs: int) -> tuple[float, float]:
     return statistics.median(cpu), statistics.median(wall)
 
 
+def _tracker_pairs():
+    """(P, Q, where from): the footprint pairs the tracker clips on KITTI 0020 (the default
+    model; recorded from the numpy code), else 200,000 overlapping random pairs."""
+    import numpy as np
+
+    import tracker.geometry as g
+
+    if _cli.KITTI.is_dir():
+        from tracker.model_io import tracker_settings
+        from tracker.sequence import Sequence
+        from tracker.tracking import Tracker
+
+        dets = _cli.KITTI / "detections" / "pointrcnn" / "Car"
+        seq = Sequence(_cli.KITTI, "0020", dets)
+        model, config, _ = tracker_settings("Car", None, {})
+        seen, numpy_code = [], g.convex_intersection_area_numpy
+        g.convex_intersection_area_numpy = lambda P, Q: (seen.append((P, Q)), numpy_code(P, Q))[1]
+        limit, g.KERNEL_MIN_PAIRS = g.KERNEL_MIN_PAIRS, 1 << 62
+        try:
+            Tracker(model, config, reduced_costs=False).track_sequence(seq)
+        finally:
+            g.convex_intersection_area_numpy, g.KERNEL_MIN_PAIRS = numpy_code, limit
+        return (np.ascontiguousarray(np.concatenate([p for p, _ in seen])),
+                np.ascontiguousarray(np.concatenate([q for _, q in seen])), "KITTI 0020")
+    rng = np.random.default_rng(1)
+    a, b = random_boxes(rng, 2000, 10.0), random_boxes(rng, 2000, 10.0)
+    i, j = g._candidate_pairs(a, b)        # the pairs the tracker clips: circles overlap
+    pick = rng.choice(len(i), size=min(200_000, len(i)), replace=False)
+    return (np.ascontiguousarray(g.bev_corners(a)[i[pick]]),
+            np.ascontiguousarray(g.bev_corners(b)[j[pick]]), "random boxes")
+
+
 def kernel_break_even(args) -> dict | None:
     """The kernel's load against its saving per pair (None without numba)."""
-    import numpy as np
 
     import tracker.geometry as g
 
@@ -95,18 +127,14 @@ def kernel_break_even(args) -> dict | None:
         return None
     with_kernel = _process_cost(_LOAD + "g._kernel()(P, P)\n", args.load_runs)
     without = _process_cost(_LOAD + "g.convex_intersection_area_numpy(P, P)\n", args.load_runs)
-    rng = np.random.default_rng(1)
-    a, b = random_boxes(rng, 2000, 10.0), random_boxes(rng, 2000, 10.0)
-    i, j = g._candidate_pairs(a, b)        # the pairs the tracker clips: circles overlap
-    pick = rng.choice(len(i), size=min(200_000, len(i)), replace=False)
-    P = np.ascontiguousarray(g.bev_corners(a)[i[pick]])
-    Q = np.ascontiguousarray(g.bev_corners(b)[j[pick]])
+    P, Q, source = _tracker_pairs()
     numpy_s = best_of(lambda: g.convex_intersection_area_numpy(P, Q), 3)[0] / len(P)
     kernel = g._kernel()
     kernel_s = best_of(lambda: kernel(P, Q), 3)[0] / len(P)
     load_cpu, load_wall = (with_kernel[0] - without[0]), (with_kernel[1] - without[1])
     saving = numpy_s - kernel_s
     return {"load_cpu_s": load_cpu, "load_wall_s": load_wall, "pairs": len(P),
+            "pairs_from": source,
             "numpy_us_per_pair": 1e6 * numpy_s, "kernel_us_per_pair": 1e6 * kernel_s,
             "break_even_pairs_cpu": load_cpu / saving if saving > 0 else None,
             "break_even_pairs_wall": load_wall / saving if saving > 0 else None,
@@ -127,7 +155,8 @@ def table(figures: dict) -> list[str]:
         return lines
     lines += [f"compiled kernel: load {k['load_cpu_s']:.3f} s CPU / {k['load_wall_s']:.3f} s wall "
               f"per process; {k['numpy_us_per_pair']:.3f} us per pair in numpy, "
-              f"{k['kernel_us_per_pair']:.3f} us compiled ({k['pairs']:,} pairs)",
+              f"{k['kernel_us_per_pair']:.3f} us compiled ({k['pairs']:,} pairs of "
+              f"{k['pairs_from']})",
               f"break-even: {k['break_even_pairs_cpu']:,.0f} pairs (CPU), "
               f"{k['break_even_pairs_wall']:,.0f} (wall); KERNEL_MIN_PAIRS = "
               f"{k['kernel_min_pairs']:,}"]
