@@ -5,9 +5,9 @@
 Measures PointRCNN's detections against the labels of the KITTI train split (``--kitti``,
 default ``../shared/kitti``) and the simulated detector's against the daytime sequences of a
 generated world (``--world``, default the sample, rendered on first use) with the same function
-(:mod:`workbench.analysis.detector_stats`), and prints every table bin by bin: PointRCNN, the
+(:mod:`workbench.analysis.detector_records`), and prints every table bin by bin: PointRCNN, the
 simulated detector standardised to KITTI's mix of distances and occlusion levels
-(:func:`~workbench.analysis.detector_stats.composition_weights`) and, last column, its raw
+(:func:`~workbench.analysis.detector_tables.composition_weights`) and, last column, its raw
 value. Timings: the measurement of each side and the detector's cost per frame (redrawn from
 the world's conditions, :func:`workbench.sim.calibration.redetect`).
 """
@@ -29,7 +29,7 @@ SUMMARY = [
 
 
 def measure(args) -> dict:
-    from workbench.analysis import detector_stats as stats
+    from workbench.analysis.detector_tables import composition_weights, detector_tables
     from workbench.sim import calibration
     from workbench.sim.sample_data import ensure_sample_data
 
@@ -51,7 +51,7 @@ def measure(args) -> dict:
     for seq in seqs:
         calibration.redetect(seq)
     detect_ms = 1000 * (time.perf_counter() - start) / frames
-    weights, coverage = stats.composition_weights(sim, ref)
+    weights, coverage = composition_weights(sim, ref)
     return {"class": args.cls, "kitti": _cli.shown_path(args.kitti),
             "world": _cli.shown_path(world), "sequences": [s.name for s in seqs],
             "kitti_objects": ref.num_labels, "sim_objects": sim.num_labels,
@@ -59,16 +59,17 @@ def measure(args) -> dict:
             "timings": {"kitti_measure_s": kitti_s, "kitti_frames": ref.n_frames,
                         "sim_measure_s": sim_s, "sim_frames": frames,
                         "detector_ms_per_frame": detect_ms},
-            "pointrcnn": stats.detector_tables(ref).as_dict(),
-            "sim_standardised": stats.detector_tables(sim, weights).as_dict(),
-            "sim_raw": stats.detector_tables(sim).as_dict()}
+            "pointrcnn": detector_tables(ref).as_dict(),
+            "sim_standardised": detector_tables(sim, weights).as_dict(),
+            "sim_raw": detector_tables(sim).as_dict()}
 
 
 def table(figures: dict) -> list[str]:
-    from workbench.analysis import detector_stats as stats
+    from workbench.analysis.detector_comparison import format_side_by_side
+    from workbench.analysis.detector_tables import DetectorTables
 
     t = figures["timings"]
-    tables = [stats.DetectorTables.from_dict(figures[key])
+    tables = [DetectorTables.from_dict(figures[key])
               for key in ("pointrcnn", "sim_standardised", "sim_raw")]
     return [f"{figures['class']}: PointRCNN on {t['kitti_frames']} KITTI frames "
             f"({figures['kitti_objects']} objects) vs the simulated detector on "
@@ -76,8 +77,8 @@ def table(figures: dict) -> list[str]:
             f"({t['sim_frames']} frames, {figures['sim_objects']} objects; standardised to "
             f"KITTI's distance x occlusion mix, which covers {100 * figures['coverage']:.1f} % "
             f"of KITTI's objects)",
-            stats.format_side_by_side(tables[0], tables[1], ("PointRCNN", "sim"),
-                                      extra=("sim raw", tables[2])),
+            format_side_by_side(tables[0], tables[1], ("PointRCNN", "sim"),
+                                extra=("sim raw", tables[2])),
             f"timings: measure KITTI {t['kitti_measure_s']:.2f} s, measure sim "
             f"{t['sim_measure_s']:.2f} s, detector {t['detector_ms_per_frame']:.2f} ms per "
             f"frame"]

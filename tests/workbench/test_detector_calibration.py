@@ -3,7 +3,7 @@ daytime world against PointRCNN's on ``../shared/kitti`` bin by bin, and the mea
 refit machinery behind them on hand-built scenes.
 
 The comparison (:func:`test_rendered_daytime_world_matches_pointrcnn_bin_by_bin`) measures both
-sides with :mod:`workbench.analysis.detector_stats` at test time: PointRCNN's Car detections
+sides with :mod:`workbench.analysis.detector_records` at test time: PointRCNN's Car detections
 against the labels of the ten KITTI train sequences, and the detections the generator wrote for
 a small world rendered here (one daytime street, 60 frames, seed 7: neither the sample's seed 0
 nor the calibration world's seed 11), standardised to KITTI's mix of distances and occlusion
@@ -28,7 +28,16 @@ from tracker.boxes import BoxesCam
 from tracker.calib import kitti_reference_calib
 from tracker.geometry import iou_bev
 from tracker.kitti import load_detections
-from workbench.analysis import detector_stats as stats
+from workbench.analysis.detector_comparison import BinComparison, Tolerance, compare_tables
+from workbench.analysis.detector_records import DETECTION_KINDS, DetectionRecords, measure_sequence
+from workbench.analysis.detector_tables import (
+    DetectorTables,
+    Row,
+    composition_weights,
+    detector_tables,
+    weighted_quantile,
+    weighted_rate,
+)
 from workbench.sim import calibration, detector
 from workbench.sim.generate import GenerateConfig, generate
 
@@ -45,28 +54,28 @@ WORLD = GenerateConfig(num_sequences=1, num_frames=60, seed=7, lidar_density=0.5
 #: error at 30-40 m +0.007 rad). Bins with fewer than 20 (effective) objects on either side are
 #: not compared; occlusion level 3 is not (KITTI: "unknown", generated labels: fully hidden).
 TOLERANCES = {
-    "recall_by_distance": stats.Tolerance(0.06, k_se=3.0, min_n=20),
-    "recall_by_occlusion": stats.Tolerance(0.06, k_se=3.0, min_n=20, skip=("3",)),
-    "recall_by_truncation": stats.Tolerance(0.06, k_se=3.0, min_n=20),
-    "recall_by_height": stats.Tolerance(0.06, k_se=3.0, min_n=20),
+    "recall_by_distance": Tolerance(0.06, k_se=3.0, min_n=20),
+    "recall_by_occlusion": Tolerance(0.06, k_se=3.0, min_n=20, skip=("3",)),
+    "recall_by_truncation": Tolerance(0.06, k_se=3.0, min_n=20),
+    "recall_by_height": Tolerance(0.06, k_se=3.0, min_n=20),
     # Logit units: PointRCNN's true positives span 3.0-13.2 between q10 and q90.
-    "score_tp": stats.Tolerance(0.75, k_se=3.0, min_n=20),
-    "score_false": stats.Tolerance(0.5, k_se=3.0, min_n=20),
-    "precision_by_score": stats.Tolerance(0.08, k_se=3.0, min_n=20),
-    "tp_score_by_distance": stats.Tolerance(1.0, k_se=3.0, min_n=20),
+    "score_tp": Tolerance(0.75, k_se=3.0, min_n=20),
+    "score_false": Tolerance(0.5, k_se=3.0, min_n=20),
+    "precision_by_score": Tolerance(0.08, k_se=3.0, min_n=20),
+    "tp_score_by_distance": Tolerance(1.0, k_se=3.0, min_n=20),
     # Metres and log ratios: a floor and a share of PointRCNN's value.
-    "centre_error_by_distance": stats.Tolerance(0.02, relative=0.2, k_se=3.0, min_n=20),
-    "centre_error_p90_by_distance": stats.Tolerance(0.04, relative=0.25, k_se=3.0, min_n=20),
-    "size_error_by_distance": stats.Tolerance(0.005, relative=0.2, k_se=3.0, min_n=20),
-    "yaw_error_by_distance": stats.Tolerance(0.008, relative=0.3, k_se=3.0, min_n=20),
-    "yaw_flip_by_distance": stats.Tolerance(0.03, k_se=3.0, min_n=20),
+    "centre_error_by_distance": Tolerance(0.02, relative=0.2, k_se=3.0, min_n=20),
+    "centre_error_p90_by_distance": Tolerance(0.04, relative=0.25, k_se=3.0, min_n=20),
+    "size_error_by_distance": Tolerance(0.005, relative=0.2, k_se=3.0, min_n=20),
+    "yaw_error_by_distance": Tolerance(0.008, relative=0.3, k_se=3.0, min_n=20),
+    "yaw_flip_by_distance": Tolerance(0.03, k_se=3.0, min_n=20),
     # Per frame: PointRCNN has 2.0 false positives (1.99 background) and 0.002 duplicates.
-    "per_frame": stats.Tolerance(0.3, k_se=3.0, min_n=20),
+    "per_frame": Tolerance(0.3, k_se=3.0, min_n=20),
 }
 
 
 @pytest.fixture(scope="module")
-def pointrcnn(kitti_root: Path) -> stats.DetectionRecords:
+def pointrcnn(kitti_root: Path) -> DetectionRecords:
     return calibration.measure_kitti(kitti_root, "Car")
 
 
@@ -76,18 +85,17 @@ def daytime_world(tmp_path_factory) -> Path:
                     workers=1)
 
 
-def compare(reference: stats.DetectionRecords, records: stats.DetectionRecords
-            ) -> list[stats.BinComparison]:
-    weights, _ = stats.composition_weights(records, reference)
-    return stats.compare_tables(stats.detector_tables(reference),
-                                stats.detector_tables(records, weights), TOLERANCES)
+def compare(reference: DetectionRecords, records: DetectionRecords) -> list[BinComparison]:
+    weights, _ = composition_weights(records, reference)
+    return compare_tables(detector_tables(reference), detector_tables(records, weights),
+                          TOLERANCES)
 
 
 def test_rendered_daytime_world_matches_pointrcnn_bin_by_bin(pointrcnn, daytime_world) -> None:
     seqs = calibration.load_world(daytime_world)
     assert [s.lighting for s in seqs] == ["day"]
     records = calibration.measure_world(seqs, "Car")
-    _, coverage = stats.composition_weights(records, pointrcnn)
+    _, coverage = composition_weights(records, pointrcnn)
     assert coverage > 0.95
     bins = compare(pointrcnn, records)
     compared = [c for c in bins if c.compared]
@@ -223,8 +231,8 @@ def test_measure_sequence_sorts_detections_into_kinds() -> None:
                   [[505, 150, 705, 250], [530, 150, 720, 250], [700, 100, 760, 160],
                    [300, 160, 400, 220], [10, 10, 60, 60], [1100, 170, 1130, 190]],
                   score=[9.0, 2.0, 1.0, 8.0, 0.5, -0.5])
-    rec = stats.measure_sequence(labels, dets, 1, kitti_reference_calib().P2)
-    kinds = [stats.DETECTION_KINDS[k] for k in rec.det_kind]
+    rec = measure_sequence(labels, dets, 1, kitti_reference_calib().P2)
+    kinds = [DETECTION_KINDS[k] for k in rec.det_kind]
     assert kinds == ["tp", "duplicate", "mislocalised", "neutral", "dontcare", "background"]
     np.testing.assert_array_equal(rec.gt_detected, [True, False])      # A and B (no van)
     np.testing.assert_allclose(rec.gt_centre_error_m[0], 0.2)
@@ -232,7 +240,7 @@ def test_measure_sequence_sorts_detections_into_kinds() -> None:
     np.testing.assert_allclose(rec.gt_depth_error_m[0], 0.0, atol=1e-12)
     assert rec.gt_score[0] == 9.0 and np.isnan(rec.gt_score[1])
     np.testing.assert_array_equal(rec.det_gt, [0, -1, -1, -1, -1, -1])
-    tables = stats.detector_tables(rec)
+    tables = detector_tables(rec)
     per_frame = {r.bin: r.value for r in tables.table("per_frame")}
     assert per_frame == {"false_positives": 3.0, "duplicates": 1.0, "mislocalised": 1.0,
                          "background": 1.0}
@@ -243,10 +251,10 @@ def test_weighted_statistics_equal_repeated_items() -> None:
     values, hits = np.array([1.0, 2.0, 3.0, 10.0]), np.array([1.0, 0.0, 0.0, 1.0])
     w = np.array([2.0, 1.0, 1.0, 1.0])
     repeated = np.array([1.0, 1.0, 2.0, 3.0, 10.0])
-    assert stats._rate(hits, w)[1] == pytest.approx(3 / 5)
-    assert stats._quantile(values, w, 0.5)[1] == pytest.approx(
-        stats._quantile(repeated, np.ones(5), 0.5)[1])
-    n, p, se = stats._rate(np.ones(4), np.ones(4))
+    assert weighted_rate(hits, w)[1] == pytest.approx(3 / 5)
+    assert weighted_quantile(values, w, 0.5)[1] == pytest.approx(
+        weighted_quantile(repeated, np.ones(5), 0.5)[1])
+    n, p, se = weighted_rate(np.ones(4), np.ones(4))
     assert (n, p) == (4, 1.0) and se == pytest.approx(0.125)     # floored: never exact
 
 
@@ -256,27 +264,25 @@ def test_composition_weights_give_the_references_mix() -> None:
     def records(distance, occlusion, n_frames):
         n = len(distance)
         nan = np.full(n, np.nan)
-        return stats.DetectionRecords(
+        return DetectionRecords(
             np.asarray(distance, float), np.asarray(occlusion), np.zeros(n), np.full(n, 50.0),
             np.ones(n, bool), nan, nan, nan, nan, nan, nan, np.zeros(n, bool),
             np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros(0, np.int64), n_frames)
 
     ref = records([15, 15, 15, 35, 75], [0, 0, 0, 2, 0], 10)
     sim = records([12, 35, 35, 36], [0, 2, 2, 2], 2)
-    w, coverage = stats.composition_weights(sim, ref)
+    w, coverage = composition_weights(sim, ref)
     np.testing.assert_allclose(w, [3 / 10 / (1 / 2), 1 / 10 / (3 / 2), 1 / 10 / (3 / 2),
                                    1 / 10 / (3 / 2)])
     assert coverage == pytest.approx(4 / 5)
 
 
 def test_compare_tables_judges_each_bin_by_its_tolerance() -> None:
-    ref = stats.DetectorTables((stats.Row("t", "a", 100, 0.5, 0.01),
-                                stats.Row("t", "b", 100, 0.5, 0.01),
-                                stats.Row("t", "c", 5, 0.5, 0.01)))
-    other = stats.DetectorTables((stats.Row("t", "a", 100, 0.56, 0.01),
-                                  stats.Row("t", "b", 100, 0.62, 0.01),
-                                  stats.Row("t", "c", 100, 0.9, 0.01)))
-    bins = stats.compare_tables(ref, other, {"t": stats.Tolerance(0.05, k_se=1.0, min_n=10)})
+    ref = DetectorTables((Row("t", "a", 100, 0.5, 0.01), Row("t", "b", 100, 0.5, 0.01),
+                          Row("t", "c", 5, 0.5, 0.01)))
+    other = DetectorTables((Row("t", "a", 100, 0.56, 0.01), Row("t", "b", 100, 0.62, 0.01),
+                            Row("t", "c", 100, 0.9, 0.01)))
+    bins = compare_tables(ref, other, {"t": Tolerance(0.05, k_se=1.0, min_n=10)})
     assert [(c.bin, c.compared, c.ok) for c in bins] == [
         ("a", True, True), ("b", True, False), ("c", False, True)]
     assert bins[0].allowed == pytest.approx(0.05 + np.hypot(0.01, 0.01))

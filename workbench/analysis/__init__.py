@@ -13,7 +13,8 @@
 - :mod:`.conditions`, :mod:`.histograms`: the conditions of an error, their bins and tables.
 - :mod:`.links`: the candidate links of the final solves as one table, judged against the GT.
 - :mod:`.blame`, :mod:`.margins`: oracle re-solves and decision margins.
-- :mod:`.detector_stats`: how a detector behaves against the labels (recall by condition,
-  scores, box errors, false positives), for any labels and detections: PointRCNN on KITTI and
-  the simulated detector alike.
+- :mod:`.detector_records`, :mod:`.detector_tables`, :mod:`.detector_comparison`: how a
+  detector behaves against the labels, for any labels and detections (PointRCNN on KITTI and
+  the simulated detector alike): what it did per object and detection, the binned tables
+  (recall by condition, scores, box errors, false positives), two detectors' tables compared.
 """

@@ -1,6 +1,6 @@
 """Fit the simulated detector (:mod:`workbench.sim.detector`) to a real detector's behaviour.
 
-The measurement is :mod:`workbench.analysis.detector_stats` (one function for any labels and
+The measurement is :mod:`workbench.analysis.detector_records` (one function for any labels and
 detections); this module adds what only a generated world has: its per-object conditions
 (``sim_truth/00NN.csv``: occluded fraction, LIDAR points, darkness) and lighting
 (``scenes.json``), from which the detector can be *redrawn* with candidate parameters without
@@ -53,7 +53,16 @@ from tracker.calib import load_calib
 from tracker.classes import tracked_class
 from tracker.geometry import KITTI_IMAGE_WH
 from tracker.kitti import load_detections, load_tracking_file
-from workbench.analysis import detector_stats as stats
+from workbench.analysis.detector_records import DetectionRecords, measure_folder, measure_sequence
+from workbench.analysis.detector_tables import (
+    HEIGHT,
+    N_CELLS,
+    TRUNCATION,
+    cells_of,
+    composition_cells,
+    weighted_quantile,
+    weighted_rate,
+)
 from workbench.sim import detector
 from workbench.sim.detector import ClassModel, DetectorConfig
 from workbench.sim.world import IMU_HEIGHT_M
@@ -164,7 +173,7 @@ def redetect(seq: WorldSequence, config: DetectorConfig = detector.POINTRCNN_LIK
 
 
 def measure_world(seqs: Sequence[WorldSequence], cls: str = "Car",
-                  config: DetectorConfig | None = None) -> stats.DetectionRecords:
+                  config: DetectorConfig | None = None) -> DetectionRecords:
     """Records of ``cls`` on generated sequences: their own detection files
     (``detections/sim/{cls}``) when ``config`` is None, else :func:`redetect` with it."""
     parts = []
@@ -174,19 +183,19 @@ def measure_world(seqs: Sequence[WorldSequence], cls: str = "Car",
                                    / f"{seq.name}.txt")
         else:
             dets = redetect(seq, config)
-        parts.append(stats.measure_sequence(seq.labels, dets, seq.n_frames, seq.P2, cls))
-    return stats.DetectionRecords.concatenate(parts)
+        parts.append(measure_sequence(seq.labels, dets, seq.n_frames, seq.P2, cls))
+    return DetectionRecords.concatenate(parts)
 
 
 def measure_kitti(root: str | Path, cls: str = "Car", names: Sequence[str] | None = None,
-                  detector_name: str = "pointrcnn") -> stats.DetectionRecords:
+                  detector_name: str = "pointrcnn") -> DetectionRecords:
     """Records of ``cls`` on the labelled sequences of a KITTI root (default: every sequence
     with a label file; ten on ``../shared/kitti``) with the detections of
     ``root/detections/{detector_name}/{cls}``."""
     root = Path(root)
     if names is None:
         names = sorted(p.stem for p in (root / "training" / "label_02").glob("*.txt"))
-    return stats.measure_folder(root, root / "detections" / detector_name
+    return measure_folder(root, root / "detections" / detector_name
                                 / tracked_class(cls).name, names, cls)
 
 
@@ -220,7 +229,7 @@ class Design:
                    cat(lambda s: s.truth["darkness"]), cat(lambda s: s.objects.height_px), name)
 
     @classmethod
-    def stand_ins(cls, ref: stats.DetectionRecords, name: str, rows: np.ndarray,
+    def stand_ins(cls, ref: DetectionRecords, name: str, rows: np.ndarray,
                   level_fraction: Sequence[float]) -> Design:
         """Reference objects ``rows`` (occlusion levels 0-2) as design rows: their distance,
         truncation and height, the occluded fraction ``level_fraction[level]``, no darkness
@@ -238,7 +247,7 @@ class Design:
                    parts[0].class_name)
 
     @classmethod
-    def for_fit(cls, seqs: Sequence[WorldSequence], ref: stats.DetectionRecords, name: str,
+    def for_fit(cls, seqs: Sequence[WorldSequence], ref: DetectionRecords, name: str,
                 min_rows: int = 10) -> Design:
         """The world's objects of class ``name``, and for every distance x occlusion cell
         (levels 0-2) where the world has fewer than ``min_rows`` of them, the reference's
@@ -252,9 +261,9 @@ class Design:
         level = np.concatenate([s.truth["occlusion"] for s in seqs])
         level_fraction = [float(np.median(frac[level == k])) if (level == k).any() else x
                           for k, x in enumerate((0.05, 0.3, 0.7))]
-        ref_cells = np.where(ref.gt_occlusion <= 2, stats.composition_cells(ref), -1)
+        ref_cells = np.where(ref.gt_occlusion <= 2, composition_cells(ref), -1)
         cells = world.cells()
-        have = np.bincount(cells[cells >= 0], minlength=stats.N_CELLS)
+        have = np.bincount(cells[cells >= 0], minlength=N_CELLS)
         thin = np.flatnonzero(have < min_rows)
         rows = np.flatnonzero(np.isin(ref_cells, thin) & (ref_cells >= 0))
         if not len(rows):
@@ -262,8 +271,9 @@ class Design:
         return cls.concatenate([world, cls.stand_ins(ref, name, rows, level_fraction)])
 
     def cells(self) -> np.ndarray:
-        """(N,) distance bin x occlusion level cell (:func:`stats.cells_of`)."""
-        return stats.cells_of(self.distance_m, self.occlusion)
+        """(N,) distance bin x occlusion level cell
+        (:func:`workbench.analysis.detector_tables.cells_of`)."""
+        return cells_of(self.distance_m, self.occlusion)
 
 
 @dataclass(frozen=True)
@@ -369,24 +379,24 @@ def _fit(loss_of_model, model: ClassModel, names: Sequence[str], smooth: bool) -
     return _with(model, names, x)
 
 
-def fit_detection(design: Design, ref: stats.DetectionRecords, model: ClassModel,
+def fit_detection(design: Design, ref: DetectionRecords, model: ClassModel,
                   fixed: Sequence[str] = ()) -> ClassModel:
     """Stage 1: the detection-probability parameters (module docstring), less ``fixed``."""
-    cells = stats.composition_cells(ref)
+    cells = composition_cells(ref)
     ones = np.ones(ref.num_labels)
     hit = ref.gt_detected.astype(float)
     seen_ref, seen_sim = ref.gt_occlusion <= 2, design.occlusion <= 2
     sim_cells = design.cells()
     targets = _cell_targets(np.where(ref.gt_occlusion <= 2, cells, -1),
-                            np.where(seen_sim, sim_cells, -1), hit, ones, stats._rate, 30, 10)
-    trunc_ref = np.where(seen_ref, stats.TRUNCATION.bin_index(ref.gt_truncation), -1)
-    trunc_sim = np.where(seen_sim, stats.TRUNCATION.bin_index(design.truncation), -1)
-    targets += _cell_targets(trunc_ref, trunc_sim, hit, ones, stats._rate, 30, 10)
-    h_ref = np.where(seen_ref, stats.HEIGHT.bin_index(ref.gt_height_px) * 3
+                            np.where(seen_sim, sim_cells, -1), hit, ones, weighted_rate, 30, 10)
+    trunc_ref = np.where(seen_ref, TRUNCATION.bin_index(ref.gt_truncation), -1)
+    trunc_sim = np.where(seen_sim, TRUNCATION.bin_index(design.truncation), -1)
+    targets += _cell_targets(trunc_ref, trunc_sim, hit, ones, weighted_rate, 30, 10)
+    h_ref = np.where(seen_ref, HEIGHT.bin_index(ref.gt_height_px) * 3
                      + np.clip(ref.gt_occlusion, 0, 2), -1)
-    h_sim = np.where(seen_sim, stats.HEIGHT.bin_index(design.height_px) * 3
+    h_sim = np.where(seen_sim, HEIGHT.bin_index(design.height_px) * 3
                      + np.clip(design.occlusion, 0, 2), -1)
-    targets += _cell_targets(h_ref, h_sim, hit, ones, stats._rate, 30, 10)
+    targets += _cell_targets(h_ref, h_sim, hit, ones, weighted_rate, 30, 10)
 
     def loss(m: ClassModel) -> float:
         p = _p_detect(design, m)
@@ -411,23 +421,23 @@ def _stratified(n: int, k: int = _K, seed: int = 0) -> np.ndarray:
     return np.take_along_axis(u, rng.permuted(np.tile(np.arange(k), (n, 1)), axis=1), axis=1)
 
 
-def _quantile_targets(design: Design, ref: stats.DetectionRecords, values: np.ndarray,
+def _quantile_targets(design: Design, ref: DetectionRecords, values: np.ndarray,
                       qs: Sequence[float], min_ref: int = 30) -> list[tuple[Target, float]]:
     """(target, q) per distance x occlusion cell (levels 0-2) and quantile, of the reference's
     ``values`` (per label, NaN where not detected)."""
-    cells = np.where(ref.gt_occlusion <= 2, stats.composition_cells(ref), -1)
+    cells = np.where(ref.gt_occlusion <= 2, composition_cells(ref), -1)
     sim_cells = np.where(design.occlusion <= 2, design.cells(), -1)
     out = []
     for q in qs:
         def stat(v, w, q=q):
-            return stats._quantile(v, w, q)
+            return weighted_quantile(v, w, q)
         for t in _cell_targets(cells, sim_cells, values, np.isfinite(values).astype(float),
                                stat, min_ref, 10):
             out.append((t, q))
     return out
 
 
-def fit_scores(design: Design, ref: stats.DetectionRecords, model: ClassModel,
+def fit_scores(design: Design, ref: DetectionRecords, model: ClassModel,
                fixed: Sequence[str] = ()) -> ClassModel:
     """Stage 2: the score parameters (module docstring), less ``fixed``."""
     targets = _quantile_targets(design, ref, ref.gt_score, (0.1, 0.5, 0.9))
@@ -449,7 +459,7 @@ def fit_scores(design: Design, ref: stats.DetectionRecords, model: ClassModel,
     return _fit(loss, model, _free(SCORE_PARAMS, fixed), smooth=False)
 
 
-def _noise_fit(design: Design, ref: stats.DetectionRecords, model: ClassModel,
+def _noise_fit(design: Design, ref: DetectionRecords, model: ClassModel,
                names: Sequence[str], specs, predict) -> ClassModel:
     """Fit ``names`` so that ``predict(model) -> {key: (N, K) samples}`` matches the
     reference's ``specs`` = [(key, reference values per label, quantiles, floor)]."""
@@ -469,7 +479,7 @@ def _noise_fit(design: Design, ref: stats.DetectionRecords, model: ClassModel,
     return _fit(loss, model, names, smooth=False)
 
 
-def fit_noise(design: Design, ref: stats.DetectionRecords, model: ClassModel) -> ClassModel:
+def fit_noise(design: Design, ref: DetectionRecords, model: ClassModel) -> ClassModel:
     """Stage 3: position, size, yaw and flip parameters (module docstring)."""
     n = len(design.distance_m)
     rng = np.random.default_rng(2)
@@ -505,14 +515,14 @@ def fit_noise(design: Design, ref: stats.DetectionRecords, model: ClassModel) ->
     return fit_flips(design, ref, model)
 
 
-def fit_flips(design: Design, ref: stats.DetectionRecords, model: ClassModel) -> ClassModel:
+def fit_flips(design: Design, ref: DetectionRecords, model: ClassModel) -> ClassModel:
     """The flip probability (smooth: the expected flip rate of each cell)."""
     p = _p_detect(design, model)
-    cells = np.where(ref.gt_occlusion <= 2, stats.composition_cells(ref), -1)
+    cells = np.where(ref.gt_occlusion <= 2, composition_cells(ref), -1)
     sim_cells = np.where(design.occlusion <= 2, design.cells(), -1)
     targets = _cell_targets(np.where(ref.gt_detected, cells, -1), sim_cells,
                             ref.gt_yaw_flipped.astype(float), np.ones(ref.num_labels),
-                            stats._rate, 30, 10)
+                            weighted_rate, 30, 10)
 
     def loss(m: ClassModel) -> float:
         rate = detector.box_noise(design.distance_m, design.occluded_fraction, design.dark,
@@ -527,7 +537,7 @@ def fit_flips(design: Design, ref: stats.DetectionRecords, model: ClassModel) ->
     return _fit(loss, model, FLIP_PARAMS, smooth=True)
 
 
-def fit_false_positives(ref: stats.DetectionRecords, model: ClassModel) -> ClassModel:
+def fit_false_positives(ref: DetectionRecords, model: ClassModel) -> ClassModel:
     """Stage 4: false positives per frame, their Weibull score and range; duplicates."""
     background = ref.kind_mask("background")
     rate = background.sum() / max(ref.n_frames, 1)
@@ -554,7 +564,7 @@ def fit_false_positives(ref: stats.DetectionRecords, model: ClassModel) -> Class
         duplicate_prob=float(duplicates))
 
 
-def rescale_false_positives(seqs: Sequence[WorldSequence], ref: stats.DetectionRecords,
+def rescale_false_positives(seqs: Sequence[WorldSequence], ref: DetectionRecords,
                             cls: str, model: ClassModel) -> ClassModel:
     """Stage 5: scale the false-positive rate so that the redrawn world has the reference's
     background detections per frame (some drawn false boxes fall on labelled objects and are
@@ -569,7 +579,7 @@ def rescale_false_positives(seqs: Sequence[WorldSequence], ref: stats.DetectionR
         model.false_positives_per_frame * want / have))
 
 
-def fit_class(seqs: Sequence[WorldSequence], ref: stats.DetectionRecords, cls: str,
+def fit_class(seqs: Sequence[WorldSequence], ref: DetectionRecords, cls: str,
               model: ClassModel, sparse: bool | None = None) -> ClassModel:
     """All stages for one class, starting from ``model``; ``sparse`` (default: fewer than 5000
     reference objects) fixes the shape parameters of :data:`SPARSE_FIXED`."""

@@ -41,7 +41,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from workbench.analysis import detector_stats as stats
+    from workbench.analysis.detector_comparison import COMPARED_TABLES, Tolerance, compare_tables
+    from workbench.analysis.detector_tables import composition_weights, detector_tables
     from workbench.sim import calibration, detector
 
     seqs = calibration.load_world(args.world)
@@ -53,11 +54,10 @@ def _run(args: argparse.Namespace) -> int:
         config = config.with_model(cls, model)
         print(calibration.model_source(f"POINTRCNN_{cls.upper()}", model))
         rec = calibration.measure_world(seqs, cls, config)
-        weights, coverage = stats.composition_weights(rec, ref)
-        bins = stats.compare_tables(stats.detector_tables(ref),
-                                    stats.detector_tables(rec, weights),
-                                    {name: stats.Tolerance(0.0, k_se=1.0, min_n=20)
-                                     for name in stats.COMPARED_TABLES})
+        weights, coverage = composition_weights(rec, ref)
+        bins = compare_tables(detector_tables(ref), detector_tables(rec, weights),
+                              {name: Tolerance(0.0, k_se=1.0, min_n=20)
+                               for name in COMPARED_TABLES})
         bins = sorted((c for c in bins if c.compared), key=lambda c: -c.excess)
         print(f"# {cls}: KITTI objects covered {coverage:.3f}; largest residuals in standard "
               f"errors:")
