@@ -7,7 +7,7 @@ the camera sees it), truncated fraction ``trunc`` (of its projected box outside 
 ``dark`` (:func:`darkness`: how poorly it is lit and exposed) and its LIDAR points ``pts``.
 Every parameter is per class (:class:`ClassModel`); :data:`POINTRCNN_LIKE`, the default, was
 fitted to PointRCNN's detections on the ten KITTI train sequences of ``../shared/kitti`` by
-:func:`workbench.sim.calibration.fit_detector` (command and residuals in that module), on the
+:func:`workbench.sim.detector_fit.fit_detector` (command and residuals in that module), on the
 daytime sequences of a generated world (seed 11, not the sample's)::
 
     P(detect) = sigmoid(base - difficulty)
@@ -22,7 +22,7 @@ points term only matters below 9 LIDAR points (an object the LIDAR does not see)
 detector hardly depends on the world's LIDAR density. Pedestrians and cyclists fall off much
 sooner (PointRCNN finds half of the pedestrians at 20-30 m, a third of the cyclists at
 30-40 m); with a tenth of KITTI's cars to fit to, their shape terms are fixed (no
-``farther``, ``occlusion_power`` 1; :data:`workbench.sim.calibration.SPARSE_FIXED`). Van labels
+``farther``, ``occlusion_power`` 1; :data:`workbench.sim.detector_fit.SPARSE_FIXED`). Van labels
 are detected with the car model (PointRCNN's Car detections match 1430 of KITTI's 2001 van
 labels; the devkit ignores them, so this is not fitted).
 
@@ -71,7 +71,7 @@ Random numbers: the objects draw one fixed block (:data:`_UNIFORMS` uniforms and
 :data:`_NORMALS` normals per object, in label order) from a stream of their own and the false
 positives draw from a separate one (both spawned from the frame's generator), so no outcome (a
 miss, a duplicate, a parameter change) shifts any other object's draws; a refit on the same
-conditions (:mod:`workbench.sim.calibration`) sees the same noise for every candidate parameter
+conditions (:mod:`workbench.sim.detector_fit`) sees the same noise for every candidate parameter
 set.
 """
 
@@ -152,7 +152,7 @@ class ClassModel:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
-#: Fitted to PointRCNN on KITTI (see the module docstring and workbench.sim.calibration).
+#: Fitted to PointRCNN on KITTI (see the module docstring and workbench.sim.detector_fit).
 POINTRCNN_CAR = ClassModel(
     base=4.64, far=0.1008, farther=0.01447, occlusion=3.382, occlusion_power=1.373,
     truncation=6.042, score_near=12.82, score_per_m=0.2538, score_flatten_per_m=0.07303,

@@ -1,5 +1,5 @@
 """The command ``python -m workbench.sim.fit_detector``: fit the simulated detector to PointRCNN
-on KITTI (:mod:`workbench.sim.calibration`).
+on KITTI (:mod:`workbench.sim.detector_fit`).
 
 Usage::
 
@@ -43,16 +43,16 @@ def main(argv: list[str] | None = None) -> int:
 def _run(args: argparse.Namespace) -> int:
     from workbench.analysis.detector_comparison import COMPARED_TABLES, Tolerance, compare_tables
     from workbench.analysis.detector_tables import composition_weights, detector_tables
-    from workbench.sim import calibration, detector
+    from workbench.sim import calibration, detector, detector_fit
 
     seqs = calibration.load_world(args.world)
     config = detector.POINTRCNN_LIKE
     for cls in args.cls:
         print(f"fitting {cls} on {len(seqs)} daytime sequences of {args.world}", file=sys.stderr)
         ref = calibration.measure_kitti(args.kitti, cls)
-        model = calibration.fit_class(seqs, ref, cls, config.model(cls))
+        model = detector_fit.fit_class(seqs, ref, cls, config.model(cls))
         config = config.with_model(cls, model)
-        print(calibration.model_source(f"POINTRCNN_{cls.upper()}", model))
+        print(detector_fit.model_source(f"POINTRCNN_{cls.upper()}", model))
         rec = calibration.measure_world(seqs, cls, config)
         weights, coverage = composition_weights(rec, ref)
         bins = compare_tables(detector_tables(ref), detector_tables(rec, weights),
