@@ -59,7 +59,8 @@ from workbench.analysis.decisions import DetectionDecisions, detection_of_track_
 from workbench.analysis.errors import per_event_columns
 from workbench.analysis.links import LinkTable
 from workbench.analysis.run import RunData
-from workbench.analysis.run_index import RunIndex
+from workbench.analysis.run_index import LOOSE_IOU, RunIndex, detection_fields
+from workbench.analysis.switches import explain_switch
 from workbench.analysis.words import flip_words, iou_words, rejected_words, theta_det_words
 
 #: Cause key -> meaning.
@@ -85,9 +86,6 @@ CAUSES = {
                     "IoU threshold",
     "no_tracker_record": "saved results: no tracker decisions to inspect",
 }
-#: A detection matching no object at IoU >= 0.5 that overlaps one above this is a loose box of
-#: that object (not a false detection) when judging links.
-LOOSE_IOU = 0.1
 #: The columns :func:`explain_events` fills (the table's per-event columns but the detection
 #: rule's and the blame's and margins').
 EXPLANATION_COLUMNS = tuple(f.name for f in per_event_columns() if f.name not in (
@@ -117,8 +115,6 @@ def explain_events(run: RunData, records: ErrorRecords, events: ErrorRecords,
         link_margin: ``(src, dst) -> flip margin`` of a candidate link
             (:class:`workbench.analysis.margins.LinkMargins`), or None without margins.
     """
-    from workbench.analysis.switches import explain_switch
-
     decisions = decisions if decisions is not None else DetectionDecisions.from_run(run)
     links = links if links is not None else LinkTable.from_tracking(run.tracking)
     if track_rows is None:
@@ -144,14 +140,6 @@ def explain_events(run: RunData, records: ErrorRecords, events: ErrorRecords,
         for name, value in values.items():
             columns[name][i] = value
     return columns
-
-
-def detection_fields(index: RunIndex, d: int) -> dict:
-    """The ``det_*`` columns of detection d (its score and the tracker's decision on it)."""
-    dec = index.dec
-    return {"det_score": float(index.dets.score[d]), "det_theta": float(dec.theta[d]),
-            "det_lp": float(dec.lp_value[d]), "det_reduced_cost": float(dec.reduced_cost[d]),
-            "det_track_id": int(dec.track_id[d])}
 
 
 # --------------------------------------------------------------------------------------- FN
@@ -271,18 +259,3 @@ def _explain_fp(index: RunIndex, event: dict) -> dict:
                       f"smoothing moved the track's box to IoU {iou_words(box_iou)}", **out)
     return result("unmatched_box", f"det {d} shows gt {g}, the evaluator did not match it",
                   f"{seen} shows gt {g}{second} but the evaluator did not match it", **out)
-
-
-def object_of(index: RunIndex, d: int) -> tuple[int, str]:
-    """The object detection d shows (its associated gt; else the object it overlaps at the
-    association's IoU, whose association took another detection: a second detection of it;
-    else the object it overlaps with IoU > :data:`LOOSE_IOU`: a loose box), and words for it."""
-    g = int(index.det_gt[d])
-    if g >= 0:
-        return g, f"gt {g}"
-    best, which = index.best_object(index.dets.box2d_px[d], int(index.dets.frame[d]))
-    if best >= ASSOCIATION_IOU:
-        return which, f"a second detection of gt {which}, IoU {iou_words(best)}"
-    if best > LOOSE_IOU:
-        return which, f"loose box on gt {which}, IoU {iou_words(best)}"
-    return -1, "no object: a false detection"

@@ -5,7 +5,10 @@ answers the questions an explanation asks: which detection shows object g at fra
 track the evaluator matched to g, which detections a track holds, which link was chosen into a
 detection, which candidate joins two detections, and the best overlaps of a box. Ids as in
 :mod:`workbench.analysis.decisions` (``det`` = detection row, ``gt`` = label track id,
-``track`` = output track id, -1 = none).
+``track`` = output track id, -1 = none). Both kinds of explanation (:mod:`.explain` for FN and
+FP, :mod:`.switches` for IDS and FRAG) use :func:`detection_fields` (a detection's ``det_*``
+columns) and :func:`object_of` (the object a detection shows, in words), which live here so
+that the imports run one way (explain imports switches, neither is imported back).
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from tracker.association import IOU_MIN as ASSOCIATION_IOU
 from tracker.classes import tracked_class
 from tracker.geometry import iou_2d
 from tracker.metrics import ErrorRecords
@@ -21,6 +25,11 @@ from workbench.analysis.decisions import DetectionDecisions
 from workbench.analysis.events import MATCHED, frame_slices
 from workbench.analysis.links import LinkTable
 from workbench.analysis.run import RunData
+from workbench.analysis.words import iou_words
+
+#: A detection matching no object at IoU >= 0.5 that overlaps one above this is a loose box of
+#: that object (not a false detection) when judging links.
+LOOSE_IOU = 0.1
 
 
 class RunIndex:
@@ -161,6 +170,29 @@ class RunIndex:
                 after = d
                 break
         return before, after
+
+
+def detection_fields(index: RunIndex, d: int) -> dict:
+    """The ``det_*`` columns of detection d (its score and the tracker's decision on it)."""
+    dec = index.dec
+    return {"det_score": float(index.dets.score[d]), "det_theta": float(dec.theta[d]),
+            "det_lp": float(dec.lp_value[d]), "det_reduced_cost": float(dec.reduced_cost[d]),
+            "det_track_id": int(dec.track_id[d])}
+
+
+def object_of(index: RunIndex, d: int) -> tuple[int, str]:
+    """The object detection d shows (its associated gt; else the object it overlaps at the
+    association's IoU, whose association took another detection: a second detection of it;
+    else the object it overlaps with IoU > :data:`LOOSE_IOU`: a loose box), and words for it."""
+    g = int(index.det_gt[d])
+    if g >= 0:
+        return g, f"gt {g}"
+    best, which = index.best_object(index.dets.box2d_px[d], int(index.dets.frame[d]))
+    if best >= ASSOCIATION_IOU:
+        return which, f"a second detection of gt {which}, IoU {iou_words(best)}"
+    if best > LOOSE_IOU:
+        return which, f"loose box on gt {which}, IoU {iou_words(best)}"
+    return -1, "no object: a false detection"
 
 
 def _unknown_margin(src: int, dst: int) -> float:

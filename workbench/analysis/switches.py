@@ -34,8 +34,7 @@ from __future__ import annotations
 import numpy as np
 
 from tracker.geometry import iou_2d
-from workbench.analysis.explain import detection_fields, object_of
-from workbench.analysis.run_index import RunIndex
+from workbench.analysis.run_index import RunIndex, detection_fields, object_of
 from workbench.analysis.words import flip_words, frame_list, iou_words, rejected_words
 
 
