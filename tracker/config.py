@@ -55,6 +55,10 @@ class TrackerConfig:
     velocity_span:       frames on each side of a detection used for its velocity estimate;
                          1..:data:`~tracker.postprocess.MAX_SPAN_FRAMES`.
     use_ego_motion:      compensate ego-motion with the sequence's oxts poses when present.
+    estimate_ego_motion: where a sequence has no oxts, compensate with the ego-motion
+                         estimated from its detections (:mod:`tracker.egomotion`); only with
+                         ``use_ego_motion``. Off in the shipped models (measured:
+                         docs/experiments.md).
     min_score:           detections scoring below this are dropped before building the graph;
                          None keeps every detection; else within
                          +-:data:`~tracker.boxes.MAX_ABS_SCORE`.
@@ -71,6 +75,7 @@ class TrackerConfig:
     first_pass_max_gap: int = 2
     velocity_span: int = 2
     use_ego_motion: bool = True
+    estimate_ego_motion: bool = False
     min_score: float | None = None
     postprocess: PostprocessConfig = field(default_factory=PostprocessConfig)
 
@@ -93,6 +98,9 @@ class TrackerConfig:
         check_int("first_pass_max_gap", self.first_pass_max_gap, 1, MAX_GAP_FRAMES)
         check_int("velocity_span", self.velocity_span, 1, MAX_SPAN_FRAMES)
         check_bool("use_ego_motion", self.use_ego_motion)
+        check_bool("estimate_ego_motion", self.estimate_ego_motion)
+        if self.estimate_ego_motion and not self.use_ego_motion:
+            raise ConfigError("estimate_ego_motion needs use_ego_motion")
         if self.min_score is not None:
             check_number("min_score", self.min_score, -MAX_ABS_SCORE, maximum=MAX_ABS_SCORE)
         if not isinstance(self.postprocess, PostprocessConfig):

@@ -131,7 +131,7 @@ class Tracker:
 
         ``progress(n_frames)`` is called as windows complete.
         """
-        sensors = SequenceSensors.from_sequence(seq, self.config.use_ego_motion)
+        sensors = SequenceSensors.for_tracking(seq, self.config)
         return self.track_detections(seq.detections, seq.num_frames, sensors.T_world_from_cam,
                                      progress, sensors)
 

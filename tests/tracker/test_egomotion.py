@@ -88,3 +88,35 @@ def test_the_estimate_follows_the_sample_worlds_true_oxts():
     error_deg = np.degrees(np.abs(motions[:, 0] - true[:, 0]))
     assert np.median(error_m) < 0.1 and np.percentile(error_m, 95) < 0.2
     assert np.median(error_deg) < 0.1 and np.percentile(error_deg, 95) < 0.3
+
+
+def test_the_tracker_estimates_where_asked_and_only_without_oxts(tmp_path):
+    """TrackerConfig.estimate_ego_motion: a sequence without oxts gets estimated poses (close
+    to the true ones it lacks), one with oxts keeps them, and without the setting nothing is
+    estimated; the setting needs use_ego_motion."""
+    import shutil
+
+    from tracker.config import TrackerConfig
+    from tracker.costs import SequenceSensors
+    from tracker.errors import ConfigError
+    from tracker.sequence import Sequence
+    from workbench.sim.sample_data import ensure_sample_data
+
+    root = ensure_sample_data()
+    copy = tmp_path / "no_oxts"
+    for part in ("calib", "label_02"):
+        shutil.copytree(root / "training" / part, copy / "training" / part)
+    shutil.copy(root / "training" / "seqmap.txt", copy / "training" / "seqmap.txt")
+    dets = root / "detections" / "sim" / "Car"
+    with_oxts, without = Sequence(root, "0000", dets), Sequence(copy, "0000", dets)
+    on = TrackerConfig(estimate_ego_motion=True)
+    assert SequenceSensors.for_tracking(without, TrackerConfig()).T_world_from_cam is None
+    assert SequenceSensors.for_tracking(with_oxts, on).T_world_from_cam is \
+        with_oxts.T_world_from_cam
+    estimated = SequenceSensors.for_tracking(without, on).T_world_from_cam
+    true = with_oxts.T_world_from_cam
+    last = np.linalg.inv(true[0]) @ true[-1]            # the true last pose from frame 0
+    drift = np.linalg.norm(last[[0, 2], 3] - estimated[-1][[0, 2], 3])
+    assert estimated.shape == true.shape and drift < 3.0      # over about 75 m driven
+    with pytest.raises(ConfigError, match="estimate_ego_motion needs use_ego_motion"):
+        TrackerConfig(use_ego_motion=False, estimate_ego_motion=True)

@@ -32,6 +32,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--cls", default="Car", help="class (any case)")
     parser.add_argument("--seqs", default=None)
     parser.add_argument("--quick", action="store_true", help="a small grid (for smoke tests)")
+    parser.add_argument("--estimate-ego-motion", action="store_true",
+                        help="where a sequence has no oxts, compensate the ego-motion estimated "
+                             "from its detections (tracker/egomotion.py); the model keeps it")
     return parser
 
 
@@ -66,9 +69,11 @@ def _run(args: argparse.Namespace) -> int:
     check_output_file(args.out, overwrite=args.overwrite, is_own=is_model_file,
                       what="a model file")
     names = sequence_names(args.seqs, list_sequences(args.data))
-    sequences = load_sequences(args.data, args.dets, names, cls)
+    sequences = load_sequences(args.data, args.dets, names, cls,
+                               estimate_ego_motion=args.estimate_ego_motion)
     names = [s.name for s in sequences]
-    config = TrackerConfig(cls=cls, graph=GraphConfig(max_gap=fit.DEFAULT_MAX_GAP))
+    config = TrackerConfig(cls=cls, graph=GraphConfig(max_gap=fit.DEFAULT_MAX_GAP),
+                           estimate_ego_motion=args.estimate_ego_motion)
     model = fit.fit_cost_model(sequences, replace(config.graph, max_gap=fit.LINK_FIT_MAX_GAP))
     print("fitted det " + ", ".join(f"{n} {w:.3f}" for n, w in zip(
         DET_FEATURE_NAMES, model.det_weights, strict=True))

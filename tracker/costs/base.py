@@ -63,8 +63,9 @@ class SequenceSensors:
     """What a sequence offers a cost model beyond its boxes (the appearance / view inputs).
 
     P2: (3, 4) projection of rectified camera coordinates into image_02 pixels, or None.
-    T_world_from_cam: (F, 4, 4) per-frame camera poses (oxts), or None without oxts (or when
-        ego-motion compensation is off): pairs of boxes are then drawn without ego motion.
+    T_world_from_cam: (F, 4, 4) per-frame camera poses (oxts, or estimated from the detections
+        where asked), or None without them (or when ego-motion compensation is off): pairs of
+        boxes are then drawn without ego motion.
     image: ``image(frame) -> (375, 1242, 3) uint8 RGB`` or None when the frame has no image;
         None when the sequence has no images at all.
     """
@@ -74,15 +75,30 @@ class SequenceSensors:
     image: Callable[[int], np.ndarray | None] | None = None
 
     @classmethod
-    def from_sequence(cls, seq, use_ego_motion: bool = True) -> SequenceSensors:
-        """The sensors of a :class:`tracker.sequence.Sequence` (images read lazily per frame)."""
+    def from_sequence(cls, seq, use_ego_motion: bool = True,
+                      estimate_from: str | None = None) -> SequenceSensors:
+        """The sensors of a :class:`tracker.sequence.Sequence` (images read lazily per frame).
+
+        ``estimate_from``: a class name: without oxts, the poses are estimated from the
+        sequence's detections of that class (:func:`tracker.egomotion.estimate_poses`)."""
         def image(frame: int) -> np.ndarray | None:
             return seq.frame(frame).image()
 
         has_images = bool(seq.sensors.get("image_02", False))
-        return cls(P2=seq.calib.P2,
-                   T_world_from_cam=seq.T_world_from_cam if use_ego_motion else None,
+        poses = seq.T_world_from_cam if use_ego_motion else None
+        if poses is None and use_ego_motion and estimate_from is not None:
+            from tracker.egomotion import estimate_poses
+
+            poses = estimate_poses(seq.detections.of_class(estimate_from), seq.num_frames)
+        return cls(P2=seq.calib.P2, T_world_from_cam=poses,
                    image=image if has_images else None)
+
+    @classmethod
+    def for_tracking(cls, seq, config) -> SequenceSensors:
+        """The sensors as the tracker uses them under ``config`` (a
+        :class:`~tracker.config.TrackerConfig`: its ego-motion settings)."""
+        return cls.from_sequence(seq, config.use_ego_motion,
+                                 config.cls if config.estimate_ego_motion else None)
 
 
 @dataclass(frozen=True, eq=False)

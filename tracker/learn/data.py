@@ -68,13 +68,15 @@ class LabelledSequence:
 
 
 def load_sequences(root: str | Path, dets_dir: str | Path, names: Iterable[str] | None = None,
-                   cls: str = "Car", crop_px: int | None = None, use_ego_motion: bool = True
-                   ) -> list[LabelledSequence]:
+                   cls: str = "Car", crop_px: int | None = None, use_ego_motion: bool = True,
+                   estimate_ego_motion: bool = False) -> list[LabelledSequence]:
     """The labelled sequences that fitting, training and the matching evaluation learn from.
 
     ``names`` default to every sequence with both labels and detections; crops of ``crop_px``
-    where images exist. DataError (one line naming the file) for: a missing detection folder
-    or file, and no supervision (:func:`require_supervision`), before any detections are read.
+    where images exist; ``estimate_ego_motion``: poses estimated from the detections where a
+    sequence has no oxts (:class:`tracker.config.TrackerConfig`). DataError (one line naming
+    the file) for: a missing detection folder or file, and no supervision
+    (:func:`require_supervision`), before any detections are read.
     """
     root, dets_dir = Path(root), Path(dets_dir)
     if not dets_dir.is_dir():
@@ -96,7 +98,8 @@ def load_sequences(root: str | Path, dets_dir: str | Path, names: Iterable[str] 
         dets = dets[np.argsort(dets.frame, kind="stable")]
         gt_id, neutral = match_to_ground_truth(dets, seq.gt, cls)
         ignored = devkit_ignored(dets, seq.gt, gt_id, neutral, seq.num_frames)
-        sensors = SequenceSensors.from_sequence(seq, use_ego_motion)
+        sensors = SequenceSensors.from_sequence(seq, use_ego_motion,
+                                                cls if estimate_ego_motion else None)
         out.append(LabelledSequence(seq.name, dets, seq.gt, seq.num_frames, gt_id, neutral,
                                     ignored, detection_inputs(dets, sensors, crop_px), sensors,
                                     root, dets_dir))

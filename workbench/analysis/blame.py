@@ -113,7 +113,7 @@ def candidate_graphs(run: RunData, model: CostModel) -> list[CandidateGraph]:
         raise ValueError("blame needs the tracker's window records (not saved --results)")
     cfg = run.config
     # The inputs the tracker gave the model (images, calibration, poses), as track_sequence.
-    sensors = SequenceSensors.from_sequence(run.sequence, cfg.use_ego_motion)
+    sensors = SequenceSensors.for_tracking(run.sequence, cfg)
     poses = sensors.T_world_from_cam
     out = []
     for index, w in enumerate(run.tracking.windows):

@@ -195,7 +195,7 @@ def _track(spec: TaskSpec, result: TaskResult, window_labels: list | None = None
     if spec.windows is not None or window_labels is not None:
         plan = _sequence_plan(tracker, seq)
     if spec.windows is not None:        # a part: its windows' labels, stitched by the batch
-        sensors = SequenceSensors.from_sequence(seq, config.use_ego_motion)
+        sensors = SequenceSensors.for_tracking(seq, config)
         _maybe_kill(spec, None)
         result.extra["labels"] = [
             tracker.solve_window(plan, w, sensors.T_world_from_cam, sensors).track_id
