@@ -32,11 +32,12 @@ the same shape the oxts give, and is scored against the sample world's true oxts
 0002 (a sparse scene in a turn of up to 3 degrees a frame, three static cars or fewer; 64 of
 99 without evidence) 1.1 / 1.7 m: the estimate is only as good as the static objects in view.
 
-**Not used by the tracker yet.** With the estimate in place of the missing oxts and the
-shipped models unchanged, the KITTI train split loses (learned 87.51 -> 86.51 % MOTA, IDS 1 ->
-6; spatial 84.95 -> 82.72 %): both models were fitted on motion in the moving camera frame,
-so they need refitting on ego-compensated inputs before the estimate can be judged (issue 23,
-item 3). A platoon that stays the largest consensus for longer
+**Off in the shipped models** (``TrackerConfig.estimate_ego_motion``; ``python -m tracker.fit
+--estimate-ego-motion`` fits with it). On the KITTI train split the estimate in place of the
+missing oxts loses with the shipped models unchanged (learned 87.51 -> 86.51 % MOTA, spatial
+84.95 -> 82.72 %) and after refitting the spatial model on it (leave-one-sequence-out CV
+82.53 % against 84.67 %): PointRCNN's frame-to-frame centre noise is as large as the motion
+the estimate removes (docs/experiments.md). A platoon that stays the largest consensus for longer
 than the smoothing window is taken for the static world: the estimate is then the motion
 relative to it, which is what the tracker saw without any estimate.
 """
