@@ -120,6 +120,8 @@ def _run(args: argparse.Namespace) -> int:
         out = {method: r.error_rate for method, r in table.items()}
         out["positive_error"] = {m: r.positive_error_rate for m, r in table.items()}
         out["negative_error"] = {m: r.negative_error_rate for m, r in table.items()}
+        out["pooled_error"] = {m: r.pooled_error_rate for m, r in table.items()}
+        out["thresholds"] = {m: r.thresholds for m, r in table.items()}
         out["counts"] = counts
         out["trained_on_scored_sequences"] = trained_on_scored
         print(json.dumps(out, indent=2, allow_nan=True))
@@ -133,8 +135,13 @@ def _run(args: argparse.Namespace) -> int:
           f"{counts['negatives']} negative) between {counts['true_detections']} true "
           f"detections of {counts['sequences']} sequences; thresholds chosen on the other "
           f"sequences")
-    print(f"{'method':24s} {'error %':>8s} {'pos err %':>9s} {'neg err %':>9s} {'errors':>7s}")
+    print(f"{'method':24s} {'error %':>8s} {'pos err %':>9s} {'neg err %':>9s} {'errors':>7s}"
+          f" {'pooled %':>8s}  each sequence's best threshold")
     for method, r in table.items():
+        low, high = r.threshold_spread
         print(f"{method:24s} {100 * r.error_rate:8.2f} {100 * r.positive_error_rate:9.2f} "
-              f"{100 * r.negative_error_rate:9.2f} {r.errors:7d}")
+              f"{100 * r.negative_error_rate:9.2f} {r.errors:7d} {100 * r.pooled_error_rate:8.2f}"
+              f"  {low:.3g} .. {high:.3g}")
+    print("pooled: one threshold for all pairs together (ranking without a per-sequence "
+          "offset)")
     return 0

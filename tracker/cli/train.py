@@ -422,7 +422,8 @@ def cv_report(result, folds) -> dict[str, Any]:
     by_epoch = [result.epoch_summary(e) for e in range(result.n_epochs)]
     matching = {m: {"error": r.error_rate, "positive_error": r.positive_error_rate,
                     "negative_error": r.negative_error_rate, "pairs": r.pairs,
-                    "positives": r.positives}
+                    "positives": r.positives, "pooled_error": r.pooled_error_rate,
+                    "thresholds": r.thresholds}
                 for m, r in result.matching().items()}
     return {"folds": folds, "by_epoch": by_epoch, "best_epoch": result.best_epoch() + 1,
             "nested": result.nested(), "matching": matching,

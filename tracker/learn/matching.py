@@ -25,12 +25,19 @@ on a sequence is the one with the fewest errors on the *other* sequences' pairs
 also not have been trained on the sequence it scores (a cross-validation folder gives every
 sequence its own fold's model). Reported: errors / pairs overall, on positives and on
 negatives.
+
+**Calibration** (where a method's scores mean the same on every sequence): each sequence's own
+best threshold (``thresholds``; their spread, in the method's units, is what a threshold chosen
+on other sequences has to bridge) and ``pooled_errors``, the errors of one threshold chosen on
+all pairs together (a ranking that no per-sequence offset disturbs). A method that ranks well
+but whose best threshold moves between sequences has few pooled errors and many
+leave-one-sequence-out ones.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -157,6 +164,18 @@ class MatchingResult:
     negative_errors: int
     pairs: int
     positives: int
+    thresholds: dict[str, float] = field(default_factory=dict)
+    pooled_errors: int = 0
+
+    @property
+    def threshold_spread(self) -> tuple[float, float]:
+        """(lowest, highest) of the sequences' own best thresholds (NaN without any)."""
+        values = list(self.thresholds.values())
+        return (min(values), max(values)) if values else (float("nan"), float("nan"))
+
+    @property
+    def pooled_error_rate(self) -> float:
+        return self.pooled_errors / self.pairs if self.pairs else float("nan")
 
     @property
     def error_rate(self) -> float:
@@ -191,7 +210,12 @@ def leave_one_out_errors(scores: dict[str, np.ndarray], positive: dict[str, np.n
         pairs += len(truth)
         positives += int(truth.sum())
     errors = pos_errors + neg_errors
-    return MatchingResult(errors, pos_errors, neg_errors, pairs, positives)
+    thresholds = {n: best_threshold(scores[n], positive[n]) for n in names}
+    pooled_scores = np.concatenate([scores[n] for n in names])
+    pooled_truth = np.concatenate([positive[n] for n in names])
+    pooled_same = pooled_scores > best_threshold(pooled_scores, pooled_truth)
+    return MatchingResult(errors, pos_errors, neg_errors, pairs, positives, thresholds,
+                          int((pooled_same != pooled_truth).sum()))
 
 
 def matching_table(sequences: list[LabelledSequence], gate: GraphConfig,

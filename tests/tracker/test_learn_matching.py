@@ -1,0 +1,42 @@
+"""The matching table's thresholds (tracker.learn.matching): chosen on the other sequences,
+each sequence's own best threshold and the pooled error that separates ranking from
+calibration, on hand-built scores."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tracker.learn.matching import best_threshold, leave_one_out_errors
+
+
+def test_a_score_offset_per_sequence_misfires_left_out_but_not_pooled():
+    """Two sequences rank their pairs perfectly but on scales 3 apart: each one's threshold,
+    chosen on the other, misclassifies it whole; one threshold for both errs on one side only;
+    the own thresholds show the offset."""
+    scores = {"A": np.array([1.0, 1.2, 0.0, 0.2]), "B": np.array([4.0, 4.2, 3.0, 3.2])}
+    positive = {n: np.array([True, True, False, False]) for n in scores}
+    r = leave_one_out_errors(scores, positive)
+    assert (r.errors, r.positive_errors, r.negative_errors) == (4, 2, 2)
+    assert r.thresholds == {"A": pytest.approx(0.6), "B": pytest.approx(3.6)}
+    assert r.threshold_spread == (pytest.approx(0.6), pytest.approx(3.6))
+    assert r.pooled_errors == 2 and r.pooled_error_rate == 0.25
+
+
+def test_a_calibrated_method_loses_nothing_left_out():
+    rng = np.random.default_rng(0)
+    scores, positive = {}, {}
+    for name in ("A", "B", "C"):
+        truth = rng.random(50) < 0.7
+        scores[name] = np.where(truth, rng.uniform(1, 2, 50), rng.uniform(-2, -1, 50))
+        positive[name] = truth
+    r = leave_one_out_errors(scores, positive)
+    assert r.errors == r.pooled_errors == 0
+    low, high = r.threshold_spread
+    assert -1 <= low <= high <= 1
+
+
+def test_the_best_threshold_lies_between_the_classes():
+    assert best_threshold(np.array([0.0, 1.0, 2.0, 3.0]),
+                          np.array([False, False, True, True])) == 1.5
+    assert best_threshold(np.array([5.0, 6.0]), np.array([True, True])) == 4.0
