@@ -11,6 +11,6 @@
   workbench.annotate``; :mod:`.terminal`: stored text made safe to print.
 - :mod:`.review` (the app and its command) and :mod:`.review_server` (HTTP):
   ``python -m workbench.review``, the local review page over a report.
-- :mod:`.rerun_tags`: annotations in a replay recording; :mod:`.summary`: tags per error event
-  for the report.
+- :mod:`.summary`: tags per error event for the report. The annotations in a replay recording
+  are :mod:`workbench.replay.tags` (all Rerun code is in :mod:`workbench.replay`).
 """

@@ -18,19 +18,22 @@ class HeavyRows:
     rows a frame (the error log and table).
 
     ``add(entity, frames, arrays, nbytes, columns)`` keeps one frame's rows (``frames``: the
-    frame of each row); an entity's rows go out as one chunk once they reach the target size
-    or ``max_frames`` frames, and everything at :meth:`flush`. ``columns(list of arrays)``
-    builds the chunk's component columns from the kept frames' arrays.
+    frame of each row; ``times``: other sequence timelines of each row, e.g. the error
+    table's ``event``, the same names at every call for one entity); an entity's rows go out
+    as one chunk once they reach the target size or ``max_frames`` frames, and everything at
+    :meth:`flush`. ``columns(list of arrays)`` builds the chunk's component columns from the
+    kept frames' arrays.
     """
 
     def __init__(self, rec: rr.RecordingStream):
         self.rec = rec
-        self.pending: dict[str, tuple[list[int], list, int, object]] = {}
+        self.pending: dict[str, tuple[dict[str, list[int]], list, int, object]] = {}
 
     def add(self, entity: str, frames: list[int], arrays, nbytes: int, columns,
-            max_frames: int | None = None) -> None:
-        kept, rows, size, _ = self.pending.get(entity, ([], [], 0, columns))
-        kept.extend(frames)
+            max_frames: int | None = None, times: dict[str, list[int]] | None = None) -> None:
+        kept, rows, size, _ = self.pending.get(entity, ({}, [], 0, columns))
+        for name, values in {"frame": frames, **(times or {})}.items():
+            kept.setdefault(name, []).extend(values)
         rows.append(arrays)
         size += nbytes
         self.pending[entity] = (kept, rows, size, columns)
@@ -39,8 +42,9 @@ class HeavyRows:
             self._send(entity)
 
     def _send(self, entity: str) -> None:
-        frames, rows, _, columns = self.pending.pop(entity)
-        self.rec.send_columns(entity, indexes=[rr.TimeColumn("frame", sequence=frames)],
+        times, rows, _, columns = self.pending.pop(entity)
+        self.rec.send_columns(entity, indexes=[rr.TimeColumn(name, sequence=values)
+                                               for name, values in times.items()],
                               columns=columns(rows))
 
     def flush(self) -> None:

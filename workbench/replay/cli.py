@@ -10,8 +10,10 @@ length of the sequence.
 
 What is exposed: ``--save`` writes a file. ``--serve`` starts rerun's gRPC server on
 ``--bind`` (default 127.0.0.1, this machine only) so a viewer can connect live with
-``rerun --connect``; ``--web`` also starts rerun's web-viewer HTTP server, which in rerun-sdk
-0.41 binds every network interface (0.0.0.0) whatever ``--bind`` says.
+``rerun --connect``; ``--web`` also starts rerun's web-viewer HTTP server, on ``--bind`` too
+(rerun-sdk 0.47 binds where it is told; 0.41 bound every interface). ``--spawn`` opens a native
+viewer and, once the recording is logged, moves its time cursor to the first error, paused
+(:mod:`workbench.replay.viewer`).
 
 Reliability: every option is checked before anything is rendered or tracked (:func:`check_args`;
 a port already in use is found before the replay says it serves there). The recording is
@@ -35,16 +37,12 @@ that opens the recording in a browser (``rerun FILE`` needs a display).
 from __future__ import annotations
 
 import argparse
-import contextlib
-import errno
 import ipaddress
 import math
 import os
-import shlex
-import signal
 import socket
 import sys
-import threading
+import urllib.parse
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -53,6 +51,19 @@ from tracker.errors import DataError
 from tracker.outputs import check_output_file, remove_stale_temporaries, temporary_path
 from tracker.sequence import Sequence, check_sequence_name, list_sequences
 from workbench.replay import DEFAULT_MAX_POINTS
+from workbench.replay.recording_file import (
+    PARTIAL_SUFFIX,
+    RecordingWriteError,
+    is_complete_recording,
+    is_recording,
+    keep_cut_recording,
+    keep_partial,
+    partial_path,
+    write_failure,
+)
+from workbench.replay.viewer import free_port, jump_to_frame, linger, open_hint, spawn_viewer
+
+__all__ = ["main", "partial_path", "run"]
 
 DEFAULT_RECORDINGS = Path("recordings")
 FLUSH_EVERY_FRAMES = 100
@@ -68,8 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Replay a KITTI-format sequence through the tracker into a Rerun recording.",
         epilog="Exposure: --save writes a file only. --serve starts rerun's gRPC server on "
                "--bind (default 127.0.0.1: this machine only). --web additionally starts rerun's "
-               "web-viewer HTTP server, which binds ALL network interfaces (0.0.0.0) in "
-               "rerun-sdk 0.41.")
+               "web-viewer HTTP server on --bind.")
     parser.add_argument("--seq", default=DEFAULT_SEQUENCE,
                         help=f"sequence name (default {DEFAULT_SEQUENCE})")
     parser.add_argument("--data", type=Path, default=None,
@@ -96,14 +106,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--save", type=Path, default=None,
                         help="output .rrd (default recordings/SEQ.rrd)")
     parser.add_argument("--spawn", action="store_true",
-                        help="also open a native viewer (needs a display)")
+                        help="also open a native viewer (needs a display), paused at the "
+                             "first error")
     parser.add_argument("--serve", action="store_true",
                         help="also stream live over rerun's gRPC server; keeps serving until "
                              "Ctrl-C (or --linger seconds)")
     parser.add_argument("--bind", default="127.0.0.1", help="gRPC bind address for --serve")
     parser.add_argument("--port", type=int, default=9876, help="gRPC port for --serve (0 = any)")
     parser.add_argument("--web", action="store_true",
-                        help="with --serve, also serve the web viewer (binds 0.0.0.0!)")
+                        help="with --serve, also serve the web viewer (on --bind)")
     parser.add_argument("--web-port", type=int, default=9090)
     parser.add_argument("--linger", type=float, default=None,
                         help="with --serve: seconds to keep serving after logging "
@@ -163,13 +174,6 @@ def check_args(args: argparse.Namespace) -> None:
                           what="a Rerun recording")
 
 
-def is_recording(path: Path) -> bool:
-    """Whether ``path`` starts as a Rerun recording does (``RRF2``, rerun's file magic): the
-    only kind of file the replay replaces."""
-    with open(path, "rb") as f:
-        return f.read(4) == b"RRF2"
-
-
 def check_bind(host: str, port: int) -> None:
     """DataError unless ``host`` is an address of this machine and ``port`` is free there."""
     try:
@@ -189,21 +193,6 @@ def check_bind(host: str, port: int) -> None:
                             f"({exc.strerror})") from None
 
 
-PARTIAL_SUFFIX = ".partial.rrd"
-
-
-def partial_path(rrd: Path) -> Path:
-    """Where an interrupted recording is kept: ``recordings/0000.rrd`` ->
-    ``recordings/0000.partial.rrd``."""
-    return rrd.with_name(f"{rrd.stem}{PARTIAL_SUFFIX}")
-
-
-def free_port(host: str = "127.0.0.1") -> int:
-    with socket.socket() as s:
-        s.bind((host, 0))
-        return s.getsockname()[1]
-
-
 def main(argv: list[str] | None = None) -> int:
     """Entry point; exit codes as in :mod:`tracker.cli.common`."""
     return run_command(build_parser(), run, argv)
@@ -221,14 +210,11 @@ def run(args: argparse.Namespace) -> int:
         default_detections,
         prepare_run,
     )
-    from workbench.annotate.rerun_tags import log_annotations_from_db
     from workbench.annotate.store import default_db_path
+    from workbench.replay.blueprint import default_blueprint, fit_top_down
     from workbench.replay.logger import HISTOGRAM_NAMES, ReplayLogger
-    from workbench.replay.rerun_log import (
-        APPLICATION_ID,
-        chunk_batcher_config,
-        default_blueprint,
-    )
+    from workbench.replay.rerun_log import APPLICATION_ID, chunk_batcher_config
+    from workbench.replay.tags import log_annotations_from_db
 
     check_args(args)
     if args.results is not None and not args.results.exists():
@@ -296,20 +282,25 @@ def run(args: argparse.Namespace) -> int:
         grpc = rr.GrpcServerSink(bind_ip=args.bind,
                                  port=args.port if args.port else free_port(args.bind))
         sinks.append(grpc)
+    viewer_url = None
     if args.spawn:
-        sinks.extend(spawn_viewer(args.memory_limit))
+        spawned, viewer_url = spawn_viewer(args.memory_limit)
+        sinks.extend(spawned)
     logged = 0
     try:
         multi_window = data.tracking is not None and len(data.tracking.windows) > 1
-        rec.set_sinks(*sinks,
-                      default_blueprint=default_blueprint(multi_window, HISTOGRAM_NAMES))
+        blueprint = default_blueprint(multi_window, HISTOGRAM_NAMES,
+                                      fit_top_down(logger.error_positions_velo(frames)))
+        rec.set_sinks(*sinks, default_blueprint=blueprint)
         rec.send_recording_name(f"KITTI tracking {seq.name} ({cls})")
         if grpc is not None:
             print(f"serving gRPC on {args.bind}: rerun --connect {grpc.uri}", flush=True)
             if args.web:
                 web_port = args.web_port if args.web_port else free_port()
-                rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=grpc.uri)
-                print(f"web viewer (binds 0.0.0.0) on http://127.0.0.1:{web_port}", flush=True)
+                rr.serve_web_viewer(bind_ip=args.bind, web_port=web_port, open_browser=False,
+                                    connect_to=grpc.uri)
+                print(f"web viewer on http://{args.bind}:{web_port}/?url="
+                      f"{urllib.parse.quote(grpc.uri, safe='')}", flush=True)
 
         logger.log_static()
         for i, frame in enumerate(progress(frames, desc=f"replay {seq.name}")):
@@ -325,6 +316,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"logged {tagged} annotations from {args.db or default_db_path(root)}")
         logger.close()
         rec.flush()
+        if viewer_url is not None:
+            jump_to_first_error(viewer_url, logger.first_error_frame(frames), frames.start)
         if grpc is not None:
             linger(args.linger)
         rec.disconnect()            # writes the footer: the file is complete
@@ -334,7 +327,7 @@ def run(args: argparse.Namespace) -> int:
             raise RecordingWriteError(write_failure(tmp))
         os.replace(tmp, rrd)
     except KeyboardInterrupt:
-        _keep_partial(rec, logger, tmp, rrd, logged, len(frames))
+        keep_partial(rec, logger, tmp, rrd, logged, len(frames))
         raise
     except (RuntimeError, RecordingWriteError) as exc:
         # rerun raises RuntimeError when its file writer has died ("File-writer thread shut
@@ -356,153 +349,16 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-# ----------------------------------------------------------------- when the file cannot be written
-class RecordingWriteError(Exception):
-    """rerun's file writer stopped before the recording was complete; ``cause`` is the
-    OSError that writing the file gives now (None when it can be written again)."""
-
-    def __init__(self, cause: OSError | None):
-        super().__init__(str(cause) if cause is not None else "the file writer stopped")
-        self.cause = cause
-
-
-#: How a recording that rerun finished ends (rerun-sdk 0.41: its stream footer, then the
-#: footer's version).
-RRD_FOOTER_MAGIC = b"RRF2FOOT"
-#: Bytes appended to a recording (and cut off again) to learn why rerun could not write it.
-PROBE_BYTES = 1 << 20
-
-
-def write_failure(path: Path) -> OSError | None:
-    """Why ``path`` cannot be written now: the OSError of appending :data:`PROBE_BYTES` to it
-    (ENOSPC on a full disk), or None. A regular file is cut back to its size afterwards, so
-    what rerun wrote stays as it was. (rerun's own error does not reach Python: its writer
-    thread only logs it; so the file system is asked again.)"""
-    if not path.exists() and not path.is_symlink():     # rerun could not even create it
-        try:
-            path.touch()
-        except OSError as exc:
-            return exc
+def jump_to_first_error(viewer_url: str, first_error: int | None, first_frame: int) -> None:
+    """``--spawn``: move the native viewer to the first error frame (else the first frame),
+    paused; a viewer that does not answer (closed by its user) is a warning."""
+    frame = first_error if first_error is not None else first_frame
     try:
-        size = path.stat().st_size
-        regular = path.is_file() and not path.is_symlink()
-    except OSError as exc:
-        return exc
-    try:
-        with open(path, "ab", buffering=0) as f:
-            f.write(b"\0" * PROBE_BYTES)
-            os.fsync(f.fileno())
-    except OSError as exc:
-        return exc
-    finally:
-        if regular:
-            with contextlib.suppress(OSError):
-                os.truncate(path, size)
-    return None
-
-
-def is_complete_recording(path: Path) -> bool:
-    """Whether ``path`` ends as a recording that rerun finished does
-    (:data:`RRD_FOOTER_MAGIC` in its last 16 bytes)."""
-    try:
-        with open(path, "rb") as f:
-            f.seek(0, os.SEEK_END)
-            f.seek(max(0, f.tell() - 16))
-            return RRD_FOOTER_MAGIC in f.read()
-    except OSError:
-        return False
-
-
-def keep_cut_recording(cause: OSError | None, tmp: Path, rrd: Path, logged: int,
-                       total: int) -> str:
-    """Keep what was written of a recording that could not be finished as
-    ``SEQ.partial.rrd``, as Ctrl-C does (rerun's viewer opens a cut file up to the cut;
-    moving it takes no space), and return the one line that says what happened. ``--save``
-    is never written."""
-    partial = partial_path(rrd)
-    kept = ""
-    try:
-        if tmp.is_file() and tmp.stat().st_size > 0:
-            os.replace(tmp, partial)
-            kept = (f"what was written ({partial.stat().st_size / 1e6:.1f} MB, cut short) is "
-                    f"kept in {partial}; ")
-    except OSError:
-        pass
-    if cause is not None and cause.errno in (errno.ENOSPC, errno.EDQUOT):
-        what = "the disk is full" if cause.errno == errno.ENOSPC else "the disk quota is used up"
-        return (f"--save {rrd}: {what} ({cause.strerror}; noticed after logging {logged} of "
-                f"{total} frames): {kept}{rrd.name} was not written; free some space and run "
-                f"again")
-    reason = cause.strerror if cause is not None else "rerun's file writer stopped"
-    return (f"--save {rrd}: cannot write the recording ({reason}; noticed after logging "
-            f"{logged} of {total} frames): {kept}{rrd.name} was not written")
-
-
-def _keep_partial(rec, logger, tmp: Path, rrd: Path, logged: int, total: int) -> None:
-    """After Ctrl-C: write out the rows still held (the logger's chunks, the SDK's batcher),
-    close the recording and keep it as ``SEQ.partial.rrd``, saying so."""
-    try:
-        with contextlib.suppress(RuntimeError):     # a file writer that died (disk full)
-            if logger is not None:
-                logger.flush()
-            rec.flush()
-        rec.disconnect()
-        if tmp.is_file():
-            partial = partial_path(rrd)
-            os.replace(tmp, partial)
-            print(f"interrupted after {logged} of {total} frames: kept them in {partial} "
-                  f"({rrd} was not written)", file=sys.stderr, flush=True)
-    except KeyboardInterrupt:           # a second Ctrl-C: give up keeping anything
-        pass
-
-
-# ---------------------------------------------------------------------------- opening it
-def has_display() -> bool:
-    """Whether a native viewer can open here (an X11 or Wayland display is set)."""
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
-
-
-#: The ports of the README's recipe for opening a recording without a display.
-SERVE_WEB_PORT, SERVE_WEB_VIEWER_PORT = 9877, 9090
-
-
-def open_hint(rrd: Path) -> str:
-    """The last lines of a replay: how to open the recording on this machine.
-
-    With a display: ``rerun FILE``. Without one (a server, a container, ssh) ``rerun FILE``
-    fails (exit 1: no window can open, after opening a gRPC port on 0.0.0.0), so the hint is
-    the README's recipe instead: rerun's own web viewer, served on this machine only, opened
-    in a browser (from another machine through an ssh tunnel of both ports)."""
-    path = shlex.quote(str(rrd))
-    if has_display():
-        return f"open it with: rerun {path}"
-    grpc, web = SERVE_WEB_PORT, SERVE_WEB_VIEWER_PORT
-    url = f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy"
-    return (f"no display here; serve it to a browser with: rerun --serve-web --bind 127.0.0.1 "
-            f"--port {grpc} --web-viewer-port {web} {path}\n"
-            f"then open {url} (from another machine: ssh -L {web}:127.0.0.1:{web} "
-            f"-L {grpc}:127.0.0.1:{grpc} THIS_HOST first)")
-
-
-def spawn_viewer(memory_limit: str) -> list:
-    """Start a native viewer with a memory limit; returns the sink that streams to it."""
-    import rerun as rr
-
-    if not has_display():
-        print("--spawn: no display here; saving the recording only", file=sys.stderr)
-        return []
-    port = free_port()
-    rr.spawn(port=port, connect=False, memory_limit=memory_limit)
-    return [rr.GrpcSink(f"rerun+http://127.0.0.1:{port}/proxy")]
-
-
-def linger(seconds: float | None) -> None:
-    """Keep serving until SIGINT / SIGTERM, or for ``seconds``."""
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    print("serving; Ctrl-C to stop", flush=True)
-    stop.wait(timeout=seconds)
+        jump_to_frame(viewer_url, frame)
+        print(f"viewer paused at frame {frame}" + (" (the first error)" if first_error is not
+                                                   None else ""), flush=True)
+    except Exception as exc:        # rr.Viewer raises RuntimeError / ConnectionError types
+        print(f"--spawn: could not move the viewer to frame {frame} ({exc})", file=sys.stderr)
 
 
 def progress(frames: range, desc: str) -> Iterator[int]:

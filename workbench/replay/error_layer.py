@@ -21,11 +21,10 @@ from workbench.analysis.events import ERROR_CODES, ERROR_NAMES, frame_slices
 from workbench.analysis.explain import CAUSES
 from workbench.analysis.histograms import BY_NAME, condition_histograms, event_conditions
 from workbench.analysis.pipeline import SequenceAnalysis
+from workbench.palette import ERROR_COLOURS, LINK_ERROR_COLOURS
 from workbench.replay.chunks import HeavyRows
 from workbench.replay.rerun_log import (
     ERROR_BOX_MARGIN_M,
-    ERROR_COLOURS,
-    LINK_ERROR_COLOURS,
     log_bar_chart,
     log_boxes,
     pack_rgba,
@@ -89,6 +88,31 @@ class ErrorLayer:
             if r >= 0:
                 self.gt_error.setdefault(r, code)
 
+    def in_frames(self, frames: range | None) -> np.ndarray:
+        """(K,) bool: the events inside ``frames`` (None: all)."""
+        f = self.table.records.frame
+        if frames is None:
+            return np.ones(len(f), bool)
+        return (f >= frames.start) & (f < frames.stop)
+
+    def positions_velo(self, T_velo_from_cam: np.ndarray, frames: range | None = None
+                       ) -> np.ndarray:
+        """(K, 3) the centres of the error boxes of ``frames``, in the velodyne frame of their
+        own frame (what the ego-following top-down view shows), metres."""
+        centres = self.boxes.centre_cam_m[self.in_frames(frames)]
+        return centres @ T_velo_from_cam[:3, :3].T + T_velo_from_cam[:3, 3]
+
+    def first_frames(self, frames: range | None = None) -> dict[str, int]:
+        """The first frame of each error code among ``frames`` (codes without an event left
+        out), in :data:`ERROR_CODES` order."""
+        inside = self.in_frames(frames)
+        out = {}
+        for code in ERROR_CODES:
+            rows = inside & (self.table.error == code)
+            if rows.any():
+                out[code] = int(self.table.records.frame[rows].min())
+        return out
+
     def at(self, t: int) -> tuple[ErrorTable, BoxesCam]:
         """Frame t's events and the box each is shown on."""
         lo, hi = self.start[t], self.start[t + 1]
@@ -96,7 +120,15 @@ class ErrorLayer:
 
     # ------------------------------------------------------------------------------ frames
     def log_frame(self, t: int, integral: np.ndarray | None) -> None:
-        """Frame t's rows of the error log and the error table, and its error boxes."""
+        """Frame t's rows of the error log and the error table, and its error boxes.
+
+        The table's rows carry their own ``event`` time (the event's row in the sequence's
+        table) besides ``frame``: a dataframe view on ``event`` lists every event, where one
+        on ``frame`` shows one row per frame. The boxes are one per object (an IDS and a FRAG
+        on the same GT object share one box and one label, :func:`merge_by_object`) and log
+        ``show_labels`` at every frame: an empty frame's ``Boxes3D.cleared()`` clears it, and
+        a cleared value would carry over to the next frame with errors, hiding their labels.
+        """
         events, boxes = self.at(t)
         r = events.records
         brightness = box_brightness(integral, boxes.box2d_px)
@@ -111,19 +143,34 @@ class ErrorLayer:
         if lines:       # one row per error; a chunk holds many frames' rows
             frames = [t] * len(lines)
             size = sum(map(len, lines))
+            first = int(self.start[t])
             self.heavy.add("errors/log", frames,
                            (lines, events.error.tolist(), pack_rgba(colours)), size,
                            _log_columns, max_frames=ROWS_MAX_FRAMES)
             self.heavy.add("errors/table", frames, (events, conditions), size,
-                           _table_columns, max_frames=ROWS_MAX_FRAMES)
-        labels = [_error_label(events, i) for i in range(len(events))]
-        log_boxes(self.rec, "errors", boxes, colours, labels, margin_m=ERROR_BOX_MARGIN_M,
-                  event_id=events.event_id, kind=r.kind, error=events.error,
-                  cause=events.cause, gt_id=r.gt_id, track_id=r.track_id,
-                  det_id=events.detection, nearest_det_id=events.nearest_det,
-                  explanation=events.text, conditions=np.array(conditions, str),
-                  blame=events.blame, margin=np.round(events.margin.astype(np.float64), 3),
-                  **({} if integral is None else {"brightness": brightness}))
+                           _table_columns, max_frames=ROWS_MAX_FRAMES,
+                           times={"event": list(range(first, first + len(lines)))})
+        groups = merge_by_object(events)
+        if not groups:
+            log_boxes(self.rec, "errors", boxes, colours, None)       # clears the entity
+            return
+        head = np.array([g[0] for g in groups], np.int64)
+
+        def joined(values, sep: str = " + ") -> np.ndarray:
+            return np.array([sep.join(str(values[i]) for i in g) for g in groups], str)
+
+        log_boxes(self.rec, "errors", boxes[head], colours[head],
+                  [_box_label(events, g) for g in groups], show_labels=True,
+                  margin_m=ERROR_BOX_MARGIN_M,
+                  event_id=joined(events.event_id, " "), kind=joined(r.kind),
+                  error=joined(events.error), cause=joined(events.cause),
+                  gt_id=r.gt_id[head], track_id=r.track_id[head],
+                  det_id=events.detection[head], nearest_det_id=events.nearest_det[head],
+                  explanation=joined(events.text, "\n"),
+                  conditions=np.array([conditions[g[0]] for g in groups], str),
+                  blame=joined(events.blame),
+                  margin=np.round(events.margin[head].astype(np.float64), 3),
+                  **({} if integral is None else {"brightness": brightness[head]}))
 
     # ------------------------------------------------------------------------------ static
     def log_histograms(self) -> None:
@@ -205,8 +252,20 @@ class ErrorLayer:
                  f"elsewhere {counts.get('FN', 0)}) · {name} {run.cls}",
                  "", "| MOTA | MOTP | IDS | FRAG | FP | FN |", "|---|---|---|---|---|---|",
                  f"| **{format_percent(t.mota)}** | {format_percent(t.motp)} | {t.ids} | "
-                 f"{t.frag} | {t.fp} | {t.fn} |", "", "## Errors by kind", "",
-                 "| kind | count | meaning |", "| --- | --- | --- |"]
+                 f"{t.frag} | {t.fp} | {t.fn} |", "", "## First of each kind", "",
+                 "The frame of each kind's first event and its line: click that frame's row "
+                 "in the **errors** log (ID switches alone: the **ID switches** tab) to go "
+                 "there; the box it names is labelled in every view. (A markdown link in "
+                 "rerun 0.47 can select an entity, not move the time cursor.)", "",
+                 "| kind | count | first at frame | first event |", "| --- | --- | --- | --- |"]
+        first_row = {code: int(np.flatnonzero(table.error == code)[0])
+                     for code in ERROR_CODES if (table.error == code).any()}
+        lines += [f"| {code} | {counts.get(code, 0)} | "
+                  + (f"**{int(table.records.frame[first_row[code]])}** | "
+                     f"{_markdown_cell(str(table.line[first_row[code]]))} |"
+                     if code in first_row else "none | |") for code in ERROR_CODES]
+        lines += ["", "## Errors by kind", "", "| kind | count | meaning |",
+                  "| --- | --- | --- |"]
         lines += [f"| {code} | {counts.get(code, 0)} | {ERROR_NAMES[code]} |"
                   for code in ERROR_CODES]
         lines += ["", "## Causes", "", "| cause | count | meaning |", "| --- | --- | --- |"]
@@ -242,6 +301,11 @@ def _table_columns(rows: list[tuple[ErrorTable, list[str]]]):
         conditions=np.array([c for _, conditions in rows for c in conditions], str))
 
 
+def _markdown_cell(text: str) -> str:
+    """Text safe inside a markdown table cell (no cell breaks, no line breaks)."""
+    return text.replace("|", "\\|").replace("\n", " ")
+
+
 def _blame_text(blame: str, margin: float) -> str:
     """`` | blame matching, margin 0.42`` (what the report says of the error), or nothing."""
     parts = ([f"blame {blame}"] if blame else []) + \
@@ -249,17 +313,35 @@ def _blame_text(blame: str, margin: float) -> str:
     return f" | {', '.join(parts)}" if parts else ""
 
 
-def _error_label(events: ErrorTable, i: int) -> str:
-    """A short label for an error box: its kind and ids (the explanation is an attribute)."""
+def merge_by_object(events: ErrorTable) -> list[list[int]]:
+    """One frame's events grouped by the box they are drawn on: the events of one GT object
+    together (an IDS and a FRAG of the same switch), each FP alone. Groups in the table's
+    order, their events by :data:`ERROR_CODES` (IDS before FRAG: the box takes the first's
+    colour)."""
+    order = {code: k for k, code in enumerate(ERROR_CODES)}
+    groups: dict[tuple[str, int], list[int]] = {}
+    for i, (code, gt) in enumerate(zip(events.error.tolist(), events.records.gt_id.tolist(),
+                                       strict=True)):
+        key = ("gt", gt) if gt >= 0 and code != "FP" else ("row", i)
+        groups.setdefault(key, []).append(i)
+    return [sorted(g, key=lambda i: order[str(events.error[i])]) for g in groups.values()]
+
+
+def _box_label(events: ErrorTable, group: list[int]) -> str:
+    """One short label for an error box: its kinds and ids (``IDS+FRAG gt 22: 15->20``; the
+    explanations are attributes)."""
+    i = group[0]
     r = events.records
-    code, g, track = str(events.error[i]), int(r.gt_id[i]), int(r.track_id[i])
-    if code == "FP":
+    codes = "+".join(dict.fromkeys(str(events.error[k]) for k in group))
+    g, track = int(r.gt_id[i]), int(r.track_id[i])
+    if codes == "FP":
         return f"FP track {track}"
-    if code in ("IDS", "FRAG"):
-        previous = int(events.last_track_id[i])
-        return f"{code} gt {g}: " + (f"{track} resumes" if previous == track
-                                     else f"{previous}->{track}")
-    return f"{code} gt {g}"
+    switch = next((k for k in group if events.error[k] in ("IDS", "FRAG")), None)
+    if switch is not None:
+        previous = int(events.last_track_id[switch])
+        return f"{codes} gt {g}: " + (f"{track} resumes" if previous == track
+                                      else f"{previous}->{track}")
+    return f"{codes} gt {g}"
 
 
 def frame_summary(frames: np.ndarray, limit: int = 12) -> str:

@@ -43,15 +43,20 @@ from workbench.analysis.events import (
 from workbench.analysis.links import focus_link, link_errors, needed_links
 from workbench.analysis.pipeline import SequenceAnalysis, analyse_sequence
 from workbench.analysis.run import RunData
-from workbench.replay import DEFAULT_MAX_POINTS
-from workbench.replay.chunks import HeavyRows
-from workbench.replay.error_layer import HISTOGRAM_NAMES, ErrorLayer, format_percent
-from workbench.replay.rerun_log import (
+from workbench.palette import (
     CANDIDATE_RAMP,
     ERROR_COLOURS,
     GT_COLOUR,
     LINK_ERROR_COLOURS,
+    NEUTRAL_COLOUR,
     detection_colour,
+    ramp_colour,
+    track_colour,
+)
+from workbench.replay import DEFAULT_MAX_POINTS
+from workbench.replay.chunks import HeavyRows
+from workbench.replay.error_layer import HISTOGRAM_NAMES, ErrorLayer, format_percent
+from workbench.replay.rerun_log import (
     encode_jpeg,
     encode_png,
     legend_image,
@@ -69,8 +74,6 @@ from workbench.replay.rerun_log import (
     log_scalar,
     log_static_setup,
     log_wireframes,
-    ramp_colour,
-    track_colour,
 )
 from workbench.replay.sensors import LinkFeatureImages, SensorPrefetcher, pair_image
 
@@ -192,7 +195,7 @@ class ReplayLogger:
         # error colours of the legend.
         self.rec.log("metrics/count", rr.SeriesLines(
             names=[*ERROR_CODES, "tracks"],
-            colors=[*(ERROR_COLOURS[c] for c in ERROR_CODES), (110, 110, 110)]), static=True)
+            colors=[*(ERROR_COLOURS[c] for c in ERROR_CODES), NEUTRAL_COLOUR]), static=True)
         rates = ("MISS", "DROP", "FP", "FRAG")
         self.rec.log("metrics/rates", rr.SeriesLines(
             names=[f"{c} / GT objects so far" for c in rates],
@@ -204,6 +207,20 @@ class ReplayLogger:
         """One line for the terminal: the metrics of the frames replayed, and where the errors
         are (None without labels; :meth:`ErrorLayer.headline`)."""
         return self.errors.headline(frames) if self.errors is not None else None
+
+    def error_positions_velo(self, frames: range | None = None) -> np.ndarray:
+        """(K, 3) the error boxes' centres of ``frames`` in the velodyne frame of their frame
+        (the top-down view is framed on them; empty without labels)."""
+        if self.errors is None:
+            return np.zeros((0, 3))
+        return self.errors.positions_velo(np.linalg.inv(self.T_cam_from_velo), frames)
+
+    def first_error_frame(self, frames: range | None = None) -> int | None:
+        """The first frame with an error among ``frames`` (None: no error, or no labels):
+        where ``--spawn`` moves the viewer."""
+        if self.errors is None:
+            return None
+        return min(self.errors.first_frames(frames).values(), default=None)
 
     def _summary_markdown(self) -> str:
         """The headline metrics and what the errors come from (the first panel)."""

@@ -7,28 +7,32 @@ Frames: ``world`` is the first IMU frame of the sequence (x forward, y left, z u
 static velo -> camera transform, so KITTI boxes are logged exactly as they are in the files.
 Everything under ``world/ego/camera`` is image_02 pixel space.
 
-Colours (:data:`PALETTE`, named in the recording's legend): one fixed colour per layer, chosen
-to read on the viewer's dark and light themes: GT green; detections on a grey-to-blue ramp by
-score that no other layer uses; tracks by id (hues that avoid the GT green); errors by kind,
-IDS and FRAG far apart (red, violet); LIDAR neutral grey by height. Images (BEV, match-net
-inputs, camera) are stored compressed: PNG for the synthetic ones, JPEG for photographs.
+Colours are :mod:`workbench.palette`'s (one palette for the replay and the report; named in
+the recording's legend, as chips and hex codes). Images (BEV, match-net inputs, camera) are
+stored compressed: PNG for the synthetic ones, JPEG for photographs.
 """
 
 from __future__ import annotations
 
-import colorsys
 from datetime import timedelta
 
 import cv2
 import numpy as np
 import rerun as rr
-import rerun.blueprint as rrb
 
 from tracker.boxes import BoxesCam
 from tracker.calib import Calib
 from tracker.classes import CLASS_DISPLAY
 from tracker.geometry import BOX_EDGES, KITTI_IMAGE_WH, corners_cam, project_to_image
-from workbench.analysis.events import ERROR_CODES, ERROR_NAMES
+from workbench.palette import (
+    LIDAR_RAMP,
+    LP_END_COLOUR,
+    LP_NEW_COLOUR,
+    hex_colour,
+    legend,
+    ramp_colour,
+    track_colour,
+)
 from workbench.replay.chunks import HeavyRows, image_columns, point_columns
 
 APPLICATION_ID = "mot_workbench"
@@ -36,89 +40,17 @@ CLASS_IDS = {name: class_id for name, (class_id, _) in CLASS_DISPLAY.items()}
 RECT_CAM_ENTITIES = ("gt", "detections", "tracks", "links", "errors", "lp")
 
 # ------------------------------------------------------------------------------------ colours
-# Every colour keeps a contrast of at least 3:1 (WCAG, graphics) against both white and the
-# dark theme's near-black, so it reads in either viewer theme (tests/workbench/test_rerun_log).
-GT_COLOUR = (0, 170, 80)
-#: Detections by score: low (<= DETECTION_SCORE_RANGE[0]) grey-blue to high deep blue.
-DETECTION_RAMP = ((125, 135, 155), (50, 110, 255))
-DETECTION_SCORE_RANGE = (0.0, 10.0)
-ERROR_COLOURS = {"FP": (235, 0, 200), "MISS": (235, 110, 0), "DROP": (0, 155, 200),
-                 "FN": (165, 130, 0), "IDS": (225, 0, 0), "FRAG": (130, 60, 255)}
-#: Links judged against the GT: a chosen link joining two objects (red, as an IDS), and the
-#: best rejected link an object needed (violet, as a FRAG).
-LINK_ERROR_COLOURS = {"wrong": ERROR_COLOURS["IDS"], "needed": ERROR_COLOURS["FRAG"]}
-CANDIDATE_RAMP = ((145, 145, 145), (100, 100, 100))
-LIDAR_RAMP = ((100, 100, 100), (145, 145, 145))     # neutral grey, low to high
-LP_NEW_COLOUR, LP_END_COLOUR = (0, 150, 150), (160, 95, 30)
-PALETTE = {
-    "GT box": GT_COLOUR,
-    "detection, low score": DETECTION_RAMP[0],
-    "detection, high score": DETECTION_RAMP[1],
-    **{f"error {code}: {ERROR_NAMES[code]}": ERROR_COLOURS[code] for code in ERROR_CODES},
-    "link, wrong (chosen, joins two objects)": LINK_ERROR_COLOURS["wrong"],
-    "link, needed (best rejected one of an object)": LINK_ERROR_COLOURS["needed"],
-    "candidate link (hidden by default), by score": CANDIDATE_RAMP[1],
-    "LIDAR point, by height": LIDAR_RAMP[1],
-    "LP starts a trajectory (y_new = 1)": LP_NEW_COLOUR,
-    "LP ends a trajectory (y_end = 1)": LP_END_COLOUR,
-}
+# The colours themselves are workbench.palette's (the report draws with the same ones).
 #: Line radii (metres) per layer: errors thickest, drawn around the box they are about.
 RADII = {"gt": 0.03, "detections": 0.02, "tracks": 0.04, "errors": 0.07}
 ERROR_BOX_MARGIN_M = 0.3
 
 
-def track_colour(track_id: np.ndarray) -> np.ndarray:
-    """(N, 3) uint8 stable colours per track id (same id = same colour; a table of
-    :data:`TRACK_PALETTE_SIZE` golden-ratio hues outside the GT green band)."""
-    return _TRACK_PALETTE[np.asarray(track_id, dtype=np.int64).reshape(-1) % TRACK_PALETTE_SIZE]
-
-
-def _legible(rgb: np.ndarray, lo: float = 0.125, hi: float = 0.29) -> np.ndarray:
-    """Mix a colour with white (too dark) or scale it down (too light) until its relative
-    luminance is in [lo, hi]: at least 3:1 contrast against white and near-black."""
-    def luminance(c: np.ndarray) -> float:
-        c = np.where(c <= 0.03928, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-        return float(c @ np.array([0.2126, 0.7152, 0.0722]))
-    c = rgb / 255.0
-    for _ in range(40):
-        lum = luminance(c)
-        if lum < lo:
-            c = c + 0.05 * (1.0 - c)
-        elif lum > hi:
-            c = c * 0.95
-        else:
-            break
-    return np.round(255 * c).astype(np.uint8)
-
-
-TRACK_PALETTE_SIZE = 64
-_TRACK_PALETTE = np.array([
-    _legible(np.array(colorsys.hsv_to_rgb((0.5 + 0.72 * ((i * 0.618033988749895) % 1.0)) % 1.0,
-                                          0.8, 1.0)) * 255.0)
-    for i in range(TRACK_PALETTE_SIZE)], dtype=np.uint8)
-
-
-def ramp_colour(value: np.ndarray, lo: float, hi: float,
-                ramp: tuple[tuple[int, int, int], tuple[int, int, int]]) -> np.ndarray:
-    """(N, 3) uint8 colours interpolated linearly from ``ramp[0]`` (at lo) to ``ramp[1]``."""
-    t = np.clip((np.asarray(value, dtype=np.float64) - lo) / max(hi - lo, 1e-9), 0.0, 1.0)
-    a, b = np.array(ramp[0], np.float64), np.array(ramp[1], np.float64)
-    return np.round(a + t[:, None] * (b - a)).astype(np.uint8).reshape(-1, 3)
-
-
-def detection_colour(score: np.ndarray) -> np.ndarray:
-    return ramp_colour(score, *DETECTION_SCORE_RANGE, DETECTION_RAMP)
-
-
 def pack_rgba(rgb: np.ndarray) -> np.ndarray:
     """(N, 3) uint8 -> (N,) uint32 0xRRGGBBFF, Rerun's colour layout (its own conversion of
     large u8 arrays costs about 4 ms per 120k-point scan)."""
-    rgb = rgb.astype(np.uint32)
+    rgb = np.asarray(rgb).astype(np.uint32)
     return (rgb[:, 0] << 24) | (rgb[:, 1] << 16) | (rgb[:, 2] << 8) | np.uint32(255)
-
-
-def hex_colour(rgb: tuple[int, int, int]) -> str:
-    return "#{:02X}{:02X}{:02X}".format(*rgb)
 
 
 _LIDAR_RGBA = pack_rgba(ramp_colour(np.linspace(0.0, 1.0, 256), 0.0, 1.0, LIDAR_RAMP))
@@ -169,31 +101,34 @@ def log_markdown(rec: rr.RecordingStream, entity: str, markdown: str) -> None:
 
 
 def legend_markdown() -> str:
-    """Every colour of the recording, named (the ``legend`` entity)."""
-    rows = "\n".join(f"| {name} | `{hex_colour(rgb)}` |" for name, rgb in PALETTE.items())
+    """Every colour of the recording, named, with its hex code (the ``legend`` entity; the
+    chips themselves are the ``legend/swatches`` image, the legend tab's first view)."""
+    rows = "\n".join(f"| {name} | `{hex_colour(rgb)}` |" for name, rgb in legend().items())
     return ("# Colours\n\n| layer | colour |\n| --- | --- |\n" + rows + "\n\n"
-            "Tracks: one colour per track id (any hue but the GT green). Line width: errors "
-            "thickest (drawn around their box), then tracks, GT, detections. The swatches are "
-            "in the `legend/swatches` image.\n")
+            "Tracks: one colour per track id, never an error's hue nor the GT green "
+            "(workbench/palette.py). Line width: errors thickest (drawn around their box), then "
+            "tracks, GT, detections. The same colours are the report's.\n")
 
 
 def legend_image() -> np.ndarray:
-    """(H, W, 3) uint8 swatch image of :data:`PALETTE` (each colour beside its name), and a row
-    of track colours (one per id)."""
-    row_px, width = 22, 560
-    entries = [*PALETTE.items(), ("tracks: one colour per id (ids 0-7 shown)", None)]
+    """(H, W, 3) uint8 legend: a chip of every colour of :func:`workbench.palette.legend`
+    beside its name and hex code, and a row of track colours (one per id)."""
+    row_px, width = 22, 640
+    entries = [*legend().items(), ("tracks: one colour per id (ids 0-13 shown)", None)]
     image = np.full((row_px * len(entries) + 8, width, 3), 255, np.uint8)
     font = cv2.FONT_HERSHEY_SIMPLEX
     for i, (name, rgb) in enumerate(entries):
         y = 4 + i * row_px
         if rgb is None:
-            for k, colour in enumerate(track_colour(np.arange(8))):
-                x = 6 + 5 * k
-                cv2.rectangle(image, (x, y + 3), (x + 4, y + row_px - 3),
+            for k, colour in enumerate(track_colour(np.arange(14))):
+                x = 6 + 3 * k
+                cv2.rectangle(image, (x, y + 3), (x + 2, y + row_px - 3),
                               tuple(int(c) for c in colour), -1)
+            text = name
         else:
             cv2.rectangle(image, (6, y + 3), (46, y + row_px - 3), tuple(int(c) for c in rgb), -1)
-        cv2.putText(image, name, (56, y + row_px - 7), font, 0.42, (20, 20, 20), 1, cv2.LINE_AA)
+            text = f"{name}  {hex_colour(rgb)}"
+        cv2.putText(image, text, (56, y + row_px - 7), font, 0.42, (20, 20, 20), 1, cv2.LINE_AA)
     return image
 
 
@@ -377,93 +312,3 @@ def log_bar_chart(rec: rr.RecordingStream, entity: str, values: np.ndarray,
                                 abscissa=np.asarray(abscissa, dtype=np.float64),
                                 widths=np.asarray(widths, dtype=np.float32), color=colour),
             static=True)
-
-
-# --------------------------------------------------------------------------------- blueprint
-def default_blueprint(multi_window: bool = False, histograms: tuple[str, ...] = ()
-                      ) -> rrb.Blueprint:
-    """The layout the recording opens with.
-
-    Left: the perspective 3D view and a top-down one that follows the ego car, the camera view
-    (image, projected boxes of every layer). Right, top to bottom: the headline metrics
-    (first, visible), the error log (click a row's frame to go there) and table, the time
-    series, BEV and match-net inputs. Time panel expanded, paused (the 0.41 blueprint cannot
-    place the time cursor: it opens at the first frame). ``multi_window``: show the LP per
-    window chart (one dot for a whole-sequence solve otherwise). ``histograms``: entity names
-    under ``errors/hist`` (and ``errors/rate``) to give a bar chart each.
-    """
-    cam = "/world/ego/camera"
-    hidden = {"world/ego/links/candidates": rrb.EntityBehavior(visible=False)}
-    # Track ids pile up in the oblique views: labelled in the top-down view only (errors keep
-    # their labels everywhere; GT and detection labels are off, their ids are attributes).
-    quiet = {"world/ego/tracks": rr.Boxes3D.from_fields(show_labels=False)}
-    perspective = rrb.Spatial3DView(
-        name="3D", origin="/world/ego",
-        eye_controls=rrb.EyeControls3D(position=(-14.0, 0.0, 8.0), look_target=(16.0, 0.0, 0.0),
-                                       eye_up=(0.0, 0.0, 1.0)),
-        overrides={**hidden, **quiet,
-                   "world/ego/camera": rr.Pinhole.from_fields(image_plane_distance=2.0)})
-    top_down = rrb.Spatial3DView(
-        name="top-down (follows the ego car)", origin="/world/ego",
-        eye_controls=rrb.EyeControls3D(position=(22.0, 0.0, 75.0),
-                                       look_target=(22.0, 0.0, 0.0), eye_up=(1.0, 0.0, 0.0)),
-        overrides=hidden)
-    series = [
-        # Rates (0-1) and counts apart, so neither squashes the other's axis.
-        rrb.TimeSeriesView(name="MOTA / MOTP / error rates", origin="/metrics",
-                           contents=["$origin/mota", "$origin/motp", "$origin/rates"]),
-        rrb.TimeSeriesView(name="errors per frame", origin="/metrics/count"),
-        rrb.TimeSeriesView(name="LP per frame", origin="/lp/frame"),
-        rrb.TimeSeriesView(name="LP objective per frame", origin="/lp/objective"),
-    ]
-    if multi_window:
-        series.append(rrb.TimeSeriesView(name="LP per window", origin="/lp/window"))
-    charts = [rrb.BarChartView(name=name.replace("_", " "), origin=f"/errors/hist/{name}")
-              for name in histograms]
-    rates = [rrb.BarChartView(name=name.replace("_", " ") + " (rate)",
-                              origin=f"/errors/rate/{name}") for name in histograms]
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Vertical(
-                rrb.Horizontal(perspective, top_down, column_shares=[3, 2]),
-                rrb.Spatial2DView(name="camera", origin=cam, contents=[
-                    "$origin/**", "/world/ego/tracks/**", "/world/ego/gt/**",
-                    "/world/ego/detections/**", "/world/ego/errors/**"], overrides=quiet),
-                row_shares=[3, 2]),
-            rrb.Vertical(
-                rrb.Tabs(
-                    rrb.TextDocumentView(name="summary", origin="/summary"),
-                    rrb.TextDocumentView(name="legend", origin="/legend"),
-                    rrb.Spatial2DView(name="legend swatches", origin="/legend/swatches"),
-                    rrb.TextDocumentView(name="about", origin="/README"),
-                    active_tab=0),
-                rrb.Tabs(
-                    rrb.TextLogView(name="errors (click a frame to go there)",
-                                    origin="/errors/log", columns=rrb.archetypes.TextLogColumns(
-                                        text_log_columns=["loglevel", "body"])),
-                    rrb.DataframeView(name="error table", origin="/errors/table",
-                                      query=rrb.archetypes.DataframeQuery(timeline="frame")),
-                    # Reviewers' and automatic tags (workbench.annotate.rerun_tags).
-                    rrb.TextLogView(name="annotations", origin="/annotations/log"),
-                    rrb.Grid(*charts, grid_columns=3, name="error histograms"),
-                    rrb.Grid(*rates, grid_columns=3, name="error rates"),
-                    active_tab=0),
-                rrb.Tabs(*series, active_tab=0),
-                rrb.Tabs(
-                    rrb.Spatial2DView(name="BEV", origin="/bev"),
-                    rrb.Grid(  # each input in its own view: they would overlap in one
-                        rrb.Spatial2DView(name="BEV pair (red earlier, green later)",
-                                          origin="/features/bev_pair"),
-                        rrb.Spatial2DView(name="frontal-view pair",
-                                          origin="/features/frontal_pair"),
-                        rrb.Spatial2DView(name="crop, earlier", origin="/features/crop_src"),
-                        rrb.Spatial2DView(name="crop, later", origin="/features/crop_dst"),
-                        rrb.TextDocumentView(name="link", origin="/features/link"),
-                        grid_columns=2, name="match-net inputs"),
-                    active_tab=0),
-                row_shares=[2, 3, 2, 2]),
-            column_shares=[3, 2]),
-        rrb.TimePanel(timeline="frame", state="expanded", play_state="paused"),
-        rrb.SelectionPanel(state="expanded"),
-        rrb.BlueprintPanel(state="collapsed"),
-    )

@@ -1,5 +1,8 @@
 """Annotations in a replay recording: a log line per tag, a label on the tagged box or link.
 
+(Moved from ``workbench.annotate.rerun_tags``: every module that imports rerun is in
+:mod:`workbench.replay`, the ``viz`` extra's home.)
+
 Entity paths (a public interface, listed in the README):
 
 ====================================  ==========================================================
