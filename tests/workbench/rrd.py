@@ -1,4 +1,10 @@
-"""Reading .rrd recordings back with rerun's own API (rerun.chunk, rerun-sdk 0.41)."""
+"""Reading .rrd recordings back with rerun's own API (rerun.chunk, rerun-sdk 0.47).
+
+``column`` and ``rows_per_frame`` read chunks as they are stored; ``latest_at`` asks rerun's
+own query (``ChunkStore.reader(fill_latest_at=True)``, the catalog extra's datafusion) what
+the viewer shows at each frame: the values logged at that frame or, where none were, the last
+ones before it (the latest-at rule a stale ``show_labels`` carried over by).
+"""
 
 from __future__ import annotations
 
@@ -43,3 +49,19 @@ def column(rrd: Path, entity: str, name: str, static: bool = False,
 def scalar_series(rrd: Path, entity: str) -> tuple[list[int], np.ndarray]:
     pairs = column(rrd, entity, "Scalars:scalars")
     return [f for f, _ in pairs], np.array([v[0] for _, v in pairs])
+
+
+def latest_at(rrd: Path, entity: str, names: list[str], frames) -> dict[str, list]:
+    """Per frame of ``frames``, the latest-at value of each column ``names`` of ``entity``
+    (``Boxes3D:labels``, ``event_id``, ...): ``{"frame": [...], name: [...]}``, None where
+    nothing was logged yet."""
+    frames = np.asarray(list(frames), np.int64)
+    table = RrdReader(rrd).stream().collect().reader(
+        index="frame", contents=entity, fill_latest_at=True,
+        using_index_values=frames).to_arrow_table()
+    out = {"frame": table.column("frame").to_pylist()}
+    for name in names:
+        key = f"{entity}:{name}"
+        out[name] = table.column(key).to_pylist() if key in table.column_names \
+            else [None] * table.num_rows
+    return out

@@ -1,4 +1,5 @@
-"""Small pieces of the Rerun logging layer: box orientation, colours, the legend."""
+"""Small pieces of the Rerun logging layer: box orientation, the legend, the analysis table in the
+recording (the colours themselves: test_palette.py)."""
 
 from __future__ import annotations
 
@@ -6,18 +7,8 @@ import numpy as np
 
 from tracker.boxes import BoxesCam
 from tracker.geometry import corners_cam
-from workbench.analysis.events import ERROR_CODES
-from workbench.replay.rerun_log import (
-    ERROR_COLOURS,
-    GT_COLOUR,
-    PALETTE,
-    boxes_archetype,
-    detection_colour,
-    hex_colour,
-    legend_markdown,
-    pack_rgba,
-    track_colour,
-)
+from workbench.palette import hex_colour, legend
+from workbench.replay.rerun_log import boxes_archetype, legend_markdown, pack_rgba
 
 
 def rotate(q_xyzw: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -40,49 +31,19 @@ def test_logged_box_matches_the_kitti_corners():
     assert distances.min(axis=1).max() < 1e-5          # the same 8 corners (float32)
 
 
-def relative_luminance(rgb) -> float:
-    c = np.asarray(rgb, np.float64) / 255.0
-    c = np.where(c <= 0.03928, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-    return float(0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2])
+def test_the_legend_names_every_colour_with_a_chip():
+    from workbench.replay.rerun_log import legend_image
 
-
-def contrast(a, b) -> float:
-    """WCAG 2 contrast ratio of two sRGB colours."""
-    la, lb = sorted([relative_luminance(a), relative_luminance(b)], reverse=True)
-    return (la + 0.05) / (lb + 0.05)
-
-
-def test_every_colour_reads_on_the_light_and_the_dark_theme():
-    for name, rgb in PALETTE.items():
-        assert contrast(rgb, (255, 255, 255)) >= 2.9, f"{name} on white"
-        assert contrast(rgb, (20, 20, 20)) >= 2.9, f"{name} on the dark theme"
-    assert min(GT_COLOUR) < 200                             # not near-white any more
-    for ids in (np.arange(40),):
-        for rgb in track_colour(ids):
-            assert contrast(rgb, (20, 20, 20)) >= 2.9
-
-
-def test_layers_and_error_kinds_have_distinct_colours():
-    assert set(ERROR_COLOURS) == set(ERROR_CODES)
-    distance = np.linalg.norm(np.subtract(ERROR_COLOURS["IDS"], ERROR_COLOURS["FRAG"]))
-    assert distance > 150                                   # IDS and FRAG clearly apart
-    colours = {tuple(c) for c in PALETTE.values()}
-    assert len(colours) >= len(PALETTE) - 2                 # links share IDS / FRAG on purpose
-    low, high = detection_colour(np.array([0.0, 10.0]))
-    assert high[2] > low[2] and tuple(high) not in {tuple(c) for c in ERROR_COLOURS.values()}
-    # Track colours: one id, one colour; none near the GT green.
-    colours = track_colour([3, 7, 3, 4])
-    assert np.array_equal(colours[0], colours[2])
-    assert len({tuple(c) for c in colours[[0, 1, 3]]}) == 3
-    gt = np.asarray(GT_COLOUR, np.float64)
-    assert min(np.linalg.norm(track_colour(np.arange(200)) - gt, axis=1)) > 60
-    assert pack_rgba(np.array([[255, 0, 16]], np.uint8))[0] == 0xFF0010FF
-
-
-def test_the_legend_names_every_colour():
     text = legend_markdown()
-    for name, rgb in PALETTE.items():
+    entries = legend()
+    for name, rgb in entries.items():
         assert name in text and hex_colour(rgb) in text
+    # The chips: each legend row's swatch is painted in its colour.
+    image = legend_image()
+    for i, rgb in enumerate(entries.values()):
+        y = 4 + i * 22 + 11
+        assert tuple(int(c) for c in image[y, 20]) == tuple(rgb)
+    assert pack_rgba(np.array([[255, 0, 16]], np.uint8))[0] == 0xFF0010FF
 
 
 def test_the_replay_logs_the_analysis_table_as_it_is(world_root, tmp_path, monkeypatch):
@@ -109,13 +70,25 @@ def test_the_replay_logs_the_analysis_table_as_it_is(world_root, tmp_path, monke
     def cells(entity: str, name: str) -> list:
         return [v for _, cell in column(rrd, entity, name) for v in cell]
 
-    for entity in ("/errors/table", "/world/ego/errors"):
-        logged = dict(zip(cells(entity, "event_id"), zip(
-            cells(entity, "det_id"), cells(entity, "nearest_det_id"), cells(entity, "cause"),
-            cells(entity, "explanation"), strict=True), strict=True))
-        assert sorted(logged) == sorted(table.event_id.tolist())
-        for i, event in enumerate(table.event_id.tolist()):
-            assert logged[event] == (table.detection[i], table.nearest_det[i], table.cause[i],
-                                     table.text[i])
+    # The table: one row per event. The boxes: one per object (an IDS and a FRAG of the same
+    # switch share one box, its columns joined in the box's order), so split them back.
+    logged = dict(zip(cells("/errors/table", "event_id"), zip(
+        cells("/errors/table", "det_id"), cells("/errors/table", "nearest_det_id"),
+        cells("/errors/table", "cause"), cells("/errors/table", "explanation"), strict=True),
+        strict=True))
+    assert sorted(logged) == sorted(table.event_id.tolist())
+    for i, event in enumerate(table.event_id.tolist()):
+        assert logged[event] == (table.detection[i], table.nearest_det[i], table.cause[i],
+                                 table.text[i])
+    boxes = {}
+    for ids, cause, text in zip(cells("/world/ego/errors", "event_id"),
+                                cells("/world/ego/errors", "cause"),
+                                cells("/world/ego/errors", "explanation"), strict=True):
+        for event, c, t in zip(ids.split(" "), cause.split(" + "), text.split("\n"),
+                               strict=True):
+            boxes[event] = (c, t)
+    assert sorted(boxes) == sorted(table.event_id.tolist())
+    for i, event in enumerate(table.event_id.tolist()):
+        assert boxes[event] == (table.cause[i], table.text[i])
     misses = table.error == "MISS"
     assert misses.any() and (table.detection[misses] == -1).all()

@@ -12,6 +12,10 @@ order: sequence, frame, kind), and a second run is compared with it event by eve
 Each event's box (``x1 y1 x2 y2``, image pixels) is its GT box, or the result box for a false
 positive; its detection (``detection``, a row of the run's class-filtered detections) is decided
 by one rule, :func:`event_detection_rows`.
+
+The error boxes a recording draws are one per object (:func:`box_groups`: an IDS and a FRAG of
+the same switch share one box); :func:`box_instances` numbers each event's box among its frame's
+boxes, the instance a link into the viewer selects.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ from tracker.boxes import BoxesCam
 from tracker.geometry import pairwise_iou_2d
 from tracker.metrics import ErrorRecords
 from tracker.metrics.matching import frame_pairs
-from workbench.analysis.events import ERROR_KINDS
+from workbench.analysis.events import ERROR_CODES, ERROR_KINDS
 from workbench.analysis.histograms import CONDITIONS, ConditionValues
 
 #: An FP of one run is the same as an FP of another in the same frame overlapping it this much.
@@ -286,6 +290,45 @@ def same_events(a_sequence: np.ndarray, a_frame: np.ndarray, a_kind: np.ndarray,
         best = np.zeros(len(a_rows))
         np.maximum.at(best, pair_a, iou)
         out[a_rows] = best >= SAME_FP_IOU
+    return out
+
+
+def box_groups(error: np.ndarray, gt_id: np.ndarray) -> list[list[int]]:
+    """One frame's events grouped by the box they are drawn on: the events of one GT object
+    together (an IDS and a FRAG of the same switch), each FP alone.
+
+    ``error`` (K,) str error codes and ``gt_id`` (K,) int GT ids (-1: none) of the frame's
+    events in the table's order. Groups come in the order of their first event, their events
+    by :data:`~workbench.analysis.events.ERROR_CODES` (IDS before FRAG: the box takes the
+    first one's colour). Group k is instance k of the frame's error boxes in the recording.
+    """
+    order = {code: k for k, code in enumerate(ERROR_CODES)}
+    codes = [str(c) for c in np.asarray(error).tolist()]
+    groups: dict[tuple[str, int], list[int]] = {}
+    for i, (code, gt) in enumerate(zip(codes, np.asarray(gt_id).tolist(), strict=True)):
+        key = ("gt", int(gt)) if gt >= 0 and code != "FP" else ("row", i)
+        groups.setdefault(key, []).append(i)
+    return [sorted(g, key=lambda i: order[codes[i]]) for g in groups.values()]
+
+
+def box_instances(sequence: np.ndarray, frame: np.ndarray, error: np.ndarray,
+                  gt_id: np.ndarray) -> np.ndarray:
+    """(K,) int: each event's error box, as its instance index among the boxes of its sequence
+    and frame (:func:`box_groups`; the replay logs them in that order).
+
+    The columns of a table or of ``errors.csv`` in their order, several sequences allowed; the
+    events of one (sequence, frame) need not be contiguous, their order among themselves is
+    the one that counts."""
+    sequence, frame = np.asarray(sequence).astype(str), np.asarray(frame).astype(np.int64)
+    error, gt_id = np.asarray(error).astype(str), np.asarray(gt_id).astype(np.int64)
+    out = np.zeros(len(frame), np.int64)
+    rows_of: dict[tuple[str, int], list[int]] = {}
+    for i, key in enumerate(zip(sequence.tolist(), frame.tolist(), strict=True)):
+        rows_of.setdefault(key, []).append(i)
+    for rows in rows_of.values():
+        rows = np.asarray(rows)
+        for k, group in enumerate(box_groups(error[rows], gt_id[rows])):
+            out[rows[group]] = k
     return out
 
 

@@ -1,7 +1,8 @@
 """``python -m workbench.review``: the report, served locally, with a tag selector on each error.
 
     python -m workbench.review --report DIR [--db PATH] [--data ROOT] [--results DIR]
-                               [--port N] [--bind ADDR]
+                               [--port N] [--bind ADDR] [--recordings DIR]
+                               [--no-viewer] [--no-selection]
 
 Serves the report folder (``index.html``, its PNGs, ``metrics.json``, ``errors.csv``) on
 127.0.0.1 with the standard library's HTTP server, and injects one script and one style sheet
@@ -13,6 +14,17 @@ filters the items by tag and by source. Saving POSTs to the server, which checks
 and writes to the same SQLite store as ``python -m workbench.annotate`` (a human tag on the
 event: ``target = event``); a reload shows what is stored.
 
+The viewer (:mod:`.review_viewer`): every link ``_review/view?seq=S&frame=N`` of the report
+(gallery items, error rows, blame cells: :func:`workbench.report.html.viewer_link`) is
+answered with a redirect to rerun's web viewer on that sequence's recording at frame N, paused,
+in the recording's own layout (a local Rerun DB, :mod:`workbench.replay.catalog`, on
+127.0.0.1); a recording not yet made is rendered first by the replay, with the report's run
+(``--recordings DIR``, default ``recordings/review/NAME-HASH``), while a page shows its
+progress. ``GET /_review/recordings/SEQ.rrd`` downloads one. ``GET /_review/api/selection``
+reads what the user selected in the last viewer page opened from the report (through ``rerun
+mcp``, :mod:`workbench.replay.viewer_control`) and which of the report's events that is; the
+page's "viewer selection" bar tags them.
+
 What the page needs from the report (the contract with ``workbench.report``):
 
 * ``index.html``; every gallery item and error row carries ``data-event-id`` (a ``<tr>`` gets
@@ -22,7 +34,10 @@ What the page needs from the report (the contract with ``workbench.report``):
   (or ``data``) and ``results`` keys (relative paths are taken from the current folder); the
   data root picks the default database and every tag is checked against its labels.
 
-HTTP API (JSON): ``GET /_review/api/state`` (vocabulary, tags per event), ``POST
+HTTP API (JSON): ``GET /_review/api/recordings/SEQ`` (``state`` ready / rendering / failed,
+``done`` and ``total`` frames, ``message``; starts the rendering), ``GET /_review/api/selection``
+(``events``: the report's event ids the viewer's selection names, ``sequence``, ``frame``,
+``items``), ``GET /_review/api/state`` (vocabulary, tags per event), ``POST
 /_review/api/tags`` ``{"event_id", "tag", "note", "uid"}`` (201 with the event's tags; 400 with
 ``{"error"}`` when refused: nothing written), ``DELETE /_review/api/tags/ID`` (a human tag made
 on an event of this report).
@@ -54,9 +69,12 @@ class ReviewApp:
     """What the server knows: the report's events, the database, the data root and the run."""
 
     def __init__(self, report: Path, db: Path, data_root: Path, results: Path | None = None,
-                 model: str | None = None):
+                 model: str | None = None, viewer=None):
+        """``viewer``: the :class:`~workbench.annotate.review_viewer.ReviewViewer` behind the
+        report's viewer links (None: the links answer 503, saying why)."""
         from workbench.annotate.references import DataIndex
 
+        self.viewer = viewer
         self.report = Path(report).resolve()
         self.db = Path(db)
         self.data_root = Path(data_root).expanduser().resolve()
@@ -68,7 +86,11 @@ class ReviewApp:
 
     @classmethod
     def from_report(cls, report: Path, db: Path | None, data_root: Path | None,
-                    results: Path | None) -> ReviewApp:
+                    results: Path | None, recordings: Path | None = None,
+                    viewer: bool = True, selection: bool = True) -> ReviewApp:
+        """The app of a report folder; ``recordings``: where its recordings are (rendered
+        there when missing; default :func:`~workbench.annotate.recordings.default_folder`);
+        ``viewer`` False: no viewer links; ``selection`` False: no ``rerun mcp``."""
         from workbench.annotate.store import default_db_path
 
         report = Path(report)
@@ -103,7 +125,26 @@ class ReviewApp:
 
             model = load_manifest(results).get("model_path")
         db = db if db is not None else default_db_path(data_root)
-        return cls(report, db, data_root, results, model)
+        review_viewer = None
+        if viewer:
+            from workbench.annotate.recordings import (
+                RecordingJobs,
+                default_folder,
+                replay_arguments,
+            )
+            from workbench.annotate.review_viewer import ReviewViewer, read_report_boxes
+
+            arguments = replay_arguments({**metrics, "data": str(Path(data_root).resolve()),
+                                          "results": str(Path(results).resolve())
+                                          if results is not None else None,
+                                          # saved tracks are replayed as they are: no model
+                                          "model": model if results is None else None})
+            sequences = set(metrics.get("sequences") or
+                            {e.split(":")[0] for e in read_report_events(report)})
+            folder = recordings if recordings is not None else default_folder(report, arguments)
+            review_viewer = ReviewViewer(RecordingJobs(folder, arguments, sequences),
+                                         read_report_boxes(report), selection=selection)
+        return cls(report, db, data_root, results, model, review_viewer)
 
     # ------------------------------------------------------------------------------ api
     def state(self) -> dict:
@@ -216,6 +257,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--bind", default=None,
                         help="address to serve on (default 127.0.0.1: this machine only; any "
                              "other address lets everyone who reaches it write tags)")
+    parser.add_argument("--recordings", type=Path, default=None,
+                        help="folder of the report's recordings, SEQ.rrd (rendered there on "
+                             "first use; default recordings/review/NAME-HASH)")
+    parser.add_argument("--no-viewer", action="store_true",
+                        help="no viewer links (no recordings, no rerun)")
+    parser.add_argument("--no-selection", action="store_true",
+                        help="do not read the viewer's selection (no rerun mcp child)")
     return parser
 
 
@@ -228,7 +276,9 @@ def _run(args: argparse.Namespace) -> int:
     from workbench.annotate.review_server import ReviewServer, check_port, is_loopback
 
     check_port(args.port)                   # before reading the report
-    app = ReviewApp.from_report(args.report, args.db, args.data, args.results)
+    app = ReviewApp.from_report(args.report, args.db, args.data, args.results,
+                                recordings=args.recordings, viewer=not args.no_viewer,
+                                selection=not args.no_selection)
     host = args.bind if args.bind is not None else "127.0.0.1"
     server = ReviewServer(app, host, args.port, allow_remote=args.bind is not None)
     if not is_loopback(host):
@@ -238,10 +288,15 @@ def _run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, lambda *_: threading.Thread(target=server.shutdown).start())
     print(f"review page: {server.url} ({len(app.events)} events of {app.report}); tags go to "
           f"{app.db}; Ctrl-C to stop", flush=True)
+    if app.viewer is not None:
+        print(f"viewer links open rerun's web viewer (on 127.0.0.1); recordings in "
+              f"{app.viewer.jobs.folder} (rendered on first use)", flush=True)
     try:
         server.serve_forever(poll_interval=0.2)
     finally:
         server.server_close()
+        if app.viewer is not None:
+            app.viewer.close()
     print("review server stopped", flush=True)
     return 0
 

@@ -35,7 +35,7 @@ from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import TYPE_CHECKING
-from urllib.parse import unquote, urlsplit
+from urllib.parse import parse_qs, unquote, urlsplit
 
 from tracker.errors import DataError
 
@@ -171,8 +171,81 @@ class _Handler(BaseHTTPRequestHandler):
             self._answer(HTTPStatus.OK, self.server.app.state)
         elif path in (PREFIX + "review.js", PREFIX + "review.css"):
             self._file(STATIC / path[len(PREFIX):])
+        elif path == PREFIX + "view":
+            self._view()
+        elif path.startswith(PREFIX + "api/recordings/"):
+            self._viewer_json(lambda v: v.status(path.rsplit("/", 1)[1]).as_dict())
+        elif path == PREFIX + "api/selection":
+            self._viewer_json(lambda v: v.selection())
+        elif re.fullmatch(re.escape(PREFIX) + r"recordings/[\w.-]{1,40}\.rrd", path):
+            self._recording_file(path.rsplit("/", 1)[1][:-len(".rrd")])
         else:
             self._report_file(path)
+
+    # ---------------------------------------------------------------------------- viewer
+    def _viewer(self):
+        """The app's viewer, or None after a 503 saying why there is none."""
+        viewer = self.server.app.viewer
+        if viewer is None:
+            self._json(HTTPStatus.SERVICE_UNAVAILABLE,
+                       {"error": "this review server has no viewer (started with --no-viewer)"})
+        return viewer
+
+    def _view(self) -> None:
+        """``/_review/view?seq=S&frame=N[&box=K]``: a redirect to rerun's web viewer on the
+        recording at that frame, paused, error box K of the frame selected; while it is being
+        rendered, a page showing the progress that comes back here once it is done."""
+        viewer = self._viewer()
+        if viewer is None:
+            return
+        query = parse_qs(urlsplit(self.path).query)
+        sequence = (query.get("seq") or [""])[0]
+        frame_text = (query.get("frame") or [""])[0]
+        box_text = (query.get("box") or [None])[0]
+        if not frame_text.isdigit() or len(frame_text) > 9:
+            self._json(HTTPStatus.BAD_REQUEST, {"error": "frame: a frame number, e.g. frame=42"})
+            return
+        if box_text is not None and (not box_text.isdigit() or len(box_text) > 6):
+            self._json(HTTPStatus.BAD_REQUEST,
+                       {"error": "box: an error box's number in its frame, e.g. box=0"})
+            return
+        from workbench.annotate.review_viewer import ViewerUnavailableError
+
+        try:
+            url, status = viewer.open(sequence, int(frame_text),
+                                      None if box_text is None else int(box_text))
+        except DataError as exc:
+            self._json(HTTPStatus.BAD_REQUEST, {"error": str(exc)})
+            return
+        except ViewerUnavailableError as exc:
+            self._json(HTTPStatus.SERVICE_UNAVAILABLE, {"error": str(exc)})
+            return
+        if url is not None:
+            self._send(HTTPStatus.FOUND, b"", "text/plain", {"Location": url})
+            return
+        self._send(HTTPStatus.OK, progress_page(sequence, int(frame_text), status).encode(),
+                   "text/html; charset=utf-8")
+
+    def _viewer_json(self, action) -> None:
+        viewer = self._viewer()
+        if viewer is None:
+            return
+        from workbench.annotate.review_viewer import ViewerUnavailableError
+
+        try:
+            self._answer(HTTPStatus.OK, lambda: action(viewer))
+        except ViewerUnavailableError as exc:
+            self._json(HTTPStatus.SERVICE_UNAVAILABLE, {"error": str(exc)})
+
+    def _recording_file(self, sequence: str) -> None:
+        viewer = self._viewer()
+        if viewer is None:
+            return
+        if sequence not in viewer.jobs.sequences or not viewer.jobs.path(sequence).is_file():
+            self._json(HTTPStatus.NOT_FOUND, {"error": f"no recording of {sequence!r} yet (open "
+                                                       f"{PREFIX}view?seq=SEQ&frame=0 first)"})
+            return
+        self._file(viewer.jobs.path(sequence))
 
     def _post(self) -> None:
         if not self._write_ok():
@@ -361,6 +434,31 @@ def json_depth(text: str) -> int:
         elif char in "]}":
             depth -= 1
     return deepest
+
+
+def progress_page(sequence: str, frame: int, status) -> str:
+    """The page shown while a recording is rendered: it polls the recording's status, shows
+    the frames logged so far, and comes back to the viewer link once it is ready."""
+    from html import escape
+
+    return (f"<!DOCTYPE html><html lang=en><head><meta charset=utf-8><title>rendering "
+            f"{escape(sequence)}</title></head><body style='font:15px system-ui;margin:40px'>"
+            f"<h1>Rendering the recording of sequence {escape(sequence)}</h1>"
+            f"<p id=progress data-state='{escape(status.state)}'>starting the replay&hellip;</p>"
+            f"<progress id=bar max=1 value=0 style='width:420px'></progress>"
+            f"<p>It opens at frame {int(frame)}, paused, when it is done (the replay runs once "
+            f"per sequence; the next link opens at once).</p><script>"
+            f"const api='{PREFIX}api/recordings/'+encodeURIComponent({json.dumps(sequence)});"
+            "async function poll(){let s;try{s=await (await fetch(api,{cache:'no-store'}))"
+            ".json();}catch(e){setTimeout(poll,1000);return;}"
+            "const p=document.getElementById('progress');p.dataset.state=s.state||'failed';"
+            "if(s.state==='ready'){p.textContent='done: opening the viewer';"
+            "location.reload();return;}"
+            "if(s.state==='failed'||s.error){p.textContent='the replay failed: '+"
+            "(s.message||s.error);return;}"
+            "p.textContent='rendering: frame '+s.done+' of '+(s.total||'?');"
+            "const b=document.getElementById('bar');b.max=s.total||1;b.value=s.done;"
+            "setTimeout(poll,500);}poll();</script></body></html>")
 
 
 def inject(html: str) -> str:

@@ -16,7 +16,7 @@ import rerun as rr
 from tracker.boxes import BoxesCam
 from tracker.metrics import mota
 from workbench.analysis.conditions import box_brightness, describe_conditions
-from workbench.analysis.errors import ErrorTable, event_boxes
+from workbench.analysis.errors import ErrorTable, box_groups, event_boxes
 from workbench.analysis.events import ERROR_CODES, ERROR_NAMES, frame_slices
 from workbench.analysis.explain import CAUSES
 from workbench.analysis.histograms import BY_NAME, condition_histograms, event_conditions
@@ -125,9 +125,11 @@ class ErrorLayer:
         The table's rows carry their own ``event`` time (the event's row in the sequence's
         table) besides ``frame``: a dataframe view on ``event`` lists every event, where one
         on ``frame`` shows one row per frame. The boxes are one per object (an IDS and a FRAG
-        on the same GT object share one box and one label, :func:`merge_by_object`) and log
-        ``show_labels`` at every frame: an empty frame's ``Boxes3D.cleared()`` clears it, and
-        a cleared value would carry over to the next frame with errors, hiding their labels.
+        on the same GT object share one box and one label,
+        :func:`~workbench.analysis.errors.box_groups`) and log
+        ``show_labels`` at every frame: an empty frame's clear empties it, and a cleared value
+        would carry over to the next frame with errors, hiding their labels (385 of 837
+        frames of KITTI 0020 with rerun 0.41's recordings).
         """
         events, boxes = self.at(t)
         r = events.records
@@ -150,7 +152,7 @@ class ErrorLayer:
             self.heavy.add("errors/table", frames, (events, conditions), size,
                            _table_columns, max_frames=ROWS_MAX_FRAMES,
                            times={"event": list(range(first, first + len(lines)))})
-        groups = merge_by_object(events)
+        groups = box_groups(events.error, r.gt_id)
         if not groups:
             log_boxes(self.rec, "errors", boxes, colours, None)       # clears the entity
             return
@@ -311,20 +313,6 @@ def _blame_text(blame: str, margin: float) -> str:
     parts = ([f"blame {blame}"] if blame else []) + \
         ([f"margin {margin:.2f}"] if np.isfinite(margin) else [])
     return f" | {', '.join(parts)}" if parts else ""
-
-
-def merge_by_object(events: ErrorTable) -> list[list[int]]:
-    """One frame's events grouped by the box they are drawn on: the events of one GT object
-    together (an IDS and a FRAG of the same switch), each FP alone. Groups in the table's
-    order, their events by :data:`ERROR_CODES` (IDS before FRAG: the box takes the first's
-    colour)."""
-    order = {code: k for k, code in enumerate(ERROR_CODES)}
-    groups: dict[tuple[str, int], list[int]] = {}
-    for i, (code, gt) in enumerate(zip(events.error.tolist(), events.records.gt_id.tolist(),
-                                       strict=True)):
-        key = ("gt", gt) if gt >= 0 and code != "FP" else ("row", i)
-        groups.setdefault(key, []).append(i)
-    return [sorted(g, key=lambda i: order[str(events.error[i])]) for g in groups.values()]
 
 
 def _box_label(events: ErrorTable, group: list[int]) -> str:

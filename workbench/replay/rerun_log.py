@@ -248,10 +248,15 @@ def attributes(**values: np.ndarray) -> rr.AnyValues:
 def log_boxes(rec: rr.RecordingStream, entity: str, boxes: BoxesCam, colours: np.ndarray,
               labels: list[str] | None, show_labels: bool | None = None,
               margin_m: float = 0.0, **values: np.ndarray) -> None:
-    """Log boxes (or clear the entity when there are none, so stale boxes do not linger)."""
+    """Log boxes (or clear the entity when there are none, so stale boxes do not linger).
+
+    The clear is ``rr.Clear(recursive=False)``, not ``Boxes3D.cleared()``: the latter empties
+    the box components only, and the boxes' attributes (``AnyValues``) of the last frame with
+    boxes would still be the entity's latest values (read back with rerun's latest-at query).
+    """
     path = f"world/ego/{entity}"
     if len(boxes) == 0:
-        rec.log(path, rr.Boxes3D.cleared())
+        rec.log(path, rr.Clear(recursive=False))
         return
     rec.log(path, boxes_archetype(boxes, colours, labels, radius_m=RADII.get(entity),
                                   show_labels=show_labels, margin_m=margin_m),
@@ -287,7 +292,7 @@ def log_lines(rec: rr.RecordingStream, entity: str, start_cam: np.ndarray, end_c
     """Links as 3D lines in the camera frame (cleared when there are none)."""
     path = f"world/ego/{entity}"
     if len(start_cam) == 0:
-        rec.log(path, rr.LineStrips3D.cleared())
+        rec.log(path, rr.Clear(recursive=False))        # the attributes too (log_boxes)
         return
     rec.log(path, rr.LineStrips3D(np.stack([start_cam, end_cam], axis=1), colors=colours,
                                   radii=np.asarray(radius_m, np.float32), labels=labels),

@@ -7,15 +7,16 @@ a group, spread over its sequences and frames.
 
 Pictures (PNG under ``gallery/``, drawn with OpenCV): with an image, a crop around the error box
 with the frame's GT boxes (white), the tracks (a colour per id, id written) and the error box
-(thick, in its kind's colour); without one (KITTI detections-only data), a bird's-eye sketch of
-40 m x 40 m around it (camera frame: x right, z forward, up): GT footprints (white outlines),
+(thick, in its error code's colour); without one (KITTI detections-only data), a bird's-eye
+sketch of 40 m x 40 m around it (camera frame: x right, z forward, up): GT footprints (white
+outlines),
 detections (grey), track footprints (a colour per id) with their trails over the 10 frames
-before (ego-motion compensated where the sequence has poses), the error box (thick).
+before (ego-motion compensated where the sequence has poses), the error box (thick). Track and
+error colours are :mod:`workbench.palette`'s, the replay's.
 """
 
 from __future__ import annotations
 
-import colorsys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,10 +27,9 @@ from tracker.boxes import BoxesCam
 from tracker.geometry import bev_corners
 from workbench.analysis.errors import ErrorTable
 from workbench.analysis.pipeline import SequenceAnalysis
+from workbench.palette import ERROR_COLOURS, bgr, track_colour
 
 GROUPS = ("occlusion", "truncation", "lighting", "distance", "other")
-KIND_BGR = {"FP": (40, 40, 214), "FN": (180, 119, 31), "IDS": (189, 103, 148),
-            "FRAG": (14, 127, 255)}
 SKETCH_PX = 240
 SKETCH_M = 40.0
 TRAIL_FRAMES = 10
@@ -90,8 +90,13 @@ class GalleryItem:
 
 
 def _colour(track_id: int) -> tuple[int, int, int]:
-    r, g, b = colorsys.hsv_to_rgb((track_id * 0.618033988749895) % 1.0, 0.75, 0.95)
-    return int(255 * b), int(255 * g), int(255 * r)
+    """A track's colour (BGR), the replay's (:func:`workbench.palette.track_colour`)."""
+    return bgr(track_colour([track_id])[0])
+
+
+def _error_colour(code: str) -> tuple[int, int, int]:
+    """An error code's colour (BGR), the replay's (:data:`workbench.palette.ERROR_COLOURS`)."""
+    return bgr(ERROR_COLOURS[code])
 
 
 def render(items: dict[str, np.ndarray], table: ErrorTable,
@@ -111,7 +116,7 @@ def render(items: dict[str, np.ndarray], table: ErrorTable,
             image = seq.frame(frame).image() if images and seq.sensors["image_02"] else None
             if image is not None:
                 picture, kind = _crop(image, analysis, frame, table.box2d_px[row],
-                                      str(r.kind[row])), "crop"
+                                      str(table.error[row])), "crop"
             else:
                 picture, kind = _sketch(analysis, row, table), "bev"
             cv2.imwrite(str(folder / name), picture)
@@ -133,7 +138,7 @@ def _frame_boxes(analysis: SequenceAnalysis, frame: int) -> tuple[BoxesCam, Boxe
 
 
 def _crop(image_rgb: np.ndarray, analysis: SequenceAnalysis, frame: int, box: np.ndarray,
-          kind: str) -> np.ndarray:
+          code: str) -> np.ndarray:
     """A crop around ``box`` scaled to :data:`CROP_HEIGHT_PX`, boxes drawn after scaling (so
     lines stay thin however small the object)."""
     gt, tracks, _ = _frame_boxes(analysis, frame)
@@ -160,7 +165,7 @@ def _crop(image_rgb: np.ndarray, analysis: SequenceAnalysis, frame: int, box: np
         cv2.rectangle(picture, p1, p2, _colour(tid), 1, cv2.LINE_AA)
         cv2.putText(picture, str(tid), (p1[0] + 2, p1[1] + 12), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
                     _colour(tid), 1, cv2.LINE_AA)
-    cv2.rectangle(picture, *place(box), KIND_BGR[kind], 2, cv2.LINE_AA)
+    cv2.rectangle(picture, *place(box), _error_colour(code), 2, cv2.LINE_AA)
     return picture
 
 
@@ -208,8 +213,8 @@ def _sketch(analysis: SequenceAnalysis, row: int, table: ErrorTable) -> np.ndarr
                           cv2.LINE_AA, 4)
     for corners, tid in zip(to_px(bev_corners(tracks)), tracks.track_id.tolist(), strict=True):
         cv2.fillConvexPoly(picture, corners, _colour(tid), cv2.LINE_AA, 4)
-    cv2.polylines(picture, list(to_px(bev_corners(box))), True, KIND_BGR[str(r.kind[row])], 2,
-                  cv2.LINE_AA, 4)
+    cv2.polylines(picture, list(to_px(bev_corners(box))), True,
+                  _error_colour(str(table.error[row])), 2, cv2.LINE_AA, 4)
     cv2.putText(picture, "BEV 40 m", (4, SKETCH_PX - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
                 (200, 200, 200), 1, cv2.LINE_AA)
     return picture

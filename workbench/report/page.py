@@ -11,12 +11,23 @@ import shlex
 
 import numpy as np
 
-from workbench.analysis.events import describe_event
+from workbench.analysis.events import ERROR_CODES, describe_event
 from workbench.analysis.histograms import CONDITIONS
 from workbench.report import sections
 from workbench.report.build import ReportData
 from workbench.report.gallery import GROUPS, GalleryItem
-from workbench.report.html import SCRIPT, cell, e, event_link, filter_link, margin_text
+from workbench.report.html import (
+    SCRIPT,
+    cell,
+    colour_css,
+    e,
+    error_boxes,
+    event_link,
+    event_viewer_link,
+    filter_link,
+    legend_html,
+    margin_text,
+)
 
 CLEAR_COLUMNS = (("MOTA", "mota", "pct"), ("MOTP", "motp", "pct"), ("MODA", "moda", "pct"),
                  ("Prec", "precision", "pct"), ("Rec", "recall", "pct"), ("TP", "tp", "int"),
@@ -44,7 +55,7 @@ figure.item figcaption{font-size:12px}code.cmd{display:block;font-size:11px;
 background:#263238;color:#e0f2f1;padding:3px 5px;margin-top:3px;white-space:pre-wrap;
 word-break:break-all}a.filter{cursor:pointer;color:#1565c0;text-decoration:underline}
 #filter-banner{background:#fff3e0;padding:4px 8px;margin:6px 0;display:none}
-.kind-FP{color:#d62728}.kind-FN{color:#1f77b4}.kind-IDS{color:#9467bd}.kind-FRAG{color:#ff7f0e}
+a.viewer{color:#1565c0;white-space:nowrap}
 """
 
 def replay_commands(data: ReportData, sequence: str, frame: int, num_frames: int) -> str:
@@ -83,6 +94,20 @@ def _summary(data: ReportData) -> str:
                      + (f", HOTA 3D {cell(h3.total.hota, 'pct')} %" if h3 else "") + ".</p>")
     else:
         lines.append('<p class="note">No labels of the class: no metrics, no errors.</p>')
+    errors = data.errors
+    boxes = error_boxes(errors)
+    firsts = []
+    for code in ERROR_CODES:
+        rows = np.flatnonzero(errors.error == code)
+        if len(rows):
+            i = int(rows[0])
+            seq, frame = str(errors.records.sequence[i]), int(errors.records.frame[i])
+            firsts.append(f'<span class="code-{code}">{code}</span> {e(seq)} '
+                          f"{event_viewer_link(errors, i, boxes, f'frame {frame}')}")
+    if firsts:
+        lines.append(f"<p>First of each error kind (opens the viewer there, paused): "
+                     f"{' &middot; '.join(firsts)}.</p>")
+    lines.append(legend_html())
     missing = sorted({k for a in data.analyses for k, v in a.run.sequence.sensors.items()
                       if not v})
     if missing:
@@ -171,6 +196,7 @@ def _gallery(data: ReportData, items: list[GalleryItem], row_of_event: dict[str,
     if not items:
         return '<p class="note">No errors to show.</p>'
     frames = {a.run.sequence.name: a.run.sequence.num_frames for a in data.analyses}
+    boxes = error_boxes(data.errors)
     out = []
     for group in GROUPS:
         chosen = [it for it in items if it.group == group]
@@ -181,13 +207,14 @@ def _gallery(data: ReportData, items: list[GalleryItem], row_of_event: dict[str,
             i = it.row
             r = data.errors.records
             seq, frame, eid = str(r.sequence[i]), int(r.frame[i]), str(data.errors.event_id[i])
-            kind = str(r.kind[i])
+            kind, code = str(r.kind[i]), str(data.errors.error[i])
             blame = data.errors.blame[i] or "n/a"
             figs.append(
                 f'<figure class="item" data-event-id="{e(eid)}" data-seq="{e(seq)}" '
                 f'data-frame="{frame}" data-kind="{e(kind)}"><img src="{e(it.image)}" '
-                f'alt="{e(eid)} ({it.kind_of_picture})"><figcaption><b class="kind-{kind}">'
-                f"{e(_describe(data, i))}</b> &middot; seq {e(seq)} frame {frame}<br>"
+                f'alt="{e(eid)} ({it.kind_of_picture})"><figcaption><b class="code-{code}">'
+                f"{e(_describe(data, i))}</b> &middot; seq {e(seq)} frame {frame} &middot; "
+                f"{event_viewer_link(data.errors, i, boxes)}<br>"
                 f"{e(data.errors.line[i])}<br>"
                 f"{e(_conditions_text(data, i))}<br>blame <b>{e(blame)}</b>, margin "
                 f"{margin_text(data.errors.margin[i])} ({e(_decision_text(data, i))}) &middot; "
@@ -262,9 +289,11 @@ def _errors(data: ReportData) -> str:
     bins = table.conditions.bins()
     labels = {c.name: c.labels for c in CONDITIONS}
     r = table.records
+    boxes = error_boxes(table)
     rows = []
     for i in range(len(table)):
         kind, code = str(r.kind[i]), str(table.error[i])
+        frame = int(r.frame[i])
         attrs = " ".join(f'data-bin-{c.name}="{e(labels[c.name][bins[c.name][i]])}"'
                          for c in CONDITIONS)
         tag_attrs, tag_text = _row_tags(data, str(table.event_id[i]))
@@ -277,7 +306,8 @@ def _errors(data: ReportData) -> str:
             f'data-kind="{e(kind)}" data-error="{e(code)}" data-cause="{e(table.cause[i])}" '
             f'data-blame="{e(table.blame[i])}" {attrs}{tag_attrs}>'
             f"<td>{i + 1}</td><td class=l>{e(table.event_id[i])}</td>"
-            f'<td class="l kind-{kind}">{e(code)}</td><td class=l>{e(table.cause[i])}</td>'
+            f"<td class=l>{event_viewer_link(table, i, boxes, f'frame {frame}')}</td>"
+            f'<td class="l code-{code}">{e(code)}</td><td class=l>{e(table.cause[i])}</td>'
             f"<td class=l>{explanation}</td>"
             f"<td class=l>{e(_conditions_text(data, i))}</td><td class=l>{e(table.blame[i])}"
             f"</td><td>{margin_text(table.margin[i])}</td><td class=l>{e(tag_text)}</td></tr>")
@@ -285,7 +315,8 @@ def _errors(data: ReportData) -> str:
             f"(row number = CSV data row; error: the devkit's kind, FN split into MISS, DROP "
             f"and FN; cause and explanation: workbench/analysis/explain.py).</p>"
             f'<div id="filter-banner"><span></span><a class=filter id="filter-clear">show all'
-            f"</a></div><table><tr><th>row</th><th class=l>event id</th><th class=l>error</th>"
+            f"</a></div><table><tr><th>row</th><th class=l>event id</th><th class=l>viewer</th>"
+            f"<th class=l>error</th>"
             f"<th class=l>cause</th><th class=l>explanation</th><th class=l>conditions</th>"
             f"<th class=l>blame</th><th>margin</th><th class=l>tags</th></tr>"
             f"{''.join(rows)}</table>")
@@ -312,7 +343,8 @@ def render_page(data: ReportData, figures: dict[str, str], gallery: list[Gallery
                      for sid, title, content in parts)
     o = data.options
     return (f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>Tracking '
-            f"report: {e(', '.join(o.seqs))}</title><style>{_STYLE}</style></head><body>"
+            f"report: {e(', '.join(o.seqs))}</title><style>{_STYLE}{colour_css()}</style></head>"
+            f"<body>"
             f"<header><h1>Tracking error report</h1><div>{e(o.cls)} &middot; sequences "
             f"<code>{e(', '.join(o.seqs))}</code> &middot; {e(o.mode.upper())}</div></header>"
             f"<nav>{nav}</nav><main>{body}</main><script>{SCRIPT}</script></body></html>\n")

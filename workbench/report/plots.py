@@ -21,10 +21,18 @@ import numpy as np
 from workbench.analysis.blame import FAILURE_MODES
 from workbench.analysis.events import ERROR_CODES
 from workbench.analysis.histograms import ConditionHistogram
+from workbench.palette import (
+    DETECTION_SHARE_COLOUR,
+    ERROR_COLOURS,
+    GT_COLOUR,
+    LINK_ERROR_COLOURS,
+    NEUTRAL_COLOUR,
+    hex_colour,
+)
 
-#: One colour per error code (MISS, DROP and FN split the devkit's FN, once drawn blue).
-CODE_COLOURS = {"FP": "#d62728", "MISS": "#1f77b4", "DROP": "#17becf", "FN": "#8c564b",
-                "IDS": "#9467bd", "FRAG": "#ff7f0e"}
+#: One colour per error code: the replay's (workbench.palette), so a kind reads the same in
+#: the figures, the page and the viewer.
+CODE_COLOURS = {code: hex_colour(rgb) for code, rgb in ERROR_COLOURS.items()}
 DPI = 100
 
 
@@ -51,7 +59,8 @@ def histogram_figure(h: ConditionHistogram, path: Path) -> str:
     x = np.arange(len(labels))
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(7.0, 4.6), sharex=True,
                                       gridspec_kw={"height_ratios": [3, 2]})
-    top.bar(x, 100 * h.detection_share, color="#9ecae1", label="detections (%)")
+    top.bar(x, 100 * h.detection_share, color=hex_colour(DETECTION_SHARE_COLOUR),
+            label="detections (%)")
     top.set_ylabel("detections (%)")
     rate = h.link_error_rate
     ok = np.isfinite(rate) & (rate > 0)
@@ -59,7 +68,8 @@ def histogram_figure(h: ConditionHistogram, path: Path) -> str:
     if ok.any():
         from matplotlib.ticker import FuncFormatter
 
-        right.plot(x[ok], 100 * rate[ok], "o-", color="#d62728", label="link error rate (%)")
+        right.plot(x[ok], 100 * rate[ok], "o-", color=hex_colour(LINK_ERROR_COLOURS["wrong"]),
+                   label="link error rate (%)")
         right.set_yscale("log")
         plain = FuncFormatter(lambda v, _: f"{v:g}")
         right.yaxis.set_major_formatter(plain)
@@ -104,7 +114,7 @@ def oracle_figure(mota_by_run: dict[str, float], path: Path) -> str:
     values = np.array([100 * mota_by_run[n] for n in names], dtype=float)
     defined = np.isfinite(values)            # MOTA is undefined without labelled objects
     fig, ax = plt.subplots(figsize=(7.0, 2.8))
-    colours = ["#7f7f7f"] + ["#2ca02c"] * (len(names) - 1)
+    colours = [hex_colour(NEUTRAL_COLOUR)] + [hex_colour(GT_COLOUR)] * (len(names) - 1)
     ax.barh(names, np.where(defined, values, 0.0), color=colours)
     for i, v in enumerate(values):
         ax.text(v if defined[i] else 0.0, i, f" {v:.2f} %" if defined[i] else " n/a",
@@ -139,7 +149,8 @@ def margin_figure(correct: np.ndarray, wrong: np.ndarray, limit: float, path: Pa
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.0, 3.0))
     bins = np.linspace(0, limit, 21)
-    for values, colour, label in ((correct, "#2ca02c", "correct"), (wrong, "#d62728", "wrong")):
+    for values, colour, label in ((correct, hex_colour(GT_COLOUR), "correct"),
+                                  (wrong, hex_colour(ERROR_COLOURS["IDS"]), "wrong")):
         below = values[values < limit]
         if len(below):
             ax.hist(below, bins=bins, color=colour, alpha=0.6, label=label)

@@ -3,7 +3,9 @@ matching table, decision margins (HTML strings from :class:`~workbench.report.bu
 
 Error counts are by the finer error code (FP, MISS, DROP, FN, IDS, FRAG:
 :data:`workbench.analysis.events.ERROR_CODES`; MISS + DROP + FN are the devkit's FN), and every
-count links to exactly its rows of the error table (bin or failure mode *and* error code).
+count links to exactly its rows of the error table (bin or failure mode *and* error code); a
+blame cell also links to the recording at its first event's frame (``\u25b6 FRAME``, served by
+``python -m workbench.review``).
 """
 
 from __future__ import annotations
@@ -15,7 +17,15 @@ from workbench.analysis.events import ERROR_CODES, ERROR_NAMES
 from workbench.analysis.margins import DECISION_LIMIT
 from workbench.report.build import ReportData
 from workbench.report.gallery import GROUPS, group_of
-from workbench.report.html import cell, e, event_link, filter_link, margin_text
+from workbench.report.html import (
+    cell,
+    e,
+    error_boxes,
+    event_link,
+    event_viewer_link,
+    filter_link,
+    margin_text,
+)
 
 TOP_DECISIONS = 25
 
@@ -61,13 +71,17 @@ def blame(data: ReportData, figures: dict[str, str]) -> str:
                   else "no labels")
         return f'<p class="note">No blame: {e(reason)}.</p>'
     errors = data.errors
+    boxes = error_boxes(errors)
     rows = []
     for mode in FAILURE_MODES:
         of_mode = errors.blame == mode
         if not of_mode.any():
             continue
         cells = "".join("<td>" + (filter_link(n, "data-blame", mode, f"blame {mode}, {code}",
-                                              "data-error", code) if n else "0") + "</td>"
+                                              "data-error", code) + " " + _first_event_link(
+                                                  errors, of_mode & (errors.error == code),
+                                                  boxes)
+                                  if n else "0") + "</td>"
                         for code in ERROR_CODES
                         for n in [int((of_mode & (errors.error == code)).sum())])
         rows.append(f'<tr><td class="l">{filter_link(mode, "data-blame", mode, "blame " + mode)}'
@@ -88,6 +102,13 @@ def blame(data: ReportData, figures: dict[str, str]) -> str:
             f"<th>all</th></tr>{''.join(rows)}</table><table><tr><th class=l>failure mode</th>"
             f"{group_head}</tr>{''.join(group_rows)}</table>{oracle_table(data)}</div>"
             f"<div class=grid>{imgs}</div>")
+
+
+def _first_event_link(errors, rows: np.ndarray, boxes: np.ndarray) -> str:
+    """A viewer link (:func:`workbench.report.html.event_viewer_link`) to the first of
+    ``rows``'s events (the cell's count filters them all)."""
+    i = int(np.flatnonzero(rows)[0])
+    return event_viewer_link(errors, i, boxes, f"\u25b6 {int(errors.records.frame[i])}")
 
 
 def oracle_table(data: ReportData) -> str:
@@ -145,13 +166,16 @@ def decisions(data: ReportData, figures: dict[str, str]) -> str:
     errors = data.errors
     order = np.argsort(np.where(np.isnan(errors.margin), np.inf, errors.margin), kind="stable")
     order = [i for i in order if np.isfinite(errors.margin[i])][:TOP_DECISIONS]
+    boxes = error_boxes(errors)
     err_rows = "".join(
         f'<tr class="decision" data-event-id="{e(errors.event_id[i])}" '
         f'data-seq="{e(errors.records.sequence[i])}" data-frame="{int(errors.records.frame[i])}">'
         f'<td class="l">{event_link(str(errors.event_id[i]))}</td>'
         f"<td class=l>{e(errors.decision[i])}</td><td>{margin_text(errors.margin[i])}</td>"
         f"<td>{margin_text(abs(errors.reduced_cost[i]))}</td>"
-        f"<td class=l>{e(errors.blame[i])}</td></tr>" for i in order)
+        f"<td class=l>{e(errors.blame[i])} "
+        f"{event_viewer_link(errors, i, boxes)}</td></tr>"
+        for i in order)
     fragile = []
     for d in data.decisions:
         for j in np.flatnonzero(d.correct & np.isfinite(d.margin)):

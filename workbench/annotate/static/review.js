@@ -228,7 +228,49 @@
     el("option", { value: "" }, "human and auto"), el("option", { value: "human" }, "human"),
     el("option", { value: "auto" }, "auto"));
     return el("div", { id: "mwb-toolbar", title: `tags are saved to ${state.database}` },
-      el("strong", {}, "Review"), tag, source, el("span", { id: "mwb-count" }));
+      el("strong", {}, "Review"), tag, source, el("span", { id: "mwb-count" }),
+      el("button", { id: "mwb-selection-button", type: "button", onclick: showSelection,
+        title: "the events of what you selected in the last viewer opened from this page" },
+      "Tag the viewer's selection"), el("div", { id: "mwb-selection" }));
+  }
+
+  // ------------------------------------------------------------------- viewer selection
+  // A box selected in rerun's web viewer (opened from a viewer link of this page) is read by
+  // the server (GET /_review/api/selection); its events get the same widgets as the page's.
+  async function showSelection() {
+    const bar = document.getElementById("mwb-selection");
+    bar.replaceChildren(el("span", { class: "mwb-status" }, "reading the viewer\u2026"));
+    let result;
+    try {
+      result = await api("GET", "/selection");
+    } catch (error) {
+      bar.replaceChildren(el("span", { class: "mwb-status mwb-error" }, error.message));
+      return;
+    }
+    if (!result.available || !result.events.length) {
+      const why = !result.available ? result.reason
+        : `the selection (${describe(result.items)}) names no error event of this report` +
+          (result.frame !== null && result.frame !== undefined ? ` at frame ${result.frame}` : "");
+      bar.replaceChildren(el("span", { class: "mwb-status" }, why));
+      return;
+    }
+    const rows = result.events.map((eventId) => {
+      const item = el("div", { class: "mwb-selected", "data-selected-event": eventId },
+        el("code", {}, eventId));
+      const box = widget(eventId);
+      item.append(box);
+      boxOf.set(item, box);
+      if (!byEvent.has(eventId)) byEvent.set(eventId, []);
+      byEvent.get(eventId).push(item);
+      return item;
+    });
+    bar.replaceChildren(el("span", {}, `viewer: sequence ${result.sequence}, frame ` +
+      `${result.frame}: `), ...rows);
+    for (const eventId of result.events) render(eventId);
+  }
+
+  function describe(items) {
+    return (items || []).map((i) => JSON.stringify(i)).join(", ") || "nothing";
   }
 
   // ------------------------------------------------------------------------------ start
