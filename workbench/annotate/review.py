@@ -14,10 +14,11 @@ filters the items by tag and by source. Saving POSTs to the server, which checks
 and writes to the same SQLite store as ``python -m workbench.annotate`` (a human tag on the
 event: ``target = event``); a reload shows what is stored.
 
-The viewer (:mod:`.review_viewer`): every link ``_review/view?seq=S&frame=N`` of the report
-(gallery items, error rows, blame cells: :func:`workbench.report.html.viewer_link`) is
+The viewer (:mod:`.review_viewer`): every link ``_review/view?seq=S&frame=N&box=K`` of the
+report (gallery items, error rows, blame cells: :func:`workbench.report.html.viewer_link`) is
 answered with a redirect to rerun's web viewer on that sequence's recording at frame N, paused,
-in the recording's own layout (a local Rerun DB, :mod:`workbench.replay.catalog`, on
+error box K of the frame selected (:func:`workbench.analysis.errors.box_instances`), in the
+recording's own layout (a local Rerun DB, :mod:`workbench.replay.catalog`, on
 127.0.0.1); a recording not yet made is rendered first by the replay, with the report's run
 (``--recordings DIR``, default ``recordings/review/NAME-HASH``), while a page shows its
 progress. ``GET /_review/recordings/SEQ.rrd`` downloads one. ``GET /_review/api/selection``
@@ -30,6 +31,8 @@ What the page needs from the report (the contract with ``workbench.report``):
 * ``index.html``; every gallery item and error row carries ``data-event-id`` (a ``<tr>`` gets
   a review cell, any other element a review box appended inside it);
 * ``errors.csv`` with an ``event_id`` column: the events that may be tagged (others are refused);
+  its ``sequence``, ``frame``, ``error`` and ``gt_id`` columns name the events on each error
+  box, for the viewer's selection (without them a selection names no event);
 * the data root and the run: ``--data`` / ``--results``, else ``metrics.json``'s ``data_root``
   (or ``data``) and ``results`` keys (relative paths are taken from the current folder); the
   data root picks the default database and every tag is checked against its labels.

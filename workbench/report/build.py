@@ -368,6 +368,8 @@ def metrics_payload(data: ReportData) -> dict:
         "data": str(Path(o.root).resolve()), "sequences": list(o.seqs), "class": o.cls,
         "mode": o.mode, "detections": str(Path(o.dets).resolve()) if o.dets else None,
         "results": str(Path(o.results).resolve()) if o.results else None,
+        # The review server replays the run with the same model (its viewer links).
+        "model": str(Path(o.model).resolve()) if o.model else None,
         "config": data.config.as_dict() if data.config else None,
         "total": finite_values(data.total.as_dict()) if data.total else None,
         "per_sequence": {k: finite_values(v.as_dict()) for k, v in data.per_sequence.items()},
