@@ -73,12 +73,20 @@ class WebViewer:
                                     "origin": v.get("origin", "")}
                 for v in self.state().get("views", [])}
 
-    def screenshot_view(self, view_id: str) -> bytes:
-        """PNG of one view, as the viewer paints it."""
+    def screenshot_view(self, view_id: str, tries: int = 3) -> bytes:
+        """PNG of one view, as the viewer paints it. ``rerun mcp`` gives the page 15 s to
+        answer; a viewer still ingesting on a loaded machine (headless Chromium paints in
+        software) can miss that, so a timeout is tried again."""
         with tempfile.TemporaryDirectory() as folder:
             path = Path(folder) / "view.png"
-            self.control.save_screenshot(path, view_id)
-            return path.read_bytes()
+            for attempt in range(tries):
+                try:
+                    self.control.save_screenshot(path, view_id)
+                    return path.read_bytes()
+                except ViewerControlError as exc:
+                    if "did not answer" not in str(exc) or attempt == tries - 1:
+                        raise
+        raise AssertionError("unreachable")
 
 
 @contextlib.contextmanager
