@@ -166,8 +166,9 @@ def test_the_matching_section_is_the_matching_command_on_the_same_data(report, w
     expected = json.loads(command.stdout)
     matching = json.loads((report / "metrics.json").read_text())["matching"]
     assert matching["counts"] == expected["counts"] and matching["counts"]["pairs"] > 0
-    assert set(matching["methods"]) == set(expected) - {"positive_error", "negative_error",
-                                                        "counts", "trained_on_scored_sequences"}
+    assert set(matching["methods"]) == set(expected) - {
+        "positive_error", "negative_error", "pooled_error", "thresholds", "counts",
+        "trained_on_scored_sequences"}
     for method, values in matching["methods"].items():
         assert values["error_rate"] == pytest.approx(expected[method], abs=1e-12), method
     page = (report / "index.html").read_text()
