@@ -171,9 +171,13 @@ def test_the_matching_section_is_the_matching_command_on_the_same_data(report, w
         "trained_on_scored_sequences"}
     for method, values in matching["methods"].items():
         assert values["error_rate"] == pytest.approx(expected[method], abs=1e-12), method
+        assert values["pooled_error_rate"] == pytest.approx(expected["pooled_error"][method],
+                                                            abs=1e-12), method
+        assert values["thresholds"] == pytest.approx(expected["thresholds"][method]), method
     page = (report / "index.html").read_text()
     section = page.split('<section id="matching">')[1].split("</section>")[0]
     assert "match_net" in section and "iou_2d" in section and "<table>" in section
+    assert "one threshold %" in section and "best threshold per sequence" in section
 
 
 @pytest.mark.slow

@@ -434,7 +434,10 @@ def _matching_payload(matching: MatchingReport | None) -> dict | None:
     return {"methods": {m: {"error_rate": finite_or_none(r.error_rate),
                             "positive_error_rate": finite_or_none(r.positive_error_rate),
                             "negative_error_rate": finite_or_none(r.negative_error_rate),
-                            "errors": r.errors} for m, r in matching.table.items()},
+                            "errors": r.errors,
+                            "pooled_error_rate": finite_or_none(r.pooled_error_rate),
+                            "thresholds": {s: finite_or_none(v) for s, v in r.thresholds.items()}}
+                for m, r in matching.table.items()},
             "counts": matching.counts, "notes": matching.notes}
 
 

@@ -147,17 +147,25 @@ def matching(data: ReportData) -> str:
     if not m.table:
         return notes
     c = m.counts
+    def spread(r) -> str:
+        low, high = r.threshold_spread
+        return f"{low:.3g} .. {high:.3g}" if low == low else ""
+
     rows = "".join(f'<tr><td class="l">{e(name)}</td><td>{cell(r.error_rate, "pct")}</td>'
                    f'<td>{cell(r.positive_error_rate, "pct")}</td>'
-                   f'<td>{cell(r.negative_error_rate, "pct")}</td><td>{r.errors}</td></tr>'
+                   f'<td>{cell(r.negative_error_rate, "pct")}</td><td>{r.errors}</td>'
+                   f'<td>{cell(r.pooled_error_rate, "pct")}</td><td>{e(spread(r))}</td></tr>'
                    for name, r in m.table.items())
     return (f"<p>{c['pairs']} candidate pairs ({c['positives']} of one object, "
             f"{c['negatives']} of two) between the {c['true_detections']} true detections of "
             f"{c['sequences']} sequences, consecutive frames, the run's gate "
             f"(tracker/learn/matching.py); each method's threshold is the one best on the "
-            f"other sequences.</p><table><tr><th class=l>method</th><th>error %</th>"
-            f"<th>on same-object pairs %</th><th>on other pairs %</th><th>errors</th></tr>"
-            f"{rows}</table>{notes}")
+            f"other sequences; <i>one threshold %</i> is the error of a single threshold for "
+            f"all pairs (the ranking alone), and a method whose best threshold moves between "
+            f"sequences (the last column, in its own units) loses there.</p><table><tr>"
+            f"<th class=l>method</th><th>error %</th><th>on same-object pairs %</th>"
+            f"<th>on other pairs %</th><th>errors</th><th>one threshold %</th>"
+            f"<th>best threshold per sequence</th></tr>{rows}</table>{notes}")
 
 
 def decisions(data: ReportData, figures: dict[str, str]) -> str:
