@@ -88,7 +88,8 @@ def _process_cost(code: str, runs: int) -> tuple[float, float]:
 
 def _tracker_pairs():
     """(P, Q, where from): the footprint pairs the tracker clips on KITTI 0020 (the default
-    model; recorded from the numpy code), else 200,000 overlapping random pairs."""
+    model; recorded where the tracker hands them to the area code), else 200,000 overlapping
+    random pairs."""
     import numpy as np
 
     import tracker.geometry as g
@@ -101,13 +102,12 @@ def _tracker_pairs():
         dets = _cli.KITTI / "detections" / "pointrcnn" / "Car"
         seq = Sequence(_cli.KITTI, "0020", dets)
         model, config, _ = tracker_settings("Car", None, {})
-        seen, numpy_code = [], g.convex_intersection_area_numpy
-        g.convex_intersection_area_numpy = lambda P, Q: (seen.append((P, Q)), numpy_code(P, Q))[1]
-        limit, g.KERNEL_MIN_PAIRS = g.KERNEL_MIN_PAIRS, 1 << 62
+        seen, dispatch = [], g.convex_intersection_area
+        g.convex_intersection_area = lambda P, Q: (seen.append((P, Q)), dispatch(P, Q))[1]
         try:
             Tracker(model, config, reduced_costs=False).track_sequence(seq)
         finally:
-            g.convex_intersection_area_numpy, g.KERNEL_MIN_PAIRS = numpy_code, limit
+            g.convex_intersection_area = dispatch
         return (np.ascontiguousarray(np.concatenate([p for p, _ in seen])),
                 np.ascontiguousarray(np.concatenate([q for _, q in seen])), "KITTI 0020")
     rng = np.random.default_rng(1)
@@ -121,13 +121,15 @@ def _tracker_pairs():
 def kernel_break_even(args) -> dict | None:
     """The kernel's load against its saving per pair (None without numba)."""
 
+    import importlib.util
+
     import tracker.geometry as g
 
-    if g._kernel() is None:
+    if importlib.util.find_spec("numba") is None:
         return None
+    P, Q, source = _tracker_pairs()
     with_kernel = _process_cost(_LOAD + "g._kernel()(P, P)\n", args.load_runs)
     without = _process_cost(_LOAD + "g.convex_intersection_area_numpy(P, P)\n", args.load_runs)
-    P, Q, source = _tracker_pairs()
     numpy_s = best_of(lambda: g.convex_intersection_area_numpy(P, Q), 3)[0] / len(P)
     kernel = g._kernel()
     kernel_s = best_of(lambda: kernel(P, Q), 3)[0] / len(P)

@@ -190,14 +190,16 @@ def iou_2d(a_xyxy: np.ndarray, b_xyxy: np.ndarray) -> np.ndarray:
 
 _CHUNK_PAIRS = 4096      # (4, 4, K) temporaries of 128 kB stay in cache: faster than 16384
 #: The compiled kernel (tracker.kernels) takes over once this process's pairs, the current
-#: batch included, reach this many (where numba is installed). Loading numba costs a fixed
-#: time (its import, scipy.linalg's BLAS and the cached machine code: about 1 s of CPU and
-#: 120 MB) and then saves about 0.6 us per pair, so the kernel pays for itself only beyond
-#: about this many pairs (``python -m benchmarks.bench_iou`` measures both). Counting the
-#: pairs done so far is the ski-rental rule: a run that stays below the break-even never pays
-#: the load (the KITTI train split tracks about 0.66 M pairs), and a longer one pays at most
-#: twice the best choice made in hindsight; a single batch beyond it loads the kernel at once.
-KERNEL_MIN_PAIRS = 2_000_000
+#: batch included, reach this many (where numba is installed). Loading it costs a fixed time
+#: per process (numba's import and the cached machine code: 0.89 s of CPU, 1.18 s wall) and
+#: then saves 0.22 us per pair (0.63 us in numpy, 0.41 us compiled, on the 108,753 pairs the
+#: tracker clips on KITTI 0020), so it pays for itself after about 4.1 M pairs (5.5 M by wall
+#: time): ``python -m benchmarks.iou`` measures all three (2-core machine, load 2.9). Counting
+#: the pairs done so far is the ski-rental rule: a run that stays below the break-even never
+#: pays the load (the KITTI train split clips about 0.66 M pairs), and a longer one pays at
+#: most twice the best choice made in hindsight; a single batch beyond it loads the kernel at
+#: once.
+KERNEL_MIN_PAIRS = 4_000_000
 
 
 class _PairCount:
@@ -212,7 +214,7 @@ def convex_intersection_area(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
 
     The numpy code (:func:`convex_intersection_area_numpy`), or once the process's work has
     passed :data:`KERNEL_MIN_PAIRS` pairs and where numba is installed, the compiled loop of
-    :mod:`tracker.kernels`: bitwise the same areas, about five times faster per pair.
+    :mod:`tracker.kernels`: bitwise the same areas, about 1.5 times faster per pair.
     """
     # Once the kernel is loaded, it serves every batch.
     if _PairCount.numpy_pairs + len(P) >= KERNEL_MIN_PAIRS or "tracker.kernels" in sys.modules:
