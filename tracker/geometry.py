@@ -189,17 +189,17 @@ def iou_2d(a_xyxy: np.ndarray, b_xyxy: np.ndarray) -> np.ndarray:
 
 
 _CHUNK_PAIRS = 4096      # (4, 4, K) temporaries of 128 kB stay in cache: faster than 16384
-#: The compiled kernel (tracker.kernels) takes over once this process's pairs, the current
-#: batch included, reach this many (where numba is installed). Loading it costs a fixed time
-#: per process (numba's import and the cached machine code: 0.89 s of CPU, 1.18 s wall) and
-#: then saves 0.22 us per pair (0.63 us in numpy, 0.41 us compiled, on the 108,753 pairs the
-#: tracker clips on KITTI 0020), so it pays for itself after about 4.1 M pairs (5.5 M by wall
-#: time): ``python -m benchmarks.iou`` measures all three (2-core machine, load 2.9). Counting
-#: the pairs done so far is the ski-rental rule: a run that stays below the break-even never
-#: pays the load (the KITTI train split clips about 0.66 M pairs), and a longer one pays at
-#: most twice the best choice made in hindsight; a single batch beyond it loads the kernel at
+#: The compiled kernel (tracker.kernels) takes over once this process's pairs, the current batch
+#: included, reach this many (where numba is installed). Loading it costs a fixed time per process
+#: (numba's import and the cached machine code: 0.9-1.3 s of CPU) and then saves 0.2-0.7 us per pair
+#: (0.63-1.03 us in numpy, 0.32-0.41 us compiled, on the 108,753 pairs the tracker clips on KITTI
+#: 0020), so it pays for itself after 1.8-4.1 M pairs (three runs of ``python -m benchmarks.iou`` on
+#: the 2-core machine at load 2.4-2.9; the one recorded in benchmarks/results/iou.json: 3.0 M).
+#: Counting the pairs done so far is the ski-rental rule: a run that stays below the break-even
+#: never pays the load (the KITTI train split clips about 0.66 M pairs), and a longer one pays at
+#: most about twice the best choice made in hindsight; a single batch beyond it loads the kernel at
 #: once.
-KERNEL_MIN_PAIRS = 4_000_000
+KERNEL_MIN_PAIRS = 3_000_000
 
 
 class _PairCount:

@@ -11,9 +11,9 @@ code, which owns that special case.
 
 Why a second implementation: the BEV IoU of candidate links is the largest share of the
 tracker's time (about a quarter on the KITTI train split). On the pairs the tracker clips
-(KITTI 0020) numpy's (4, 4, K) temporaries cost 0.63 us per pair against 0.41 us here, and
-loading numba costs 0.89 s of CPU per process, so the kernel repays its load only beyond about
-4 M pairs in a process (:data:`tracker.geometry.KERNEL_MIN_PAIRS`; ``python -m
+(KITTI 0020) numpy's (4, 4, K) temporaries cost 0.6-1.0 us per pair against 0.3-0.4 us here,
+and loading numba costs 0.9-1.3 s of CPU per process, so the kernel repays its load only
+beyond 2-4 M pairs in a process (:data:`tracker.geometry.KERNEL_MIN_PAIRS`; ``python -m
 benchmarks.iou`` measures it). numba is an optional dependency (the ``fast`` extra): without
 it, or below that many pairs, the numpy code runs. ``cache=True`` keeps the compiled code on
 disk, so only the first run on a machine compiles (about 1 s).
