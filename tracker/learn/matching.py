@@ -194,34 +194,58 @@ def leave_one_out_errors(scores: dict[str, np.ndarray], positive: dict[str, np.n
     return MatchingResult(errors, pos_errors, neg_errors, pairs, positives)
 
 
+def sequence_scores(seq: LabelledSequence, gate: GraphConfig,
+                    net_scores: Callable[[LabelledSequence, CandidatePairs], np.ndarray] | None
+                    = None) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """One sequence's part of the table: (method -> (P,) scores, (P,) positive) of its
+    candidate pairs under ``gate`` (``net_scores`` as :func:`matching_table`)."""
+    pairs = candidate_pairs(seq, gate)
+    scores = classic_scores(seq, pairs)
+    if net_scores is not None:
+        scores = {"match_net": net_scores(seq, pairs), **scores}
+    return scores, pairs.positive
+
+
+def true_detections(seq: LabelledSequence) -> int:
+    """The detections of ``seq`` that candidate pairs are made of (module docstring)."""
+    return int(((seq.gt_id >= 0) & ~seq.neutral).sum())
+
+
+def table_from_scores(scores: dict[str, dict[str, np.ndarray]], positive: dict[str, np.ndarray],
+                      with_images: bool, n_true_detections: int
+                      ) -> tuple[dict[str, MatchingResult], dict[str, int]]:
+    """({method: result}, counts) from every sequence's part (:func:`sequence_scores`):
+    ``scores`` sequence -> method -> (P,), ``positive`` sequence -> (P,), in the sequences'
+    order; appearance methods only ``with_images`` (every sequence has images)."""
+    by_method: dict[str, dict[str, np.ndarray]] = {}
+    for name, methods in scores.items():
+        for method, values in methods.items():
+            by_method.setdefault(method, {})[name] = values
+    table = {m: leave_one_out_errors(v, positive) for m, v in by_method.items()
+             if with_images or m not in APPEARANCE}
+    n_pos = sum(int(p.sum()) for p in positive.values())
+    n_all = sum(len(p) for p in positive.values())
+    counts = {"sequences": len(positive), "pairs": n_all, "positives": n_pos,
+              "negatives": n_all - n_pos, "true_detections": n_true_detections}
+    return table, counts
+
+
 def matching_table(sequences: list[LabelledSequence], gate: GraphConfig,
                    net_scores: Callable[[LabelledSequence, CandidatePairs], np.ndarray] | None
                    = None) -> tuple[dict[str, MatchingResult], dict[str, int]]:
     """({method: result}, counts) over ``sequences`` (module docstring).
 
     ``net_scores(seq, pairs)``: the match net's scores of a sequence's pairs (None: classic
-    methods only). Appearance methods are included when every sequence has images.
+    methods only). Appearance methods are included when every sequence has images. The same
+    as :func:`table_from_scores` of every sequence's :func:`sequence_scores` (the report
+    merges those one sequence at a time).
     """
-    pairs = {s.name: candidate_pairs(s, gate) for s in sequences}
-    by_method: dict[str, dict[str, np.ndarray]] = {}
+    scores, positive = {}, {}
     for seq in sequences:
-        p = pairs[seq.name]
-        scores = classic_scores(seq, p)
-        if net_scores is not None:
-            scores = {"match_net": net_scores(seq, p), **scores}
-        for method, values in scores.items():
-            by_method.setdefault(method, {})[seq.name] = values
-    positive = {n: p.positive for n, p in pairs.items()}
-    with_images = all(s.inputs.crops is not None for s in sequences)
-    table = {m: leave_one_out_errors(v, positive) for m, v in by_method.items()
-             if with_images or m not in APPEARANCE}
-    n_pos = sum(int(p.positive.sum()) for p in pairs.values())
-    n_all = sum(len(p) for p in pairs.values())
-    counts = {"sequences": len(sequences), "pairs": n_all, "positives": n_pos,
-              "negatives": n_all - n_pos,
-              "true_detections": sum(int(((s.gt_id >= 0) & ~s.neutral).sum())
-                                     for s in sequences)}
-    return table, counts
+        scores[seq.name], positive[seq.name] = sequence_scores(seq, gate, net_scores)
+    return table_from_scores(scores, positive,
+                             all(s.inputs.crops is not None for s in sequences),
+                             sum(true_detections(s) for s in sequences))
 
 
 def net_pair_scores(net, pairs: CandidatePairs) -> np.ndarray:

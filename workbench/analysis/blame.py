@@ -301,6 +301,13 @@ def combination_notes(blames: list[SequenceBlame]) -> list[str]:
     mota = oracle_mota(blames)
     totals = {name: {k: sum(b.sources.get(name, {}).get(k, 0) for b in blames)
                      for k in SOURCES} for name in mota}
+    return notes_of_combinations(mota, totals)
+
+
+def notes_of_combinations(mota: dict[str, float], totals: dict[str, dict[str, int]]
+                          ) -> list[str]:
+    """:func:`combination_notes` from the oracle runs' MOTAs (:func:`oracle_mota`) and their
+    error sources summed over the sequences (oracle run -> :data:`SOURCES` -> count)."""
     notes = []
     for name, parts in ORACLE_RUNS.items():
         if len(parts) < 2:

@@ -1,4 +1,4 @@
-"""The report's data: runs, analyses, metrics, comparison; and the two data files it writes.
+"""The report's data: runs, partials, metrics, comparison; and the two data files it writes.
 
 :func:`collect` tracks (or loads) every sequence, analyses it (:mod:`workbench.analysis`) and
 gathers the totals; :func:`write_data` writes ``metrics.json`` and ``errors.csv``. Nothing here
@@ -25,15 +25,9 @@ from tracker.metrics import (
     finite_values,
 )
 from tracker.metrics.hota import HotaEvaluation, evaluate_hota
-from tracker.metrics.identity import IdentityEvaluation, evaluate_identity
+from tracker.metrics.identity import IdentityEvaluation
 from tracker.sequence import Sequence
-from workbench.analysis.blame import (
-    FAILURE_MODES,
-    ORACLE_RUNS,
-    SOURCES,
-    combination_notes,
-    oracle_mota,
-)
+from workbench.analysis.blame import FAILURE_MODES, ORACLE_RUNS
 from workbench.analysis.errors import (
     ErrorTable,
     read_csv,
@@ -41,14 +35,17 @@ from workbench.analysis.errors import (
     write_csv,
 )
 from workbench.analysis.events import ERROR_CODES, ERROR_KINDS
-from workbench.analysis.histograms import (
-    ConditionHistogram,
-    ConditionValues,
-    condition_histograms,
-)
-from workbench.analysis.margins import DecisionTable
-from workbench.analysis.pipeline import SequenceAnalysis, analyse_sequence
+from workbench.analysis.histograms import ConditionHistogram
+from workbench.analysis.pipeline import analyse_sequence
 from workbench.analysis.run import eval_config_for, prepare_run
+from workbench.report.partial import (
+    DecisionSummary,
+    PartialMerge,
+    empty_histograms,
+    read_partial,
+    reduce_sequence,
+    write_partial,
+)
 
 #: Metrics compared between two runs (ClearMot / HOTA field names).
 COMPARED_CLEAR = ("mota", "motp", "precision", "recall", "fp", "fn", "ids", "frag", "tp")
@@ -114,15 +111,20 @@ class MatchingReport:
 
 @dataclass(frozen=True, eq=False)
 class ReportData:
-    """Everything the page shows (see the attributes' names); ``identity``: IDF1 / IDP / IDR in
-    the report's mode (None without labels); ``oracle_sources``: per oracle run, its errors by
-    source (:func:`workbench.analysis.blame.error_sources`), ``oracle_notes`` the combinations
-    that score below a single oracle and why; ``timings_s``: wall time per stage, with the
-    blame re-solves (``blame``) apart; ``tags``: per event id, the reviewers' and automatic
-    tags that apply (:func:`workbench.annotate.summary.tags_by_event`)."""
+    """Everything the page shows (see the attributes' names); ``num_frames``: per sequence, its
+    number of frames; ``missing_sensors``: the sensors some sequence lacks; ``decisions``: the
+    decisions' summary (:class:`~workbench.report.partial.DecisionSummary`, None without
+    margins); ``identity``: IDF1 / IDP / IDR in the report's mode (None without labels);
+    ``oracle_sources``: per oracle run, its errors by source
+    (:func:`workbench.analysis.blame.error_sources`), ``oracle_notes`` the combinations that
+    score below a single oracle and why; ``timings_s``: wall time per stage, with the blame
+    re-solves (``blame``) apart; ``tags``: per event id, the reviewers' and automatic tags that
+    apply (:func:`workbench.annotate.summary.tags_by_event`); ``partials``: the folder of the
+    sequences' partials (the gallery draws from them)."""
 
     options: ReportOptions
-    analyses: list[SequenceAnalysis]
+    num_frames: dict[str, int]
+    missing_sensors: list[str]
     config: EvalConfig | None
     total: ClearMot | None
     per_sequence: dict[str, ClearMot]
@@ -131,7 +133,7 @@ class ReportData:
     histograms: list[ConditionHistogram]
     oracle_mota: dict[str, float]
     baseline_reproduced: bool | None
-    decisions: list[DecisionTable]
+    decisions: DecisionSummary | None
     comparison: Comparison | None
     timings_s: dict[str, float] = field(default_factory=dict)
     tags: dict[str, list] = field(default_factory=dict)
@@ -140,77 +142,89 @@ class ReportData:
     oracle_sources: dict[str, dict[str, int]] = field(default_factory=dict)
     oracle_notes: list[str] = field(default_factory=list)
     models: list[dict] = field(default_factory=list)
+    partials: Path | None = None
 
     @property
     def has_blame(self) -> bool:
         return bool(self.oracle_mota)
 
 
-def collect(options: ReportOptions, progress: Callable[[str], None] | None = None
-            ) -> ReportData:
-    """Track / load, evaluate and analyse every sequence (``progress(name)`` after each); the
-    blame and margins re-solve with the model each run tracked with (``RunData.model``)."""
-    timings = {"tracking": 0.0, "conditions": 0.0, "candidates": 0.0, "blame": 0.0,
-               "margins": 0.0}
+def report_config(options: ReportOptions) -> EvalConfig | None:
+    """The report's evaluation: the class's, in the report's mode (None for other classes)."""
     base = eval_config_for(options.cls)
-    config = EvalConfig(cls=base.cls, mode=options.mode) if base is not None else None
-    analyses = []
+    return EvalConfig(cls=base.cls, mode=options.mode) if base is not None else None
+
+
+def write_partials(options: ReportOptions, folder: Path,
+                   progress: Callable[[str], None] | None = None) -> None:
+    """Track / load, evaluate and analyse the sequences one at a time and write each one's
+    partial into ``folder`` (:mod:`.partial`; ``progress(name)`` after each); the blame and
+    margins re-solve with the model each run tracked with (``RunData.model``). Only one
+    sequence's analysis is in memory at a time."""
+    from tracker.nets.inputs import DEFAULT_CROP_PX
+
+    config = report_config(options)
+    matching_inputs = None if options.dets is None else \
+        (Path(options.dets), DEFAULT_CROP_PX if options.images else None)
     for name in options.seqs:
         start = time.perf_counter()
         seq = Sequence(options.root, name, detections=options.dets)
         run = prepare_run(seq, options.cls, options.results, options.model)
-        timings["tracking"] += time.perf_counter() - start
+        tracking_s = time.perf_counter() - start
         analysis = analyse_sequence(run, config, run.model, blame=options.blame,
                                     margins=True, images=options.images)
-        for key, value in analysis.timings_s.items():
-            timings[key] = timings.get(key, 0.0) + value
-        analyses.append(analysis)
+        start = time.perf_counter()
+        partial = reduce_sequence(analysis, config, matching_inputs)
+        del analysis, run
+        partial.timings_s["tracking"] = tracking_s
+        partial.timings_s["partial"] = time.perf_counter() - start
+        write_partial(folder, partial)
         if progress is not None:
             progress(name)
 
+
+def collect(options: ReportOptions, folder: Path,
+            progress: Callable[[str], None] | None = None) -> ReportData:
+    """:func:`write_partials` into ``folder``, then :func:`merge_partials` of them."""
+    write_partials(options, folder, progress)
+    return merge_partials(options, folder)
+
+
+def merge_partials(options: ReportOptions, folder: Path) -> ReportData:
+    """The report's data from the partials of ``options.seqs`` in ``folder``, added up one at a
+    time in that order (:class:`~workbench.report.partial.PartialMerge`)."""
+    timings = {"tracking": 0.0, "conditions": 0.0, "candidates": 0.0, "blame": 0.0,
+               "margins": 0.0}
+    config = report_config(options)
+    merge = PartialMerge(config)
     start = time.perf_counter()
-    evaluated = [a for a in analyses if a.evaluation is not None]
-    total = clear_mot(MotCounts.combine(next(iter(a.evaluation.counts.values()))
-                                        for a in evaluated)) if evaluated else None
-    per_sequence = {a.run.sequence.name: a.evaluation.total for a in evaluated}
-    hota, identity = {}, None
-    for mode in ("2d", "3d"):
-        if not evaluated:
-            break
-        gt = {a.run.sequence.name: a.run.sequence.gt for a in evaluated}
-        tracks = {a.run.sequence.name: a.run.tracks for a in evaluated}
-        frames = {a.run.sequence.name: a.run.sequence.num_frames for a in evaluated}
-        evaluation = evaluate(gt, tracks, frames, EvalConfig(cls=config.cls, mode=mode))
-        hota[mode] = evaluate_hota(evaluation, gt, tracks)
-        if mode == config.mode:
-            identity = evaluate_identity(evaluation, gt, tracks)
-    timings["hota"] = time.perf_counter() - start
+    for name in options.seqs:
+        merge.add(read_partial(folder, name))
+    for key, value in merge.timings_s.items():
+        timings[key] = timings.get(key, 0.0) + value
+    total = merge.total()
+    hota, identity = merge.hota_evaluations(), merge.identity_evaluation()
+    timings["merge"] = time.perf_counter() - start
     start = time.perf_counter()
-    matching = matching_report(options, evaluated)
+    matching = matching_report(options, merge)
     timings["matching"] = time.perf_counter() - start
 
-    errors = ErrorTable.concatenate([a.errors for a in analyses])
-    histograms = condition_histograms(
-        _concatenated_conditions(analyses), _offset_links(analyses),
-        np.concatenate([np.zeros(0, bool)] + [a.link_wrong for a in analyses]),
-        errors.conditions, errors.records.kind, errors.error)
-    blames = [a.blame for a in analyses if a.blame is not None]
-    complete = bool(blames) and len(blames) == len(evaluated)
-    mota_by_oracle = oracle_mota(blames) if complete else {}
-    sources = {name: {k: sum(b.sources[name][k] for b in blames) for k in SOURCES}
-               for name in mota_by_oracle}
-    reproduced = all(b.baseline_reproduced for b in blames) if blames else None
-    decisions = [a.decisions for a in analyses if a.decisions is not None]
+    errors = merge.error_table()
+    mota_by_oracle = merge.oracle_mota()
+    sources = {name: merge.sources[name] for name in mota_by_oracle}
+    reproduced = all(merge.reproduced) if merge.reproduced else None
     tags = {}
     if options.db is not None:
         from workbench.annotate.summary import tags_by_event
 
         tags = tags_by_event(options.db, errors.event_id.tolist(), data_root=options.root,
                              results=options.results)
-    data = ReportData(options, analyses, config, total, per_sequence, hota, errors, histograms,
-                      mota_by_oracle, reproduced, decisions, None, timings, tags, identity,
-                      matching, sources, combination_notes(blames) if complete else [],
-                      models_record(analyses))
+    data = ReportData(options, merge.num_frames, sorted(merge.missing), config, total,
+                      merge.per_sequence, hota, errors,
+                      merge.histograms if merge.histograms is not None else empty_histograms(),
+                      mota_by_oracle, reproduced, merge.decisions, None, timings, tags, identity,
+                      matching, sources, merge.oracle_notes(), models_record(options, merge),
+                      partials=Path(folder))
     if options.compare is not None:
         start = time.perf_counter()
         data = _with_comparison(data, compare_runs(data, options.compare))
@@ -218,64 +232,41 @@ def collect(options: ReportOptions, progress: Callable[[str], None] | None = Non
     return data
 
 
-def matching_report(options: ReportOptions, analyses: list[SequenceAnalysis]
-                    ) -> MatchingReport:
-    """The matching table (:func:`tracker.learn.matching.matching_table`) on the labelled
-    sequences of the report, their detections and the run's gate; the match net is the run's
-    learned model where it has one (else classic affinities only), appearance affinities come
-    with images."""
-    from tracker.costs.learned import LearnedCostModel
-    from tracker.graph import GraphConfig
-    from tracker.learn.data import load_sequences
-    from tracker.learn.matching import matching_table
-    from tracker.nets.inputs import DEFAULT_CROP_PX
+def matching_report(options: ReportOptions, merge: PartialMerge) -> MatchingReport:
+    """The matching table (:func:`tracker.learn.matching.table_from_scores`) of the labelled
+    sequences' parts (:class:`~workbench.report.partial.MatchingPart`): their detections and
+    the run's gate; the match net is the run's learned model where it has one (else classic
+    affinities only), appearance affinities come with images."""
+    from tracker.learn.matching import table_from_scores
 
-    names = [a.run.sequence.name for a in analyses]
-    if len(names) < 2:
+    parts = merge.matching
+    names = list(parts)
+    if len(merge.per_sequence) < 2:
         return MatchingReport({}, {}, ["the matching table needs at least two labelled "
                                        "sequences (each one's thresholds are chosen on the "
                                        "others)"])
     if options.dets is None:
         return MatchingReport({}, {}, ["no detections folder: no candidate pairs"])
-    sequences = load_sequences(options.root, options.dets, names, options.cls,
-                               DEFAULT_CROP_PX if options.images else None)
-    models = {a.run.sequence.name: a.run.model for a in analyses}
-    learned = all(isinstance(m, LearnedCostModel) for m in models.values())
-    gate = next((a.run.config.graph for a in analyses if a.run.config is not None),
-                GraphConfig())
-
-    def net_scores(seq, pairs) -> np.ndarray:
-        if len(pairs) == 0:
-            return np.zeros(0)
-        return models[seq.name].link_theta(pairs.detections, pairs.links).astype(np.float64)
-
+    learned = all(p.learned for p in parts.values())
     notes = []
     if not learned:
         notes.append("the run's cost model has no match net: classic affinities only")
     else:
-        trained = sorted(set().union(*(set(m.notes.get("trained_on", []))
-                                       for m in models.values())) & set(names))
+        trained = sorted(set().union(*(set(p.trained_on) for p in parts.values()))
+                         & set(names))
         if trained:
             notes.append(f"the match net was trained on {', '.join(trained)}: its error there "
                          f"is a training error (a cross-validation fold's model gives held-out "
                          f"errors: python -m tracker.evaluate_matching --model CV_DIR)")
-    if not all(s.has_images for s in sequences):
+    with_images = all(p.has_images for p in parts.values())
+    if not with_images:
         notes.append("no images: no appearance affinities")
-    table, counts = matching_table(sequences, gate, net_scores if learned else None)
+    scores = {n: (p.scores if learned else
+                  {m: v for m, v in p.scores.items() if m != "match_net"})
+              for n, p in parts.items()}
+    table, counts = table_from_scores(scores, {n: p.positive for n, p in parts.items()},
+                                      with_images, sum(p.true_detections for p in parts.values()))
     return MatchingReport(table, counts, notes)
-
-
-def _concatenated_conditions(analyses: list[SequenceAnalysis]) -> ConditionValues:
-    return ConditionValues.concatenate([a.detections for a in analyses])
-
-
-def _offset_links(analyses: list[SequenceAnalysis]) -> np.ndarray:
-    """Link ends as rows of the concatenated detections of all sequences."""
-    parts, offset = [np.zeros(0, np.int64)], 0
-    for a in analyses:
-        parts.append(a.link_dst + offset)
-        offset += len(a.run.detections)
-    return np.concatenate(parts)
 
 
 def _with_comparison(data: ReportData, comparison: Comparison) -> ReportData:
@@ -348,23 +339,27 @@ def compare_runs(data: ReportData, other: Path) -> Comparison:
     return Comparison(str(other), deltas, fixed, introduced)
 
 
-def models_record(analyses: list[SequenceAnalysis]) -> list[dict]:
+def models_record(options: ReportOptions, merge: PartialMerge) -> list[dict]:
     """Per model file that made the report's tracks: what made them
     (:meth:`workbench.analysis.run.RunData.model_record`), its ``sequences``, and the domain
-    check over all of them pooled (:func:`tracker.model_io.check_model_domain`; per sequence
-    in the recordings)."""
-    from tracker.model_io import check_model_domain
+    check over all of them pooled (:func:`tracker.model_io.check_model_domain`, of the choice
+    the first of them was tracked with; per sequence in the recordings)."""
+    from tracker.costs import SequenceSensors
+    from tracker.model_io import check_model_domain, choose_model, detector_of
 
-    groups: dict[str | None, list[SequenceAnalysis]] = {}
-    for a in analyses:
-        groups.setdefault(a.run.model_record()["model_path"], []).append(a)
     out = []
-    for group in groups.values():
-        run = group[0].run
-        record = {**run.model_record(), "sequences": [a.run.sequence.name for a in group]}
-        if run.choice is not None and len(group) > 1:
-            record["domain_check"] = check_model_domain(
-                run.choice, run.cls, [a.run.sequence for a in group]).to_dict()
+    for group in merge.models.values():
+        names = group["sequences"]
+        record = {**group["record"], "sequences": list(names)}
+        if record["model_choice"] is not None and len(names) > 1:
+            sequences = [Sequence(options.root, n, detections=options.dets) for n in names]
+            first = sequences[0]
+            choice = choose_model(options.cls, options.model,
+                                  first.detections.of_class(options.cls),
+                                  SequenceSensors.from_sequence(first),
+                                  detector_of(first, options.cls))
+            record["domain_check"] = check_model_domain(choice, options.cls,
+                                                        sequences).to_dict()
         out.append(record)
     return out
 

@@ -88,8 +88,7 @@ def _summary(data: ReportData) -> str:
         lines.append(f"<p>{e(model['model_choice'] or 'saved results')}</p>"
                      + (f'<p><b>{e(check["warning"])}</b></p>' if check.get("warning")
                         else ""))
-    missing = sorted({k for a in data.analyses for k, v in a.run.sequence.sensors.items()
-                      if not v})
+    missing = data.missing_sensors
     if missing:
         lines.append(f'<p class="note">Missing in the data: {e(", ".join(missing))} (no '
                      f'image crops or lighting without images: BEV sketches instead).</p>')
@@ -175,7 +174,7 @@ def _decision_text(data: ReportData, i: int) -> str:
 def _gallery(data: ReportData, items: list[GalleryItem], row_of_event: dict[str, int]) -> str:
     if not items:
         return '<p class="note">No errors to show.</p>'
-    frames = {a.run.sequence.name: a.run.sequence.num_frames for a in data.analyses}
+    frames = data.num_frames
     out = []
     for group in GROUPS:
         chosen = [it for it in items if it.group == group]

@@ -133,16 +133,17 @@ def hota_figure(per_alpha: dict[str, np.ndarray], alphas: np.ndarray, mode: str,
     return _save(fig, path)
 
 
-def margin_figure(correct: np.ndarray, wrong: np.ndarray, limit: float, path: Path) -> str:
-    """Histogram of the finite margins (below the search bound) of correct and wrong
-    decisions."""
+def margin_figure(correct: np.ndarray, wrong: np.ndarray, edges: np.ndarray, path: Path) -> str:
+    """Histogram of the finite margins (below the search bound, ``edges[-1]``) of correct and
+    wrong decisions, given as counts per bin of ``edges``
+    (:func:`workbench.report.partial.margin_counts`)."""
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.0, 3.0))
-    bins = np.linspace(0, limit, 21)
-    for values, colour, label in ((correct, "#2ca02c", "correct"), (wrong, "#d62728", "wrong")):
-        below = values[values < limit]
-        if len(below):
-            ax.hist(below, bins=bins, color=colour, alpha=0.6, label=label)
+    limit = float(edges[-1])
+    centres = (edges[:-1] + edges[1:]) / 2
+    for counts, colour, label in ((correct, "#2ca02c", "correct"), (wrong, "#d62728", "wrong")):
+        if counts.sum():
+            ax.hist(centres, bins=edges, weights=counts, color=colour, alpha=0.6, label=label)
     ax.set_yscale("log")
     ax.set_xlabel(f"flip margin (decisions below {limit:g})")
     ax.set_ylabel("decisions")

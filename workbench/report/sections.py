@@ -140,7 +140,7 @@ def matching(data: ReportData) -> str:
 
 
 def decisions(data: ReportData, figures: dict[str, str]) -> str:
-    if not data.decisions:
+    if data.decisions is None:
         return '<p class="note">No decision margins (no window records).</p>'
     errors = data.errors
     order = np.argsort(np.where(np.isnan(errors.margin), np.inf, errors.margin), kind="stable")
@@ -152,27 +152,21 @@ def decisions(data: ReportData, figures: dict[str, str]) -> str:
         f"<td class=l>{e(errors.decision[i])}</td><td>{margin_text(errors.margin[i])}</td>"
         f"<td>{margin_text(abs(errors.reduced_cost[i]))}</td>"
         f"<td class=l>{e(errors.blame[i])}</td></tr>" for i in order)
-    fragile = []
-    for d in data.decisions:
-        for j in np.flatnonzero(d.correct & np.isfinite(d.margin)):
-            fragile.append((float(d.margin[j]), d, int(j)))
-    fragile.sort(key=lambda x: x[0])
-    gt_of = {a.run.sequence.name: a.run.detection_gt_id for a in data.analyses}
+    f = data.decisions.fragile
 
-    def ends(d, j: int) -> str:
-        gt = gt_of[d.sequence]
-        text = f"det {int(d.src[j])} (gt {int(gt[d.src[j]])})"
-        if d.kind[j] == "link":
-            text += f" &rarr; det {int(d.dst[j])} (gt {int(gt[d.dst[j]])})"
+    def ends(j: int) -> str:
+        text = f"det {int(f.src[j])} (gt {int(f.src_gt[j])})"
+        if f.kind[j] == "link":
+            text += f" &rarr; det {int(f.dst[j])} (gt {int(f.dst_gt[j])})"
         return text
 
     frag_rows = "".join(
-        f'<tr><td class="l">{e(d.sequence)}</td><td>{int(d.frame[j])}</td>'
-        f'<td class="l">{e(d.kind[j])} {"chosen" if d.chosen[j] else "rejected"}</td>'
-        f"<td class=l>{ends(d, j)}</td><td>{m:.3f}</td>"
-        f"<td>{abs(float(d.reduced_cost[j])):.3f}</td></tr>"
-        for m, d, j in fragile[:TOP_DECISIONS])
-    n_total = sum(len(d) for d in data.decisions)
+        f'<tr><td class="l">{e(f.sequence[j])}</td><td>{int(f.frame[j])}</td>'
+        f'<td class="l">{e(f.kind[j])} {"chosen" if f.chosen[j] else "rejected"}</td>'
+        f"<td class=l>{ends(j)}</td><td>{float(f.margin[j]):.3f}</td>"
+        f"<td>{abs(float(f.reduced_cost[j])):.3f}</td></tr>"
+        for j in range(min(len(f), TOP_DECISIONS)))
+    n_total = data.decisions.count
     img = figures.get("margins")
     return (f"<p>{n_total} detection and link decisions; flip margin = how far a decision's "
             f"cost must move before it flips (exact, from the residual network), next to the "

@@ -2,29 +2,47 @@
 
 from __future__ import annotations
 
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
-
 from tracker.metrics.hota import ALPHAS
-from workbench.analysis.margins import DECISION_LIMIT
 from workbench.report import gallery as gallery_module
 from workbench.report import page, plots
-from workbench.report.build import ReportData, ReportOptions, blame_counts, collect, write_data
+from workbench.report.build import (
+    ReportData,
+    ReportOptions,
+    blame_counts,
+    collect,
+    merge_partials,
+    write_data,
+)
+from workbench.report.partial import MARGIN_EDGES, gallery_sources
 
 
 def write_report(options: ReportOptions, out: Path, per_group: int = 8,
-                 progress: Callable[..., None] | None = None) -> tuple[Path, ReportData]:
+                 progress: Callable[..., None] | None = None,
+                 partials: Path | None = None) -> tuple[Path, ReportData]:
     """Collect the data and write ``out/index.html`` with everything beside it.
 
-    ``progress(stage)`` is called after each step, ``progress(stage, total)`` when a stage with
-    ``total`` steps begins. Returns the page's path and the data.
+    ``partials``: a folder holding every sequence's partial (:mod:`.partial`, written by the
+    batch's tasks or ``--write-partials``) to merge; None: analyse the sequences here, one at
+    a time, into a temporary folder. ``progress(stage)`` is called after each step,
+    ``progress(stage, total)`` when a stage with ``total`` steps begins. Returns the page's
+    path and the data.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    data = collect(options, progress=progress)
+    if partials is not None:
+        return _write(merge_partials(options, Path(partials)), out, per_group, progress)
+    with tempfile.TemporaryDirectory(prefix="report-partials-") as tmp:
+        return _write(collect(options, Path(tmp), progress=progress), out, per_group, progress)
+
+
+def _write(data: ReportData, out: Path, per_group: int, progress: Callable[..., None] | None
+           ) -> tuple[Path, ReportData]:
+    options = data.options
     timings = data.timings_s
 
     start = time.perf_counter()
@@ -40,11 +58,10 @@ def write_report(options: ReportOptions, out: Path, per_group: int = 8,
     for mode, h in data.hota.items():
         figures[f"hota_{mode}"] = plots.hota_figure(h.total.per_alpha, ALPHAS, mode,
                                                     out / f"hota_{mode}.png")
-    if data.decisions:
-        margin = np.concatenate([d.margin for d in data.decisions])
-        correct = np.concatenate([d.correct for d in data.decisions])
-        figures["margins"] = plots.margin_figure(margin[correct], margin[~correct],
-                                                 DECISION_LIMIT, out / "margins.png")
+    if data.decisions is not None:
+        d = data.decisions
+        figures["margins"] = plots.margin_figure(d.correct_counts, d.wrong_counts,
+                                                 MARGIN_EDGES, out / "margins.png")
     timings["plots"] = time.perf_counter() - start
 
     start = time.perf_counter()
@@ -52,8 +69,10 @@ def write_report(options: ReportOptions, out: Path, per_group: int = 8,
     n_items = sum(len(v) for v in chosen.values())
     if progress is not None and n_items:
         progress("gallery", n_items)
-    analyses = {a.run.sequence.name: a for a in data.analyses}
-    items = gallery_module.render(chosen, data.errors, analyses, out, images=options.images,
+    # Only the chosen rows' sequences, from their partials: at most 5 x per_group of them.
+    sources = gallery_sources(data, {str(data.errors.records.sequence[row])
+                                     for rows in chosen.values() for row in rows.tolist()})
+    items = gallery_module.render(chosen, data.errors, sources, out, images=options.images,
                                   progress=(lambda: progress("gallery")) if progress else None)
     timings["gallery"] = time.perf_counter() - start
 

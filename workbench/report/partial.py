@@ -1,0 +1,599 @@
+"""The report as a map-reduce: each sequence's analysis reduced to a small partial, the partials
+merged into the report's data.
+
+**Map** (:func:`reduce_sequence`, then :func:`write_partial`): one
+:class:`~workbench.analysis.pipeline.SequenceAnalysis` (45-60 MB for a KITTI sequence) becomes
+a :class:`SequencePartial` and is dropped. A partial holds the sequence's CLEAR MOT counts
+(with its two float term arrays), its HOTA counts per alpha in 2D and 3D, its identity counts,
+its histogram counts per condition, bin and kind, each oracle run's counts and error sources,
+its decisions' summary (their number, the margin histogram, the :data:`FRAGILE_KEPT` correct
+decisions closest to flipping), its matching-table scores, its model record, its error rows and
+the boxes its gallery pictures are drawn from (its tracks and detections).
+
+**Reduce** (:class:`PartialMerge`, :func:`merge_partials`): the partials are added one at a
+time, in the report's sequence order, into running totals; only the per-sequence rows the
+report prints (metrics per sequence, the error rows, the matching scores) are kept. The numbers
+are those of merging whole analyses, to the bit:
+
+- integer counts add;
+- CLEAR MOT's MOTP and MODP are left-to-right float sums (:func:`tracker.metrics.clear_mot`
+  uses ``np.cumsum``): the merge carries the running sum and continues it with each sequence's
+  terms (:class:`CountsFold`), which is the same sequence of additions;
+- HOTA counts are summed elementwise in sequence order, as
+  :meth:`~tracker.metrics.hota.HotaCounts.combine` does;
+- the fragile decisions are a stable top-k (ties in sequence, then row order), so each
+  sequence's own top-k holds every row the merged top-k can take;
+- the margin histogram is counted per sequence with the figure's bin edges.
+
+The gallery's choice (:func:`workbench.report.gallery.choose`) spreads its picks over the whole
+error table, so which rows it shows is known only after the merge: the pictures are drawn then,
+from the partials of the chosen rows' sequences (their boxes; the images are read from the data
+root), at most ``5 x per_group`` of them whatever the number of sequences.
+
+**Files** (one pair per sequence, pickle-free, under a partials folder): ``NAME.npz`` (the
+arrays) and ``NAME.json`` (everything else; written last, so a partial with its JSON is whole).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+from tracker.boxes import BoxesCam
+from tracker.errors import DataError
+from tracker.metrics import ClearMot, EvalConfig, MotCounts, clear_mot, evaluate
+from tracker.metrics.hota import HotaCounts, HotaEvaluation, evaluate_hota, hota_from_counts
+from tracker.metrics.identity import (
+    IdentityCounts,
+    IdentityEvaluation,
+    evaluate_identity,
+    identity_from_counts,
+)
+from tracker.metrics.records import ErrorRecords
+from tracker.outputs import temporary_path, write_file_atomically
+from workbench.analysis.blame import ORACLE_RUNS, SOURCES, notes_of_combinations
+from workbench.analysis.errors import ErrorTable, per_event_columns
+from workbench.analysis.histograms import (
+    BY_NAME,
+    ConditionHistogram,
+    ConditionValues,
+    condition_histograms,
+)
+from workbench.analysis.margins import DECISION_LIMIT, DecisionTable
+from workbench.analysis.pipeline import SequenceAnalysis
+
+#: The correct decisions closest to flipping that the page lists (and each partial keeps).
+FRAGILE_KEPT = 25
+#: Bin edges of the margin figure: 20 bins below the search bound.
+MARGIN_EDGES = np.linspace(0, DECISION_LIMIT, 21)
+HOTA_MODES = ("2d", "3d")
+
+
+def margin_counts(margins: np.ndarray) -> np.ndarray:
+    """(20,) int64 margins per bin of :data:`MARGIN_EDGES` (those below the bound; inf and
+    NaN are not counted)."""
+    margins = np.asarray(margins, np.float64)
+    return np.histogram(margins[margins < MARGIN_EDGES[-1]], MARGIN_EDGES)[0].astype(np.int64)
+
+
+# ------------------------------------------------------------------------------ pieces
+class CountsFold:
+    """:class:`~tracker.metrics.MotCounts` of several sequences added one at a time, exactly as
+    :meth:`MotCounts.combine` of all of them: integer fields summed, and of each term array
+    only its running left-to-right sum (what :func:`~tracker.metrics.clear_mot` takes of it)."""
+
+    def __init__(self) -> None:
+        self.n = 0
+        self._ints: dict[str, int] = {f.name: 0 for f in fields(MotCounts)
+                                      if not f.name.endswith("_terms")}
+        self._sums: dict[str, float | None] = {"motp_terms": None, "modp_terms": None}
+
+    def add(self, counts: MotCounts) -> None:
+        self.n += 1
+        for name in self._ints:
+            self._ints[name] += int(getattr(counts, name))
+        for name, running in self._sums.items():
+            terms = getattr(counts, name)
+            if len(terms):
+                start = np.zeros(0) if running is None else np.array([running])
+                self._sums[name] = float(np.cumsum(np.concatenate([start, terms]))[-1])
+
+    def counts(self) -> MotCounts:
+        """The combined counts (each term array is its sum, one element, or empty)."""
+        terms = {k: np.zeros(0) if v is None else np.array([v]) for k, v in self._sums.items()}
+        return MotCounts(**self._ints, **terms)
+
+
+@dataclass(frozen=True, eq=False)
+class FragileDecisions:
+    """K correct decisions with a finite margin, smallest margin first (ties: sequence order,
+    then row order): what the page's 'correct but fragile' table shows of each.
+
+    sequence: (K,) str; frame, src, dst, src_gt, dst_gt (the GT id each end's detection shows,
+    -1 for none): (K,) int64; kind: (K,) ``det`` or ``link``; chosen: (K,) bool; margin,
+    reduced_cost: (K,) float64.
+    """
+
+    sequence: np.ndarray
+    frame: np.ndarray
+    kind: np.ndarray
+    chosen: np.ndarray
+    src: np.ndarray
+    dst: np.ndarray
+    src_gt: np.ndarray
+    dst_gt: np.ndarray
+    margin: np.ndarray
+    reduced_cost: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.margin)
+
+    @classmethod
+    def empty(cls) -> FragileDecisions:
+        z = np.zeros(0, np.int64)
+        return cls(np.zeros(0, "<U1"), z, np.zeros(0, "<U4"), z.astype(bool), z, z, z, z,
+                   np.zeros(0), np.zeros(0))
+
+    @classmethod
+    def of_table(cls, table: DecisionTable, detection_gt_id: np.ndarray,
+                 k: int = FRAGILE_KEPT) -> FragileDecisions:
+        """The ``k`` most fragile correct decisions of one sequence's table."""
+        rows = np.flatnonzero(table.correct & np.isfinite(table.margin))
+        rows = rows[np.argsort(table.margin[rows], kind="stable")[:k]]
+        return cls(np.full(len(rows), table.sequence), table.frame[rows], table.kind[rows],
+                   table.chosen[rows], table.src[rows], table.dst[rows],
+                   detection_gt_id[table.src[rows]], detection_gt_id[table.dst[rows]],
+                   table.margin[rows], table.reduced_cost[rows])
+
+    @classmethod
+    def merge(cls, parts: list[FragileDecisions], k: int = FRAGILE_KEPT) -> FragileDecisions:
+        """The ``k`` most fragile of ``parts`` (given in sequence order)."""
+        both = {f.name: np.concatenate([getattr(p, f.name) for p in parts])
+                for f in fields(cls)}
+        keep = np.argsort(both["margin"], kind="stable")[:k]
+        return cls(**{name: v[keep] for name, v in both.items()})
+
+
+@dataclass(frozen=True, eq=False)
+class DecisionSummary:
+    """What the report shows of the decisions of all sequences: their ``count``, the margin
+    histogram of the correct and the wrong ones (:func:`margin_counts`) and the
+    :class:`FragileDecisions`."""
+
+    count: int
+    correct_counts: np.ndarray
+    wrong_counts: np.ndarray
+    fragile: FragileDecisions
+
+    @classmethod
+    def of_table(cls, table: DecisionTable, detection_gt_id: np.ndarray) -> DecisionSummary:
+        correct = table.correct
+        return cls(len(table), margin_counts(table.margin[correct]),
+                   margin_counts(table.margin[~correct]),
+                   FragileDecisions.of_table(table, detection_gt_id))
+
+    def __add__(self, other: DecisionSummary) -> DecisionSummary:
+        return DecisionSummary(self.count + other.count,
+                               self.correct_counts + other.correct_counts,
+                               self.wrong_counts + other.wrong_counts,
+                               FragileDecisions.merge([self.fragile, other.fragile]))
+
+
+@dataclass(frozen=True, eq=False)
+class MatchingPart:
+    """One sequence's part of the matching table (:func:`tracker.learn.matching.sequence_scores`):
+    ``scores`` method -> (P,), ``positive`` (P,), ``true_detections``, ``has_images``; and what
+    the notes need: ``learned`` (the run's model has a match net), ``trained_on`` (its
+    training sequences)."""
+
+    scores: dict[str, np.ndarray]
+    positive: np.ndarray
+    true_detections: int
+    has_images: bool
+    learned: bool
+    trained_on: list[str]
+
+
+# ------------------------------------------------------------------------------ the partial
+@dataclass(frozen=True, eq=False)
+class SequencePartial:
+    """One sequence's share of the report (module docstring).
+
+    name, num_frames; missing: the sensors it lacks; counts: CLEAR MOT counts in the report's
+    mode (None without labels of the class); hota: mode -> :class:`HotaCounts` (empty without
+    labels); identity: counts in the report's mode; histograms: this sequence's tables;
+    oracles: oracle run (and ``none``) -> its counts, None without blame; sources: oracle run ->
+    errors by source; baseline_reproduced; decisions: the summary (None without margins);
+    matching: its part of the matching table (None: not computed); gate: the graph gate of the
+    run (``GraphConfig`` fields, None for saved results); model: the run's model record
+    (:meth:`~workbench.analysis.run.RunData.model_record`); timings_s: the analysis' wall time
+    per step; errors: its error table; tracks, detections: the boxes of its gallery pictures.
+    """
+
+    name: str
+    num_frames: int
+    missing: list[str]
+    counts: MotCounts | None
+    hota: dict[str, HotaCounts]
+    identity: IdentityCounts | None
+    histograms: list[ConditionHistogram]
+    oracles: dict[str, MotCounts] | None
+    sources: dict[str, dict[str, int]]
+    baseline_reproduced: bool | None
+    decisions: DecisionSummary | None
+    matching: MatchingPart | None
+    gate: dict | None
+    model: dict
+    timings_s: dict[str, float]
+    errors: ErrorTable
+    tracks: BoxesCam
+    detections: BoxesCam
+
+
+def reduce_sequence(analysis: SequenceAnalysis, config: EvalConfig | None,
+                    matching_inputs: tuple[Path, int | None] | None = None) -> SequencePartial:
+    """The partial of one analysed sequence (``config``: the report's evaluation, None without
+    labels of the class). ``matching_inputs``: (detections folder, crop size or None) to score
+    its matching-table pairs, None to skip them (no detections folder)."""
+    run, seq = analysis.run, analysis.run.sequence
+    ev = analysis.evaluation
+    counts = next(iter(ev.counts.values())) if ev is not None else None
+    hota, identity = {}, None
+    if ev is not None:
+        gt, tracks = {seq.name: seq.gt}, {seq.name: run.tracks}
+        for mode in HOTA_MODES:
+            evaluation = evaluate(gt, tracks, {seq.name: seq.num_frames},
+                                  EvalConfig(cls=config.cls, mode=mode))
+            hota[mode] = evaluate_hota(evaluation, gt, tracks).counts[seq.name]
+            if mode == config.mode:
+                identity = evaluate_identity(evaluation, gt, tracks).counts[seq.name]
+    errors = analysis.errors
+    histograms = condition_histograms(analysis.detections, analysis.link_dst,
+                                      analysis.link_wrong, errors.conditions,
+                                      errors.records.kind, errors.error)
+    b = analysis.blame
+    oracles = None if b is None else {
+        name: next(iter(b.evaluations[name].counts.values())) for name in ("none", *ORACLE_RUNS)}
+    decisions = None if analysis.decisions is None else \
+        DecisionSummary.of_table(analysis.decisions, run.detection_gt_id)
+    matching = None
+    if ev is not None and matching_inputs is not None:
+        matching = _matching_part(analysis, *matching_inputs)
+    gate = None
+    if run.config is not None:
+        from dataclasses import asdict
+
+        gate = asdict(run.config.graph)
+    return SequencePartial(
+        seq.name, seq.num_frames, sorted(k for k, v in seq.sensors.items() if not v), counts,
+        hota, identity, histograms, oracles, dict(b.sources) if b is not None else {},
+        b.baseline_reproduced if b is not None else None, decisions, matching, gate,
+        run.model_record(), dict(analysis.timings_s), errors, run.tracks, run.detections)
+
+
+def _matching_part(analysis: SequenceAnalysis, dets: Path, crop_px: int | None
+                   ) -> MatchingPart:
+    from tracker.classes import tracked_class
+    from tracker.costs.learned import LearnedCostModel
+    from tracker.graph import GraphConfig
+    from tracker.learn.data import load_sequences
+    from tracker.learn.matching import sequence_scores, true_detections
+
+    run = analysis.run
+    model = run.model
+    learned = isinstance(model, LearnedCostModel)
+    trained_on = list(model.notes.get("trained_on", [])) if learned else []
+    known = tracked_class(run.cls)
+    if not np.isin(run.sequence.gt.cls, (known.name, *known.neutral)).any():
+        # No object of the class: no true detection, no pair (the learning data refuses it).
+        return MatchingPart({}, np.zeros(0, bool), 0,
+                            crop_px is not None and run.sequence.sensors["image_02"], learned,
+                            trained_on)
+    [seq] = load_sequences(run.sequence.root, dets, [run.sequence.name], run.cls, crop_px)
+    gate = run.config.graph if run.config is not None else GraphConfig()
+
+    def net_scores(s, pairs) -> np.ndarray:
+        if len(pairs) == 0:
+            return np.zeros(0)
+        return model.link_theta(pairs.detections, pairs.links).astype(np.float64)
+
+    scores, positive = sequence_scores(seq, gate, net_scores if learned else None)
+    return MatchingPart(scores, positive, true_detections(seq), seq.has_images, learned,
+                        trained_on)
+
+
+# ------------------------------------------------------------------------------ files
+def _boxes_arrays(prefix: str, boxes: BoxesCam) -> dict[str, np.ndarray]:
+    return {f"{prefix}.{f.name}": getattr(boxes, f.name) for f in fields(BoxesCam)}
+
+
+def _boxes(arrays, prefix: str) -> BoxesCam:
+    return BoxesCam(**{f.name: arrays[f"{prefix}.{f.name}"] for f in fields(BoxesCam)})
+
+
+def _table_arrays(table: ErrorTable) -> dict[str, np.ndarray]:
+    out = {f"records.{f.name}": getattr(table.records, f.name) for f in fields(ErrorRecords)}
+    out.update({f"conditions.{k}": v for k, v in table.conditions.values.items()})
+    out.update({f"removed_by.{k}": v for k, v in table.removed_by.items()})
+    out.update({f"errors.{f.name}": getattr(table, f.name) for f in per_event_columns()})
+    out["errors.event_id"] = table.event_id
+    out["errors.box2d_px"] = table.box2d_px
+    return out
+
+
+def _table(arrays) -> ErrorTable:
+    def part(prefix: str) -> dict[str, np.ndarray]:
+        return {k[len(prefix):]: arrays[k] for k in arrays.files if k.startswith(prefix)}
+
+    columns = part("errors.")
+    return ErrorTable(ErrorRecords(**part("records.")), columns.pop("event_id"),
+                      columns.pop("box2d_px"), ConditionValues(part("conditions.")),
+                      removed_by=part("removed_by."), **columns)
+
+
+def _counts_record(counts: MotCounts | None, arrays: dict, key: str) -> dict | None:
+    if counts is None:
+        return None
+    record = {}
+    for f in fields(MotCounts):
+        if f.name.endswith("_terms"):
+            arrays[f"{key}.{f.name}"] = getattr(counts, f.name)
+        else:
+            record[f.name] = int(getattr(counts, f.name))
+    return record
+
+
+def _counts(record: dict | None, arrays, key: str) -> MotCounts | None:
+    if record is None:
+        return None
+    return MotCounts(**record, motp_terms=arrays[f"{key}.motp_terms"],
+                     modp_terms=arrays[f"{key}.modp_terms"])
+
+
+def write_partial(folder: Path, partial: SequencePartial) -> None:
+    """``folder/NAME.npz`` then ``folder/NAME.json`` (module docstring), each whole or
+    absent."""
+    folder.mkdir(parents=True, exist_ok=True)
+    p = partial
+    arrays = {**_table_arrays(p.errors), **_boxes_arrays("tracks", p.tracks),
+              **_boxes_arrays("detections", p.detections)}
+    for mode, h in p.hota.items():
+        arrays.update({f"hota.{mode}.{f.name}": getattr(h, f.name) for f in fields(HotaCounts)})
+    for h in p.histograms:
+        key = f"hist.{h.condition.name}"
+        arrays.update({f"{key}.detections": h.detections, f"{key}.links": h.links,
+                       f"{key}.link_errors": h.link_errors})
+        arrays.update({f"{key}.errors.{k}": v for k, v in h.errors.items()})
+        arrays.update({f"{key}.codes.{k}": v for k, v in h.codes.items()})
+    record = {"name": p.name, "num_frames": p.num_frames, "missing": p.missing,
+              "counts": _counts_record(p.counts, arrays, "counts"),
+              "hota": list(p.hota), "histograms": [h.condition.name for h in p.histograms],
+              "identity": None if p.identity is None else
+              {"idtp": p.identity.idtp, "idfn": p.identity.idfn, "idfp": p.identity.idfp},
+              "oracles": None if p.oracles is None else
+              {name: _counts_record(c, arrays, f"oracle.{name}") for name, c in p.oracles.items()},
+              "sources": p.sources, "baseline_reproduced": p.baseline_reproduced,
+              "decisions": None, "matching": None, "gate": p.gate, "model": p.model,
+              "timings_s": p.timings_s}
+    if p.decisions is not None:
+        d = p.decisions
+        record["decisions"] = {"count": d.count}
+        arrays["decisions.correct_counts"] = d.correct_counts
+        arrays["decisions.wrong_counts"] = d.wrong_counts
+        arrays.update({f"fragile.{f.name}": getattr(d.fragile, f.name)
+                       for f in fields(FragileDecisions)})
+    if p.matching is not None:
+        m = p.matching
+        record["matching"] = {"methods": list(m.scores), "true_detections": m.true_detections,
+                              "has_images": m.has_images, "learned": m.learned,
+                              "trained_on": m.trained_on}
+        arrays.update({f"matching.{k}": v for k, v in m.scores.items()})
+        arrays["matching_positive"] = m.positive
+    target = folder / f"{p.name}.npz"
+    tmp = temporary_path(target)
+    try:
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, target)
+    finally:
+        tmp.unlink(missing_ok=True)
+    write_file_atomically(folder / f"{p.name}.json", json.dumps(record, allow_nan=True) + "\n")
+
+
+def read_partial(folder: Path, name: str) -> SequencePartial:
+    """The partial of sequence ``name`` under ``folder`` (DataError when it is not there)."""
+    path = folder / f"{name}.json"
+    if not path.is_file():
+        raise DataError(f"{path}: no partial of sequence {name} (python -m workbench.report "
+                        f"--write-partials {folder} --seqs {name} writes it)")
+    r = json.loads(path.read_text())
+    with np.load(folder / f"{name}.npz", allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+
+    class _Files(dict):
+        files = property(lambda self: list(self))
+
+    arrays = _Files(arrays)
+    histograms = []
+    for cname in r["histograms"]:
+        key = f"hist.{cname}"
+        errors_prefix, codes_prefix = f"{key}.errors.", f"{key}.codes."
+        histograms.append(ConditionHistogram(
+            BY_NAME[cname], arrays[f"{key}.detections"], arrays[f"{key}.links"],
+            arrays[f"{key}.link_errors"],
+            {k[len(errors_prefix):]: v for k, v in arrays.items() if k.startswith(errors_prefix)},
+            {k[len(codes_prefix):]: v for k, v in arrays.items() if k.startswith(codes_prefix)}))
+    decisions = None
+    if r["decisions"] is not None:
+        decisions = DecisionSummary(
+            r["decisions"]["count"], arrays["decisions.correct_counts"],
+            arrays["decisions.wrong_counts"],
+            FragileDecisions(**{f.name: arrays[f"fragile.{f.name}"]
+                                for f in fields(FragileDecisions)}))
+    matching = None
+    if r["matching"] is not None:
+        m = r["matching"]
+        matching = MatchingPart({k: arrays[f"matching.{k}"] for k in m["methods"]},
+                                arrays["matching_positive"], m["true_detections"],
+                                m["has_images"], m["learned"], m["trained_on"])
+    return SequencePartial(
+        r["name"], r["num_frames"], r["missing"], _counts(r["counts"], arrays, "counts"),
+        {mode: HotaCounts(**{f.name: arrays[f"hota.{mode}.{f.name}"]
+                             for f in fields(HotaCounts)}) for mode in r["hota"]},
+        None if r["identity"] is None else IdentityCounts(**r["identity"]), histograms,
+        None if r["oracles"] is None else
+        {n: _counts(c, arrays, f"oracle.{n}") for n, c in r["oracles"].items()},
+        r["sources"], r["baseline_reproduced"], decisions, matching, r["gate"], r["model"],
+        r["timings_s"], _table(arrays), _boxes(arrays, "tracks"), _boxes(arrays, "detections"))
+
+
+# ------------------------------------------------------------------------------ the merge
+@dataclass
+class PartialMerge:
+    """Running totals of the partials added so far (in the report's sequence order)."""
+
+    config: EvalConfig | None
+    num_frames: dict[str, int] = field(default_factory=dict)
+    missing: set[str] = field(default_factory=set)
+    clear: CountsFold = field(default_factory=CountsFold)
+    per_sequence: dict[str, ClearMot] = field(default_factory=dict)
+    hota: dict[str, HotaCounts] = field(default_factory=dict)
+    hota_per_sequence: dict[str, dict] = field(default_factory=dict)
+    identity: IdentityCounts = field(default_factory=lambda: IdentityCounts(0, 0, 0))
+    identity_per_sequence: dict = field(default_factory=dict)
+    histograms: list[ConditionHistogram] | None = None
+    oracles: dict[str, CountsFold] = field(default_factory=dict)
+    sources: dict[str, dict[str, int]] = field(default_factory=dict)
+    n_blames: int = 0
+    reproduced: list[bool] = field(default_factory=list)
+    decisions: DecisionSummary | None = None
+    matching: dict[str, MatchingPart] = field(default_factory=dict)
+    gate: dict | None = None
+    models: dict[str | None, dict] = field(default_factory=dict)
+    timings_s: dict[str, float] = field(default_factory=dict)
+    errors: list[ErrorTable] = field(default_factory=list)
+
+    def add(self, p: SequencePartial) -> None:
+        self.num_frames[p.name] = p.num_frames
+        self.missing.update(p.missing)
+        if p.counts is not None:
+            self.clear.add(p.counts)
+            self.per_sequence[p.name] = clear_mot(p.counts)
+        for mode, h in p.hota.items():
+            running = self.hota.get(mode, HotaCounts.zeros())
+            self.hota[mode] = HotaCounts(**{f.name: getattr(running, f.name) + getattr(h, f.name)
+                                            for f in fields(HotaCounts)})
+            self.hota_per_sequence.setdefault(mode, {})[p.name] = hota_from_counts(h)
+        if p.identity is not None:
+            self.identity = IdentityCounts.combine([self.identity, p.identity])
+            self.identity_per_sequence[p.name] = identity_from_counts(p.identity)
+        self.histograms = p.histograms if self.histograms is None else [
+            _sum_histograms(a, b) for a, b in zip(self.histograms, p.histograms, strict=True)]
+        if p.oracles is not None:
+            self.n_blames += 1
+            for name, counts in p.oracles.items():
+                self.oracles.setdefault(name, CountsFold()).add(counts)
+            for name, by_source in p.sources.items():
+                total = self.sources.setdefault(name, dict.fromkeys(SOURCES, 0))
+                for k in SOURCES:
+                    total[k] += by_source.get(k, 0)
+            self.reproduced.append(bool(p.baseline_reproduced))
+        if p.decisions is not None:
+            self.decisions = p.decisions if self.decisions is None else self.decisions + \
+                p.decisions
+        if p.matching is not None:
+            self.matching[p.name] = p.matching
+        if self.gate is None and p.gate is not None:
+            self.gate = p.gate
+        group = self.models.setdefault(p.model["model_path"], {"record": p.model,
+                                                               "sequences": []})
+        group["sequences"].append(p.name)
+        for key, value in p.timings_s.items():
+            self.timings_s[key] = self.timings_s.get(key, 0.0) + value
+        self.errors.append(p.errors)
+
+    # --- what the report reads
+    @property
+    def n_evaluated(self) -> int:
+        return len(self.per_sequence)
+
+    def total(self) -> ClearMot | None:
+        return clear_mot(self.clear.counts()) if self.n_evaluated else None
+
+    def hota_evaluations(self) -> dict[str, HotaEvaluation]:
+        return {mode: HotaEvaluation(mode, hota_from_counts(self.hota[mode]),
+                                     self.hota_per_sequence[mode], {})
+                for mode in HOTA_MODES if mode in self.hota and self.n_evaluated}
+
+    def identity_evaluation(self) -> IdentityEvaluation | None:
+        if not self.identity_per_sequence:
+            return None
+        return IdentityEvaluation(self.config.mode, identity_from_counts(self.identity),
+                                  self.identity_per_sequence, {})
+
+    def oracle_mota(self) -> dict[str, float]:
+        """MOTA per oracle run, when every evaluated sequence has blame (else none)."""
+        if not (self.n_blames and self.n_blames == self.n_evaluated):
+            return {}
+        return {name: clear_mot(fold.counts()).mota for name, fold in self.oracles.items()}
+
+    def oracle_notes(self) -> list[str]:
+        mota = self.oracle_mota()
+        return notes_of_combinations(mota, {n: self.sources.get(n, dict.fromkeys(SOURCES, 0))
+                                            for n in mota}) if mota else []
+
+    def error_table(self) -> ErrorTable:
+        return ErrorTable.concatenate(self.errors)
+
+
+def _sum_histograms(a: ConditionHistogram, b: ConditionHistogram) -> ConditionHistogram:
+    return ConditionHistogram(a.condition, a.detections + b.detections, a.links + b.links,
+                              a.link_errors + b.link_errors,
+                              {k: v + b.errors[k] for k, v in a.errors.items()},
+                              {k: v + b.codes[k] for k, v in a.codes.items()})
+
+
+def empty_histograms() -> list[ConditionHistogram]:
+    """The tables of no sequence (a report of zero partials)."""
+    nothing = ConditionValues.concatenate([])
+    return condition_histograms(nothing, np.zeros(0, np.int64), np.zeros(0, bool), nothing,
+                                np.zeros(0, str), np.zeros(0, str))
+
+
+# ------------------------------------------------------------------------------ the gallery
+@dataclass(frozen=True, eq=False)
+class GalleryRun:
+    """What :func:`workbench.report.gallery.render` reads of a run: the sequence (images and
+    labels read from the data root), the class, the tracks and the detections."""
+
+    sequence: object
+    cls: str
+    tracks: BoxesCam
+    detections: BoxesCam
+
+
+@dataclass(frozen=True, eq=False)
+class GallerySource:
+    """A sequence for the gallery: its :class:`GalleryRun` as ``run``, as the analysis has it."""
+
+    run: GalleryRun
+
+
+def gallery_sources(data, names: set[str]) -> dict[str, GallerySource]:
+    """The runs of the sequences ``names`` of a report (:class:`~.build.ReportData`), their
+    boxes read back from their partials (only the boxes: the rest of a partial stays on
+    disk)."""
+    from tracker.sequence import Sequence
+
+    o = data.options
+    out = {}
+    for name in sorted(names):
+        with np.load(Path(data.partials) / f"{name}.npz", allow_pickle=False) as z:
+            tracks, detections = _boxes(z, "tracks"), _boxes(z, "detections")
+        out[name] = GallerySource(GalleryRun(Sequence(o.root, name, detections=o.dets), o.cls,
+                                             tracks, detections))
+    return out
