@@ -42,13 +42,14 @@ class Plan:
 
     def specs(self) -> list[TaskSpec]:
         """The tasks: per sequence and step, or per part of a split sequence (``parts``); the
-        longest first (by detection file size over parts; replays before tracks, a replay costs
-        far more): a long task started last would idle the others."""
+        longest first (by detection file size over parts; replays, then report partials, before
+        tracks: each costs far more than a track): a long task started last would idle the
+        others."""
         specs = []
-        for step in ("replay", "track"):
+        for step in ("replay", "report", "track"):
             if step not in self.steps:
                 continue
-            for name in self.sequences:
+            for name in self.report_sequences() if step == "report" else self.sequences:
                 if step == "track" and name in self.parts:
                     specs += [self.spec(step, name, part) for part in self.parts[name]]
                 else:
@@ -56,8 +57,14 @@ class Plan:
         size = {name: (_size(self.dets / f"{name}.txt") if self.dets else 0)
                 / (len(self.parts[name]) if name in self.parts else 1)
                 for name in self.sequences}
-        specs.sort(key=lambda s: (s.step != "replay", -size[s.sequence]))
+        order = {"replay": 0, "report": 1, "track": 2}
+        specs.sort(key=lambda s: (order[s.step], -size[s.sequence]))
         return specs
+
+    def report_sequences(self) -> list[str]:
+        """The sequences the report covers: the labelled ones when any is (the report's own
+        default), else all."""
+        return [n for n in self.sequences if n in self.labelled] or list(self.sequences)
 
 
 def _size(path: Path) -> int:

@@ -1,7 +1,7 @@
 """One batch run: the plan's tasks through an executor under one progress bar, then the serial
 tail in this process (the split sequences stitched, the results' manifest, the combined metrics,
-the report) and ``summary.json``; the output folder held for the run and left without
-temporaries however the run ends."""
+the report merged from the report tasks' partials) and ``summary.json``; the output folder held
+for the run and left without temporaries however the run ends."""
 
 from __future__ import annotations
 
@@ -26,6 +26,7 @@ from tracker.outputs import write_stamp
 from workbench.batch.executors import execute
 from workbench.batch.plan import Plan
 from workbench.batch.tasks import (
+    PARTIALS_DIR,
     RECORDINGS_DIR,
     RESULTS_DIR,
     TEMPORARY,
@@ -38,10 +39,6 @@ from workbench.batch.tasks import (
 SUMMARY = "summary.json"
 WRITER = "python -m workbench.batch"
 REPORT_DIR = "report"
-#: The report runs in this process over every sequence at once (its analyses stay in memory
-#: until the page is written): above this many sequences the batch says what that costs.
-REPORT_NOTE_SEQUENCES = 100
-REPORT_MB_PER_SEQUENCE = 45
 
 
 @contextlib.contextmanager
@@ -62,7 +59,8 @@ def claim(out: Path, overwrite: bool) -> Iterator[None]:
                     shutil.rmtree(entry)
                 else:
                     entry.unlink()
-        write_stamp(out, WRITER, extra=(RESULTS_DIR, RECORDINGS_DIR, REPORT_DIR, SUMMARY))
+        write_stamp(out, WRITER, extra=(RESULTS_DIR, RECORDINGS_DIR, PARTIALS_DIR, REPORT_DIR,
+                                        SUMMARY))
         yield
     finally:
         os.close(fd)
@@ -246,9 +244,8 @@ class Batch:
         """The report covers every sequence all of whose tasks succeeded; only the labelled
         ones when any is labelled (the report's own default)."""
         failed = {r.sequence for r in self.results.values() if not r.ok}
-        done = [n for n in self.plan.sequences if n not in failed]
-        labelled = [n for n in done if n in self.plan.labelled]
-        return labelled or done
+        return [n for n in self.plan.report_sequences() if n not in failed
+                and f"report:{n}" in self.results]
 
     def _run_report(self) -> None:
         from tracker.metrics import finite_or_none
@@ -261,12 +258,6 @@ class Batch:
         if not seqs:
             self.report["message"] = "no sequence succeeded: no report"
             return
-        if len(seqs) > REPORT_NOTE_SEQUENCES:
-            print(f"note: the report holds every sequence's analysis in memory (about "
-                  f"{REPORT_MB_PER_SEQUENCE} MB per KITTI-length sequence, python -m "
-                  f"benchmarks.scale): {len(seqs)} sequences need about "
-                  f"{len(seqs) * REPORT_MB_PER_SEQUENCE / 1000:.0f} GB, on this process",
-                  file=sys.stderr)
         target = plan.out / REPORT_DIR
         # The report writes its folder whole (beside its --out, then renamed, under a lock on
         # the folder holding it): not straight into OUT, which this batch holds locked.
@@ -274,7 +265,7 @@ class Batch:
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir()
         argv = ["--data", str(plan.data), "--seqs", ",".join(seqs), "--cls", plan.cls,
-                "--out", str(tmp / REPORT_DIR)]
+                "--out", str(tmp / REPORT_DIR), "--partials", str(plan.out / PARTIALS_DIR)]
         if plan.dets is not None:
             argv += ["--dets", str(plan.dets)]
         if plan.model is not None:
@@ -305,9 +296,11 @@ class Batch:
 
         rows = []
         evaluation = self.evaluation()
+        reported = set(self.plan.report_sequences())
         for name in self.plan.sequences:
-            steps = {step: self.results.get(f"{step}:{name}") for step in ("track", "replay")
-                     if step in self.plan.steps}
+            steps = {step: self.results.get(f"{step}:{name}")
+                     for step in ("track", "replay", "report") if step in self.plan.steps
+                     and (step != "report" or name in reported)}
             ran = [r for r in steps.values() if r is not None]
             frames = next((r.frames for r in ran if r.frames is not None), None)
             track = steps.get("track")
@@ -369,7 +362,7 @@ class Batch:
         """Per sequence: frames, tracks, MOTA, seconds per step, status; then the combined
         metrics as python -m tracker.evaluate prints them."""
         header = ["seq", "frames", "tracks", "MOTA%"]
-        steps = [s for s in ("track", "replay") if s in self.plan.steps]
+        steps = [s for s in ("track", "replay", "report") if s in self.plan.steps]
         header += [f"{s} s" for s in steps] + ["status"]
         lines = [header]
         for row in self.sequence_rows():
@@ -423,6 +416,10 @@ class Batch:
                       if not TEMPORARY.fullmatch(p.name)]
         if recordings:
             parts.append(f"{RECORDINGS_DIR}/ ({len(recordings)} recording(s))")
+        partials = [p for p in (out / PARTIALS_DIR).glob("*.json")
+                    if not TEMPORARY.fullmatch(p.name)]
+        if partials:
+            parts.append(f"{PARTIALS_DIR}/ ({len(partials)} report partial(s))")
         if (out / REPORT_DIR / "index.html").is_file():
             parts.append(f"{REPORT_DIR}/index.html")
         return ", ".join(parts + [SUMMARY])

@@ -1,9 +1,11 @@
-"""The tasks of a batch run: one step (``track`` or ``replay``) on one sequence as a plain
-function with picklable data in and out (:class:`TaskSpec`, :class:`TaskResult`), so any
+"""The tasks of a batch run: one step (``track``, ``replay`` or ``report``) on one sequence as a
+plain function with picklable data in and out (:class:`TaskSpec`, :class:`TaskResult`), so any
 executor runs it unchanged: this process, a pool worker, a Ray worker on another machine (no Ray
 here). ``track`` writes what ``python -m tracker.track`` writes, to the byte (the same settings
 function, tracker options and writer), ``replay`` runs ``python -m workbench.replay`` itself;
-both write whole or absent (:mod:`tracker.outputs`).
+``report`` writes the sequence's report partial (``python -m workbench.report
+--write-partials``, :mod:`workbench.report.partial`), which the batch's combined report
+merges; all write whole or absent (:mod:`tracker.outputs`).
 """
 
 from __future__ import annotations
@@ -24,10 +26,11 @@ from typing import Any
 
 from tracker.errors import DataError
 
-STEPS = ("track", "replay")
+STEPS = ("track", "replay", "report")
 FAULT_ENV = "MOT_BATCH_KILL_ONCE"
 RESULTS_DIR = "results"
 RECORDINGS_DIR = "recordings"
+PARTIALS_DIR = "partials"
 #: Temporaries of tracker.outputs (``.NAME.tmp-PID[.EXT]``, ``.NAME.old-PID``) and the
 #: replay's kept interrupted recordings: none may stay in OUT once the batch has stopped.
 TEMPORARY = re.compile(r"\..+\.(?:tmp|old)-\d+(?:\..*)?|.+\.partial\.rrd")
@@ -71,6 +74,8 @@ class TaskSpec:
         """The file this task writes."""
         if self.step == "track":
             return Path(self.out) / RESULTS_DIR / f"{self.sequence}.txt"
+        if self.step == "report":
+            return Path(self.out) / PARTIALS_DIR / f"{self.sequence}.json"
         return Path(self.out) / RECORDINGS_DIR / f"{self.sequence}.rrd"
 
 
@@ -139,6 +144,8 @@ def run_task(spec: TaskSpec, window_labels: list | None = None) -> TaskResult:
                 _track(spec, result, window_labels)
             elif spec.step == "replay":
                 _replay(spec, result)
+            elif spec.step == "report":
+                _report_partial(spec, result)
             else:
                 raise DataError(f"unknown batch step {spec.step!r} (one of {', '.join(STEPS)})")
     except KeyboardInterrupt:
@@ -274,6 +281,25 @@ def _replay(spec: TaskSpec, result: TaskResult) -> None:
     result.frames, result.frames_source = seq.frame_count
 
 
+def _report_partial(spec: TaskSpec, result: TaskResult) -> None:
+    """The sequence's report partial, tracked and analysed here, as the combined report would
+    (its sequences' options: data, detections, class, model)."""
+    from workbench.report.cli import main as report_main
+
+    target = spec.target
+    argv = ["--data", spec.data, "--seqs", spec.sequence, "--cls", spec.cls,
+            "--write-partials", str(target.parent)]
+    if spec.dets is not None:
+        argv += ["--dets", spec.dets]
+    if spec.model is not None:
+        argv += ["--model", spec.model]
+    run_main(report_main, argv, "python -m workbench.report")
+    if not target.is_file():
+        raise CommandError("internal", f"the report exited 0 but wrote no {target}")
+    result.output = str(target)
+    result.output_bytes = target.stat().st_size + target.with_suffix(".npz").stat().st_size
+
+
 def run_main(main, argv: list[str], command: str) -> None:
     """Run a command's ``main(argv)``; raise :class:`CommandError` with its one-line error
     when it fails, KeyboardInterrupt when it was interrupted (exit 130). Its output goes to
@@ -337,7 +363,7 @@ def remove_temporaries(out: Path) -> list[Path]:
     from tracker.outputs import remove_entry
 
     removed = []
-    for folder in (out, out / RESULTS_DIR, out / RECORDINGS_DIR):
+    for folder in (out, out / RESULTS_DIR, out / RECORDINGS_DIR, out / PARTIALS_DIR):
         if not folder.is_dir():
             continue
         for entry in folder.iterdir():

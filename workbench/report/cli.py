@@ -63,6 +63,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-blame", action="store_true", help="skip the oracle re-solves")
     parser.add_argument("--no-images", action="store_true",
                         help="do not read images (no lighting, BEV sketches only)")
+    parser.add_argument("--write-partials", type=Path, default=None, metavar="DIR",
+                        help="the map step: write each sequence's partial (NAME.json + "
+                             "NAME.npz) into DIR, no page (workbench.batch runs one per "
+                             "sequence)")
+    parser.add_argument("--partials", type=Path, default=None, metavar="DIR",
+                        help="the reduce step: merge the sequences' partials from DIR "
+                             "(written by --write-partials) instead of analysing them here")
     parser.add_argument("--db", type=Path, default=None,
                         help="annotation database whose tags to show (default: the data "
                              "root's, when it exists)")
@@ -159,6 +166,13 @@ def run(args: argparse.Namespace) -> int:
     from tracker.outputs import atomic_folder, check_output_folder
     from workbench.report.write import write_report
 
+    if args.write_partials is not None and args.partials is not None:
+        raise DataError("--write-partials and --partials: one step at a time (the map step "
+                        "writes the partials, the reduce step merges them)")
+    if args.write_partials is not None:
+        return _write_partials(args)
+    if args.partials is not None and not args.partials.is_dir():
+        raise DataError(f"--partials {args.partials}: no such folder")
     out = args.out if args.out is not None else default_out(args.data)
     check_output_folder(out, overwrite=True, writer=WRITER)   # before the long work
     options = _resolve(args)
@@ -180,7 +194,8 @@ def run(args: argparse.Namespace) -> int:
     # Whole or absent: written beside the target and renamed into place; a previous report
     # there is replaced (tracker.outputs: the rule), any other non-empty folder refused.
     with atomic_folder(out, overwrite=True, writer=WRITER) as tmp:
-        index, data = write_report(options, tmp, args.gallery, progress=step)
+        index, data = write_report(options, tmp, args.gallery, progress=step,
+                                   partials=args.partials)
     bar.close()
     index = Path(os.path.abspath(out)) / index.name
     for model in data.models:                # which model ran and why; a domain warning
@@ -194,3 +209,17 @@ def run(args: argparse.Namespace) -> int:
     print(f"report: {index}")
     return 0
 
+
+
+def _write_partials(args: argparse.Namespace) -> int:
+    """The map step: each sequence's partial into ``--write-partials DIR``
+    (:func:`workbench.report.build.write_partials`); DIR holds partials only."""
+    from workbench.report.build import write_partials
+    from workbench.report.partial import check_partials_folder
+
+    folder = check_partials_folder(args.write_partials)
+    options = _resolve(args)
+    start = time.perf_counter()
+    write_partials(options, folder)
+    print(f"{len(options.seqs)} partial(s) in {time.perf_counter() - start:.1f} s: {folder}")
+    return 0

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -402,6 +403,24 @@ def write_partial(folder: Path, partial: SequencePartial) -> None:
     finally:
         tmp.unlink(missing_ok=True)
     write_file_atomically(folder / f"{p.name}.json", json.dumps(record, allow_nan=True) + "\n")
+
+
+_PARTIAL_FILE = re.compile(r"[^/]+\.(?:json|npz)|\..+\.tmp-\d+(?:\.\w+)?")
+
+
+def check_partials_folder(folder: Path) -> Path:
+    """``folder`` for partials (created): refused (DataError) when it holds anything else
+    than partials and their temporaries (the writer rule, :mod:`tracker.outputs`)."""
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise DataError(f"--write-partials {folder}: not a folder")
+    if folder.is_dir():
+        foreign = sorted(e.name for e in folder.iterdir() if not _PARTIAL_FILE.fullmatch(e.name))
+        if foreign:
+            raise DataError(f"--write-partials {folder}: holds {foreign[0]}, not a partial "
+                            f"(a folder of partials holds NAME.json and NAME.npz only)")
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
 
 
 def read_partial(folder: Path, name: str) -> SequencePartial:
