@@ -1,7 +1,7 @@
 """The whole report (``python -m workbench.report``): wall time, peak memory, and its figures.
 
     python -m benchmarks.report [--data ../shared/kitti] [--seqs 0000,0002] [--skip-sample]
-        [--skip-kitti] [--json | --out FILE]
+        [--skip-kitti] [--fleet 10,100,1000] [--json | --out FILE]
 
 Two cases: the 3 sequences of the simulated sample (LIDAR, images: lighting and image crops)
 and the KITTI train split (PointRCNN Car detections only: BEV sketches; ``--seqs`` for fewer
@@ -9,6 +9,15 @@ sequences). Each report runs in a fresh interpreter (imports, tracking, analysis
 page all counted), once with blame and once with ``--no-blame``. Per case: wall time, peak
 RSS, the stages' times from metrics.json (the blame re-solves apart), and what the report
 found: MOTA, HOTA (2D and 3D), the oracle MOTAs, the error events and their blame.
+
+``--fleet M1,M2,...``: the report as a map-reduce (:mod:`workbench.report.partial`) over M
+sequences, the train sequences with detections replicated under new names in a temporary data
+root (symlinks and a seqmap). The map step (``--write-partials``) runs once over the 10 in a
+fresh interpreter (wall, peak RSS, per sequence); the M partials are those 10 renamed in turn
+(the same content under each name); the reduce step (``--partials``: merge, figures, gallery,
+page) runs over M in a fresh interpreter: its wall time and peak RSS, which grow with the error
+rows the page lists, not with the analyses (45-60 MB each before). The whole local report (map
+and reduce in one process) is measured over the 10.
 """
 
 from __future__ import annotations
@@ -22,6 +31,7 @@ import time
 from pathlib import Path
 
 from benchmarks import _cli
+from benchmarks._timing import load_average
 
 NAME = "report"
 SUMMARY = [
@@ -95,6 +105,99 @@ def bench(args: list[str]) -> dict:
             "no_blame_peak_rss_mb": rss_nb, "found": found(metrics)}
 
 
+def replicate(source: Path, dets: Path, root: Path, names: list[str], count: int
+              ) -> list[str]:
+    """A data root of ``count`` sequences ``0000``.. (each one of ``names`` in turn: its label,
+    calib, oxts and detection files linked), with a seqmap of their lengths; the names."""
+    from tracker.sequence import Sequence
+
+    lengths = {n: Sequence(source, n, dets).num_frames for n in names}
+    out_dets = root / "detections" / "pointrcnn" / "Car"
+    out_dets.mkdir(parents=True)
+    made, seqmap = [], []
+    for i in range(count):
+        base, name = names[i % len(names)], f"{i:04d}"
+        for sub, suffix in (("label_02", ".txt"), ("calib", ".txt"), ("oxts", ".txt")):
+            src = source / "training" / sub / f"{base}{suffix}"
+            if src.is_file():
+                (root / "training" / sub).mkdir(parents=True, exist_ok=True)
+                (root / "training" / sub / f"{name}{suffix}").symlink_to(src)
+        (out_dets / f"{name}.txt").symlink_to(dets / f"{base}.txt")
+        seqmap.append(f"{name} empty 000000 {lengths[base]:06d}")
+        made.append(name)
+    (root / "training" / "seqmap.txt").write_text("\n".join(seqmap) + "\n")
+    return made
+
+
+def renamed_partials(source: Path, base: list[str], folder: Path, count: int) -> None:
+    """``count`` partials ``0000``.. in ``folder``: those of ``base`` in turn, renamed (the
+    sequence's name in its rows and event ids)."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from workbench.report.partial import read_partial, write_partial
+
+    parts = {n: read_partial(source, n) for n in base}
+    for i in range(count):
+        p, name = parts[base[i % len(base)]], f"{i:04d}"
+        e = p.errors
+        prefix = np.char.partition(e.event_id.astype(str), ":")[:, 2]
+        errors = replace(e, records=replace(e.records, sequence=np.full(len(e), name)),
+                         event_id=np.char.add(f"{name}:", prefix))
+        fragile = p.decisions.fragile if p.decisions is not None else None
+        decisions = None if p.decisions is None else replace(
+            p.decisions, fragile=replace(fragile, sequence=np.full(len(fragile), name)))
+        write_partial(folder, replace(p, name=name, errors=errors, decisions=decisions))
+
+
+def fleet(data: Path, counts: list[int], tmp: Path) -> dict:
+    """The map-reduce report over ``counts`` sequences (module docstring)."""
+    dets = data / "detections" / "pointrcnn" / "Car"
+    base = sorted(p.stem for p in dets.glob("*.txt")
+                  if (data / "training" / "label_02" / p.name).is_file())
+    root = tmp / "fleet_data"
+    names = replicate(data, dets, root, base, max(counts))
+    first = names[:len(base)]
+    _cli.progress(f"fleet: the map step over {len(first)} sequences")
+    partials = tmp / "partials_map"
+    load_before = load_average()
+    wall, rss, _ = _run_child(["--data", str(root), "--seqs", ",".join(first),
+                               "--write-partials", str(partials)])
+    out = {"base_sequences": base, "load_before": load_before,
+           "map": {"sequences": len(first), "wall_s": wall, "peak_rss_mb": rss,
+                   "s_per_sequence": wall / len(first),
+                   "partial_kb_per_sequence": sum(f.stat().st_size for f in partials.iterdir())
+                   / 1024 / len(first)}}
+    _cli.progress(f"fleet: the whole local report over {len(first)} sequences")
+    wall, rss, _ = run_report(["--data", str(root), "--seqs", ",".join(first)], tmp / "local")
+    out["local"] = {"sequences": len(first), "wall_s": wall, "peak_rss_mb": rss}
+    out["reduce"] = {}
+    for m in counts:
+        folder = tmp / f"partials_{m}"
+        renamed_partials(partials, first, folder, m)
+        _cli.progress(f"fleet: the reduce step over {m} sequences")
+        wall, rss, metrics = run_report(["--data", str(root), "--seqs", ",".join(names[:m]),
+                                         "--partials", str(folder)], tmp / f"report_{m}")
+        out["reduce"][str(m)] = {"wall_s": wall, "peak_rss_mb": rss,
+                                 "events": sum(metrics["errors"].values()),
+                                 "stages_s": metrics["timings_s"],
+                                 "page_mb": (tmp / f"report_{m}" / "index.html").stat().st_size
+                                 / 2**20}
+    return out
+
+
+def _run_child(args: list[str]) -> tuple[float, float, str]:
+    """(wall s, peak RSS MB, stdout) of the report command run with ``args``."""
+    start = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", _CHILD, *args], cwd=_cli.REPO,
+                          capture_output=True, text=True, check=False)
+    wall = time.perf_counter() - start
+    if proc.returncode != 0:
+        raise SystemExit(f"report failed ({proc.returncode}): {proc.stderr[-2000:]}")
+    return wall, float(proc.stdout.strip().splitlines()[-1].split()[1]) / 1024, proc.stdout
+
+
 def measure(args) -> dict:
     cases = {}
     if not args.skip_sample:
@@ -108,7 +211,11 @@ def measure(args) -> dict:
                                + (["--seqs", args.seqs] if args.seqs else []))
     else:
         _cli.progress(f"no KITTI data at {args.data}: train-split case skipped")
-    return {"cases": cases}
+    out = {"cases": cases}
+    if args.fleet:
+        with tempfile.TemporaryDirectory() as tmp:
+            out["fleet"] = fleet(args.data, [int(m) for m in args.fleet.split(",")], Path(tmp))
+    return out
 
 
 def table(f: dict) -> list[str]:
@@ -126,6 +233,20 @@ def table(f: dict) -> list[str]:
                   + ", ".join(f"{k} {v}" for k, v in q["blame"].items()),
                   "  oracle MOTA: " + ", ".join(f"{k} {v:.2f} %"
                                                 for k, v in q["oracle_mota_pct"].items())]
+    if "fleet" in f:
+        g = f["fleet"]
+        m, loc = g["map"], g["local"]
+        lines += [f"fleet (the train sequences replicated; load before {g['load_before']}):",
+                  f"  map step: {m['sequences']} sequences in {m['wall_s']:.1f} s "
+                  f"({m['s_per_sequence']:.2f} s each), peak RSS {m['peak_rss_mb']:.0f} MB, "
+                  f"partials {m['partial_kb_per_sequence']:.0f} kB per sequence",
+                  f"  whole local report over {loc['sequences']}: {loc['wall_s']:.1f} s, peak "
+                  f"RSS {loc['peak_rss_mb']:.0f} MB"]
+        for count, r in g["reduce"].items():
+            lines.append(f"  reduce step over {count:>5} sequences: {r['wall_s']:7.1f} s wall, "
+                         f"peak RSS {r['peak_rss_mb']:5.0f} MB, {r['events']} error events, "
+                         f"page {r['page_mb']:.1f} MB (matching "
+                         f"{r['stages_s'].get('matching', 0):.1f} s)")
     return lines
 
 
@@ -135,6 +256,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seqs", default=None, help="train-split sequences (default: all labelled)")
     p.add_argument("--skip-sample", action="store_true")
     p.add_argument("--skip-kitti", action="store_true")
+    p.add_argument("--fleet", default=None, metavar="M1,M2",
+                   help="the map-reduce report over M replicated sequences (e.g. 10,100,1000)")
     args = p.parse_args(argv)
     return _cli.run(NAME, argv, args, measure, table)
 

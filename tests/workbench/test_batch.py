@@ -152,13 +152,25 @@ def test_ray_batch_gives_the_serial_commands_outputs(world_root, serial, ray_ins
     info = summary(out)
     assert info["status"] == "complete" and info["executor"] == "ray"
     steps = [s for row in info["sequences"] for s in row["steps"].values()]
-    assert len(steps) == 4 and all(s["status"] == "ok" for s in steps)
+    assert len(steps) == 6 and all(s["status"] == "ok" for s in steps)
     assert all(s["pid"] != os.getpid() for s in steps)          # ran in Ray workers
     assert info["peak_rss_mb_per_worker"]
     assert (out / "report" / "index.html").is_file()
     assert info["report"]["status"] == "ok" and info["report"]["agrees_with_batch"] is True
     report_metrics = json.loads((out / "report" / "metrics.json").read_text())
     assert report_metrics["sequences"] == list(WORLD_SEQS)
+    # The report merged from the Ray tasks' partials is the report command's, number for number.
+    assert sorted(p.name for p in (out / "partials").iterdir()) == \
+        sorted(f"{n}.{x}" for n in WORLD_SEQS for x in ("json", "npz"))
+    from workbench.report.cli import main as report_main
+
+    assert report_main(["--data", str(world_root), "--out", str(tmp_path / "serial_report")]) == 0
+    serial_metrics = json.loads((tmp_path / "serial_report" / "metrics.json").read_text())
+    for key in ("total", "per_sequence", "hota", "identity", "histograms", "oracle_mota",
+                "matching", "errors", "error_codes", "blame"):
+        assert report_metrics[key] == serial_metrics[key], key
+    assert (out / "report" / "errors.csv").read_bytes() == \
+        (tmp_path / "serial_report" / "errors.csv").read_bytes()
 
     evaluation = evaluate_json(world_root, serial / "results", WORLD_SEQS, capsys)
     assert info["combined"]["total"] == evaluation["total"]
