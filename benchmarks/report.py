@@ -142,9 +142,10 @@ def renamed_partials(source: Path, base: list[str], folder: Path, count: int) ->
     for i in range(count):
         p, name = parts[base[i % len(base)]], f"{i:04d}"
         e = p.errors
-        prefix = np.char.partition(e.event_id.astype(str), ":")[:, 2]
+        ids = np.array([f"{name}:{i.partition(':')[2]}" for i in e.event_id.tolist()],
+                       dtype=str).reshape(len(e))
         errors = replace(e, records=replace(e.records, sequence=np.full(len(e), name)),
-                         event_id=np.char.add(f"{name}:", prefix))
+                         event_id=ids)
         fragile = p.decisions.fragile if p.decisions is not None else None
         decisions = None if p.decisions is None else replace(
             p.decisions, fragile=replace(fragile, sequence=np.full(len(fragile), name)))

@@ -137,6 +137,16 @@ def best_threshold(scores: np.ndarray, positive: np.ndarray) -> float:
     values, inverse = np.unique(scores, return_inverse=True)
     pos = np.bincount(inverse, weights=positive.astype(float), minlength=len(values))
     neg = np.bincount(inverse, weights=(~positive).astype(float), minlength=len(values))
+    return _threshold_of_counts(values, pos, neg)
+
+
+def _threshold_of_counts(values: np.ndarray, pos: np.ndarray, neg: np.ndarray) -> float:
+    """:func:`best_threshold` from the distinct scores (sorted) and the positive and negative
+    pairs at each (integer counts as floats; values without pairs are left out first)."""
+    keep = (pos + neg) > 0
+    values, pos, neg = values[keep], pos[keep], neg[keep]
+    if len(values) == 0:
+        return 0.0
     # Split k: values[:k] predicted different, values[k:] same (k = 0 .. len(values)).
     errors = np.concatenate([[0.0], np.cumsum(pos)]) + \
         np.concatenate([[neg.sum()], neg.sum() - np.cumsum(neg)])
@@ -174,18 +184,32 @@ class MatchingResult:
 
 def leave_one_out_errors(scores: dict[str, np.ndarray], positive: dict[str, np.ndarray]
                          ) -> MatchingResult:
-    """Each sequence scored with the threshold that is best on the other sequences."""
+    """Each sequence scored with the threshold that is best on the other sequences.
+
+    The other sequences' counts per distinct score are all sequences' counts less the
+    sequence's own (integer counts, exact), so the pooled scores are sorted once, not once per
+    sequence: linear in the sequences rather than quadratic, the same thresholds as
+    :func:`best_threshold` of the other sequences' pairs."""
     names = [n for n in scores if len(scores[n])]
     errors = pos_errors = neg_errors = pairs = positives = 0
+    if len(names) == 1:
+        raise ValueError("the matching evaluation needs pairs in at least two sequences "
+                         "(thresholds are chosen on the other sequences)")
+    if names:
+        values, inverse = np.unique(np.concatenate([scores[n] for n in names]),
+                                    return_inverse=True)
+        truth_all = np.concatenate([positive[n] for n in names])
+        pos = np.bincount(inverse, weights=truth_all.astype(float), minlength=len(values))
+        neg = np.bincount(inverse, weights=(~truth_all).astype(float), minlength=len(values))
+        start = 0
     for name in names:
-        others = [n for n in names if n != name]
-        if not others:
-            raise ValueError("the matching evaluation needs pairs in at least two sequences "
-                             "(thresholds are chosen on the other sequences)")
-        threshold = best_threshold(np.concatenate([scores[n] for n in others]),
-                                   np.concatenate([positive[n] for n in others]))
-        same = scores[name] > threshold
+        rows = inverse[start:start + len(scores[name])]
+        start += len(scores[name])
         truth = positive[name]
+        own_pos = np.bincount(rows, weights=truth.astype(float), minlength=len(values))
+        own_neg = np.bincount(rows, weights=(~truth).astype(float), minlength=len(values))
+        threshold = _threshold_of_counts(values, pos - own_pos, neg - own_neg)
+        same = scores[name] > threshold
         pos_errors += int((~same & truth).sum())
         neg_errors += int((same & ~truth).sum())
         pairs += len(truth)
