@@ -188,8 +188,9 @@ def leave_one_out_errors(scores: dict[str, np.ndarray], positive: dict[str, np.n
 
     The other sequences' counts per distinct score are all sequences' counts less the
     sequence's own (integer counts, exact), so the pooled scores are sorted once, not once per
-    sequence: linear in the sequences rather than quadratic, the same thresholds as
-    :func:`best_threshold` of the other sequences' pairs."""
+    sequence; each sequence still takes a few passes over the pooled distinct scores (S x U
+    work for S sequences and U distinct scores: quadratic in S, with a small constant). The
+    same thresholds as :func:`best_threshold` of the other sequences' pairs."""
     names = [n for n in scores if len(scores[n])]
     errors = pos_errors = neg_errors = pairs = positives = 0
     if len(names) == 1:
