@@ -185,7 +185,34 @@ def fleet(data: Path, counts: list[int], tmp: Path) -> dict:
                                  "stages_s": metrics["timings_s"],
                                  "page_mb": (tmp / f"report_{m}" / "index.html").stat().st_size
                                  / 2**20}
+    out["extrapolated"] = extrapolate(out)
     return out
+
+
+def extrapolate(f: dict) -> dict:
+    """The report over M sequences on N workers from the measured costs: the map step's time
+    per sequence in the tasks, the reduce step's fixed part and its growth per sequence (the
+    line through its two largest measured counts), on the driver:
+    ``wall = M x map / N + reduce(M)``; its peak RSS the same way."""
+    counts = sorted(int(m) for m in f["reduce"])
+    if len(counts) < 2:
+        return {}
+    a, b = (f["reduce"][str(m)] for m in counts[-2:])
+    span = counts[-1] - counts[-2]
+    slope_s, slope_mb = (b["wall_s"] - a["wall_s"]) / span, \
+        (b["peak_rss_mb"] - a["peak_rss_mb"]) / span
+    fixed_s, fixed_mb = a["wall_s"] - slope_s * counts[-2], \
+        a["peak_rss_mb"] - slope_mb * counts[-2]
+    rows = {}
+    for m in (1000, 100_000):
+        for n in (1, 16, 64, 256):
+            reduce_s = fixed_s + slope_s * m
+            rows[f"{m} sequences, {n} workers"] = {
+                "sequences": m, "workers": n, "map_s": m * f["map"]["s_per_sequence"] / n,
+                "reduce_s": reduce_s, "wall_s": m * f["map"]["s_per_sequence"] / n + reduce_s,
+                "driver_peak_rss_mb": fixed_mb + slope_mb * m}
+    return {"reduce_s_per_sequence": slope_s, "reduce_fixed_s": fixed_s,
+            "reduce_mb_per_sequence": slope_mb, "reduce_fixed_mb": fixed_mb, "rows": rows}
 
 
 def _run_child(args: list[str]) -> tuple[float, float, str]:
@@ -248,6 +275,17 @@ def table(f: dict) -> list[str]:
                          f"peak RSS {r['peak_rss_mb']:5.0f} MB, {r['events']} error events, "
                          f"page {r['page_mb']:.1f} MB (matching "
                          f"{r['stages_s'].get('matching', 0):.1f} s)")
+        x = g.get("extrapolated")
+        if x:
+            lines.append(f"  extrapolated (reduce: {x['reduce_fixed_s']:.1f} s + "
+                         f"{1000 * x['reduce_s_per_sequence']:.0f} ms and "
+                         f"{x['reduce_mb_per_sequence']:.2f} MB per sequence; map "
+                         f"{m['s_per_sequence']:.2f} s per sequence in the tasks):")
+            for r in x["rows"].values():
+                lines.append(f"    {r['sequences']:>7} sequences on {r['workers']:>3} workers: "
+                             f"{r['wall_s'] / 3600:7.2f} h (map {r['map_s'] / 3600:.2f} h, "
+                             f"reduce {r['reduce_s'] / 3600:.2f} h), driver peak RSS "
+                             f"{r['driver_peak_rss_mb'] / 1024:.1f} GB")
     return lines
 
 

@@ -222,3 +222,21 @@ def test_a_partials_folder_holds_partials_only(world_root, tmp_path, capsys):
     assert main(["--data", str(world_root), "--seqs", "0000", "--out", str(tmp_path / "r"),
                  "--partials", str(tmp_path)]) == 2
     assert "no partial of sequence 0000" in capsys.readouterr().err
+
+
+def test_errors_csv_written_in_chunks_has_the_bytes_of_one_write(world_root, tmp_path,
+                                                                 monkeypatch):
+    from workbench.report import build
+
+    dets = world_root / "detections" / "sim" / "Car"
+    config = EvalConfig(cls="Car", mode="2d")
+    tables = []
+    for name in ("0000", "0001"):
+        run = prepare_run(Sequence(world_root, name, detections=dets), "Car")
+        tables.append(analyse_sequence(run, config, run.model).errors)
+    table = ErrorTable.concatenate(tables)
+    write_csv(tmp_path / "whole.csv", table)
+    monkeypatch.setattr(build, "CSV_CHUNK_ROWS", 7)
+    assert len(table) > 7
+    build.write_errors_csv(tmp_path / "chunked.csv", table)
+    assert (tmp_path / "chunked.csv").read_bytes() == (tmp_path / "whole.csv").read_bytes()

@@ -7,6 +7,7 @@ draws: :mod:`.plots`, :mod:`.gallery` and :mod:`.page` do.
 
 from __future__ import annotations
 
+import csv
 import json
 import time
 from collections.abc import Callable
@@ -29,10 +30,11 @@ from tracker.metrics.identity import IdentityEvaluation
 from tracker.sequence import Sequence
 from workbench.analysis.blame import FAILURE_MODES, ORACLE_RUNS
 from workbench.analysis.errors import (
+    CSV_COLUMNS,
     ErrorTable,
+    csv_rows,
     read_csv,
     same_events,
-    write_csv,
 )
 from workbench.analysis.events import ERROR_CODES, ERROR_KINDS
 from workbench.analysis.histograms import ConditionHistogram
@@ -447,4 +449,19 @@ def write_data(data: ReportData, out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(metrics_payload(data), indent=1,
                                                  allow_nan=False) + "\n")
-    write_csv(out / "errors.csv", data.errors)
+    write_errors_csv(out / "errors.csv", data.errors)
+
+
+#: Rows of errors.csv made at a time (a row's text depends on that row alone).
+CSV_CHUNK_ROWS = 2000
+
+
+def write_errors_csv(path: Path, table: ErrorTable) -> None:
+    """errors.csv (:func:`workbench.analysis.errors.csv_rows`) written a chunk of rows at a
+    time, so its rows as dicts never all exist at once (the same bytes as
+    :func:`workbench.analysis.errors.write_csv`)."""
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
+        writer.writeheader()
+        for start in range(0, len(table), CSV_CHUNK_ROWS):
+            writer.writerows(csv_rows(table[start:start + CSV_CHUNK_ROWS]))
