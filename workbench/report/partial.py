@@ -134,12 +134,6 @@ class FragileDecisions:
         return len(self.margin)
 
     @classmethod
-    def empty(cls) -> FragileDecisions:
-        z = np.zeros(0, np.int64)
-        return cls(np.zeros(0, "<U1"), z, np.zeros(0, "<U4"), z.astype(bool), z, z, z, z,
-                   np.zeros(0), np.zeros(0))
-
-    @classmethod
     def of_table(cls, table: DecisionTable, detection_gt_id: np.ndarray,
                  k: int = FRAGILE_KEPT) -> FragileDecisions:
         """The ``k`` most fragile correct decisions of one sequence's table."""
@@ -209,8 +203,7 @@ class SequencePartial:
     labels); identity: counts in the report's mode; histograms: this sequence's tables;
     oracles: oracle run (and ``none``) -> its counts, None without blame; sources: oracle run ->
     errors by source; baseline_reproduced; decisions: the summary (None without margins);
-    matching: its part of the matching table (None: not computed); gate: the graph gate of the
-    run (``GraphConfig`` fields, None for saved results); model: the run's model record
+    matching: its part of the matching table (None: not computed); model: the run's model record
     (:meth:`~workbench.analysis.run.RunData.model_record`); timings_s: the analysis' wall time
     per step; errors: its error table; tracks, detections: the boxes of its gallery pictures.
     """
@@ -227,7 +220,6 @@ class SequencePartial:
     baseline_reproduced: bool | None
     decisions: DecisionSummary | None
     matching: MatchingPart | None
-    gate: dict | None
     model: dict
     timings_s: dict[str, float]
     errors: ErrorTable
@@ -264,15 +256,10 @@ def reduce_sequence(analysis: SequenceAnalysis, config: EvalConfig | None,
     matching = None
     if ev is not None and matching_inputs is not None:
         matching = _matching_part(analysis, *matching_inputs)
-    gate = None
-    if run.config is not None:
-        from dataclasses import asdict
-
-        gate = asdict(run.config.graph)
     return SequencePartial(
         seq.name, seq.num_frames, sorted(k for k, v in seq.sensors.items() if not v), counts,
         hota, identity, histograms, oracles, dict(b.sources) if b is not None else {},
-        b.baseline_reproduced if b is not None else None, decisions, matching, gate,
+        b.baseline_reproduced if b is not None else None, decisions, matching,
         run.model_record(), dict(analysis.timings_s), errors, run.tracks, run.detections)
 
 
@@ -326,9 +313,9 @@ def _table_arrays(table: ErrorTable) -> dict[str, np.ndarray]:
     return out
 
 
-def _table(arrays) -> ErrorTable:
+def _table(arrays: dict[str, np.ndarray]) -> ErrorTable:
     def part(prefix: str) -> dict[str, np.ndarray]:
-        return {k[len(prefix):]: arrays[k] for k in arrays.files if k.startswith(prefix)}
+        return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
 
     columns = part("errors.")
     return ErrorTable(ErrorRecords(**part("records.")), columns.pop("event_id"),
@@ -378,7 +365,7 @@ def write_partial(folder: Path, partial: SequencePartial) -> None:
               "oracles": None if p.oracles is None else
               {name: _counts_record(c, arrays, f"oracle.{name}") for name, c in p.oracles.items()},
               "sources": p.sources, "baseline_reproduced": p.baseline_reproduced,
-              "decisions": None, "matching": None, "gate": p.gate, "model": p.model,
+              "decisions": None, "matching": None, "model": p.model,
               "timings_s": p.timings_s}
     if p.decisions is not None:
         d = p.decisions
@@ -432,11 +419,6 @@ def read_partial(folder: Path, name: str) -> SequencePartial:
     r = json.loads(path.read_text())
     with np.load(folder / f"{name}.npz", allow_pickle=False) as z:
         arrays = {k: z[k] for k in z.files}
-
-    class _Files(dict):
-        files = property(lambda self: list(self))
-
-    arrays = _Files(arrays)
     histograms = []
     for cname in r["histograms"]:
         key = f"hist.{cname}"
@@ -466,7 +448,7 @@ def read_partial(folder: Path, name: str) -> SequencePartial:
         None if r["identity"] is None else IdentityCounts(**r["identity"]), histograms,
         None if r["oracles"] is None else
         {n: _counts(c, arrays, f"oracle.{n}") for n, c in r["oracles"].items()},
-        r["sources"], r["baseline_reproduced"], decisions, matching, r["gate"], r["model"],
+        r["sources"], r["baseline_reproduced"], decisions, matching, r["model"],
         r["timings_s"], _table(arrays), _boxes(arrays, "tracks"), _boxes(arrays, "detections"))
 
 
@@ -491,7 +473,6 @@ class PartialMerge:
     reproduced: list[bool] = field(default_factory=list)
     decisions: DecisionSummary | None = None
     matching: dict[str, MatchingPart] = field(default_factory=dict)
-    gate: dict | None = None
     models: dict[str | None, dict] = field(default_factory=dict)
     timings_s: dict[str, float] = field(default_factory=dict)
     errors: list[ErrorTable] = field(default_factory=list)
@@ -526,8 +507,6 @@ class PartialMerge:
                 p.decisions
         if p.matching is not None:
             self.matching[p.name] = p.matching
-        if self.gate is None and p.gate is not None:
-            self.gate = p.gate
         group = self.models.setdefault(p.model["model_path"], {"record": p.model,
                                                                "sequences": []})
         group["sequences"].append(p.name)
