@@ -317,7 +317,10 @@ def _table(arrays: dict[str, np.ndarray]) -> ErrorTable:
     def part(prefix: str) -> dict[str, np.ndarray]:
         return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
 
-    columns = part("errors.")
+    # Text columns as Python strings: a fixed-width column of the merged table would cost 4
+    # bytes x the longest text of all rows for every row (3 KB a row on KITTI, 0.5 KB so).
+    columns = {k: v.astype(object) if v.dtype.kind == "U" and k != "event_id" else v
+               for k, v in part("errors.").items()}
     return ErrorTable(ErrorRecords(**part("records.")), columns.pop("event_id"),
                       columns.pop("box2d_px"), ConditionValues(part("conditions.")),
                       removed_by=part("removed_by."), **columns)
@@ -545,7 +548,9 @@ class PartialMerge:
                                             for n in mota}) if mota else []
 
     def error_table(self) -> ErrorTable:
-        return ErrorTable.concatenate(self.errors)
+        """Every sequence's error rows in one table (the parts are let go)."""
+        table, self.errors = ErrorTable.concatenate(self.errors), []
+        return table
 
 
 def _sum_histograms(a: ConditionHistogram, b: ConditionHistogram) -> ConditionHistogram:
