@@ -207,6 +207,9 @@ def test_partial_files_round_trip(world_root, tmp_path):
     assert np.array_equal(back.tracks.xyz_cam_m, partial.tracks.xyz_cam_m)
     assert np.array_equal(back.detections.cls, partial.detections.cls)
     assert np.array_equal(back.decisions.fragile.margin, partial.decisions.fragile.margin)
+    write_partial(tmp_path / "again", back)          # a partial read back writes as it was
+    again = read_partial(tmp_path / "again", "0000")
+    assert np.array_equal(again.errors.text, partial.errors.text)
 
 
 def test_a_partials_folder_holds_partials_only(world_root, tmp_path, capsys):

@@ -307,7 +307,9 @@ def _table_arrays(table: ErrorTable) -> dict[str, np.ndarray]:
     out = {f"records.{f.name}": getattr(table.records, f.name) for f in fields(ErrorRecords)}
     out.update({f"conditions.{k}": v for k, v in table.conditions.values.items()})
     out.update({f"removed_by.{k}": v for k, v in table.removed_by.items()})
-    out.update({f"errors.{f.name}": getattr(table, f.name) for f in per_event_columns()})
+    for f in per_event_columns():            # (text columns read back are Python strings)
+        column = getattr(table, f.name)
+        out[f"errors.{f.name}"] = column.astype(str) if column.dtype == object else column
     out["errors.event_id"] = table.event_id
     out["errors.box2d_px"] = table.box2d_px
     return out
