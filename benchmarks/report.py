@@ -1,7 +1,7 @@
 """The whole report (``python -m workbench.report``): wall time, peak memory, and its figures.
 
     python -m benchmarks.report [--data ../shared/kitti] [--seqs 0000,0002] [--skip-sample]
-        [--skip-kitti] [--fleet 10,100,1000] [--json | --out FILE]
+        [--skip-kitti] [--fleet 10,100,1000 [--fleet-batch 100]] [--json | --out FILE]
 
 Two cases: the 3 sequences of the simulated sample (LIDAR, images: lighting and image crops)
 and the KITTI train split (PointRCNN Car detections only: BEV sketches; ``--seqs`` for fewer
@@ -17,7 +17,9 @@ fresh interpreter (wall, peak RSS, per sequence); the M partials are those 10 re
 (the same content under each name); the reduce step (``--partials``: merge, figures, gallery,
 page) runs over M in a fresh interpreter: its wall time and peak RSS, which grow with the error
 rows the page lists, not with the analyses (45-60 MB each before). The whole local report (map
-and reduce in one process) is measured over the 10.
+and reduce in one process) is measured over the 10. ``--fleet-batch M``: the same M sequences
+through ``python -m workbench.batch --do track,evaluate,report --executor ray`` (2 workers):
+report partials in the Ray tasks, the merge on the driver.
 """
 
 from __future__ import annotations
@@ -152,7 +154,33 @@ def renamed_partials(source: Path, base: list[str], folder: Path, count: int) ->
         write_partial(folder, replace(p, name=name, errors=errors, decisions=decisions))
 
 
-def fleet(data: Path, counts: list[int], tmp: Path) -> dict:
+def fleet_batch(root: Path, names: list[str], out: Path, workers: int) -> dict:
+    """``python -m workbench.batch --do track,report --executor ray`` over ``names`` of the
+    replicated root: its wall time, the mean task time per step, the merge on the driver and
+    the peak RSS of the driver's report and of the workers (from its summary.json)."""
+    start = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "workbench.batch", "--data", str(root),
+                           "--dets", str(root / "detections" / "pointrcnn" / "Car"),
+                           "--seqs", ",".join(names), "--do", "track,evaluate,report",
+                           "--executor", "ray", "--workers", str(workers), "--out", str(out)],
+                          cwd=_cli.REPO, capture_output=True, text=True, check=False)
+    wall = time.perf_counter() - start
+    if proc.returncode != 0:
+        raise SystemExit(f"batch failed ({proc.returncode}): {proc.stderr[-2000:]}")
+    info = json.loads((out / "summary.json").read_text())
+    steps: dict[str, list[float]] = {}
+    for row in info["sequences"]:
+        for step, r in row["steps"].items():
+            steps.setdefault(step, []).append(r["seconds"])
+    return {"sequences": len(names), "workers": workers, "wall_s": wall,
+            "task_s": {k: sum(v) / len(v) for k, v in steps.items()},
+            "report_merge_s": info["timings_s"].get("report"),
+            "report_status": info["report"]["status"],
+            "agrees_with_batch": info["report"].get("agrees_with_batch"),
+            "peak_rss_mb_per_worker": max(info["peak_rss_mb_per_worker"].values(), default=0.0)}
+
+
+def fleet(data: Path, counts: list[int], tmp: Path, batch: int = 0) -> dict:
     """The map-reduce report over ``counts`` sequences (module docstring)."""
     dets = data / "detections" / "pointrcnn" / "Car"
     base = sorted(p.stem for p in dets.glob("*.txt")
@@ -186,6 +214,9 @@ def fleet(data: Path, counts: list[int], tmp: Path) -> dict:
                                  "page_mb": (tmp / f"report_{m}" / "index.html").stat().st_size
                                  / 2**20}
     out["extrapolated"] = extrapolate(out)
+    if batch:
+        _cli.progress(f"fleet: workbench.batch --do track,report on Ray over {batch} sequences")
+        out["batch"] = fleet_batch(root, names[:batch], tmp / "batch", workers=2)
     return out
 
 
@@ -242,7 +273,8 @@ def measure(args) -> dict:
     out = {"cases": cases}
     if args.fleet:
         with tempfile.TemporaryDirectory() as tmp:
-            out["fleet"] = fleet(args.data, [int(m) for m in args.fleet.split(",")], Path(tmp))
+            out["fleet"] = fleet(args.data, [int(m) for m in args.fleet.split(",")], Path(tmp),
+                                 args.fleet_batch)
     return out
 
 
@@ -275,6 +307,15 @@ def table(f: dict) -> list[str]:
                          f"peak RSS {r['peak_rss_mb']:5.0f} MB, {r['events']} error events, "
                          f"page {r['page_mb']:.1f} MB (matching "
                          f"{r['stages_s'].get('matching', 0):.1f} s)")
+        if "batch" in g:
+            bt = g["batch"]
+            tasks = ", ".join(f"{k} {v:.2f} s" for k, v in bt["task_s"].items())
+            lines.append(f"  workbench.batch --do track,evaluate,report on Ray, {bt['workers']} "
+                         f"workers, {bt['sequences']} sequences: {bt['wall_s']:.1f} s wall "
+                         f"(mean task: {tasks}; merge and page on the driver "
+                         f"{bt['report_merge_s']:.1f} s; report {bt['report_status']}, MOTA "
+                         f"agrees: {bt['agrees_with_batch']}; worker peak RSS "
+                         f"{bt['peak_rss_mb_per_worker']:.0f} MB)")
         x = g.get("extrapolated")
         if x:
             lines.append(f"  extrapolated (reduce: {x['reduce_fixed_s']:.1f} s + "
@@ -297,6 +338,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--skip-kitti", action="store_true")
     p.add_argument("--fleet", default=None, metavar="M1,M2",
                    help="the map-reduce report over M replicated sequences (e.g. 10,100,1000)")
+    p.add_argument("--fleet-batch", type=int, default=0, metavar="M",
+                   help="with --fleet: also workbench.batch --do track,evaluate,report on Ray "
+                        "(2 workers) over M of them")
     args = p.parse_args(argv)
     return _cli.run(NAME, argv, args, measure, table)
 
