@@ -30,6 +30,12 @@ error table, so which rows it shows is known only after the merge: the pictures 
 from the partials of the chosen rows' sequences (their boxes; the images are read from the data
 root), at most ``5 x per_group`` of them whatever the number of sequences.
 
+Memory of the reduce: one partial at a time plus what is kept, which grows with the error rows
+(the page lists every one; about 1.5 MB per KITTI train sequence of about 200 events, against
+20-60 MB per sequence for whole analyses: ``python -m benchmarks.report --fleet``). The
+matching table's pairs are scored in the map step under each run's own graph gate (the serial
+report took the first run's for all: the same whenever one model tracked them all).
+
 **Files** (one pair per sequence, pickle-free, under a partials folder): ``NAME.npz`` (the
 arrays) and ``NAME.json`` (everything else; written last, so a partial with its JSON is whole).
 """
