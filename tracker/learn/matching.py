@@ -144,6 +144,16 @@ def best_threshold(scores: np.ndarray, positive: np.ndarray) -> float:
     values, inverse = np.unique(scores, return_inverse=True)
     pos = np.bincount(inverse, weights=positive.astype(float), minlength=len(values))
     neg = np.bincount(inverse, weights=(~positive).astype(float), minlength=len(values))
+    return _threshold_of_counts(values, pos, neg)
+
+
+def _threshold_of_counts(values: np.ndarray, pos: np.ndarray, neg: np.ndarray) -> float:
+    """:func:`best_threshold` from the distinct scores (sorted) and the positive and negative
+    pairs at each (integer counts as floats; values without pairs are left out first)."""
+    keep = (pos + neg) > 0
+    values, pos, neg = values[keep], pos[keep], neg[keep]
+    if len(values) == 0:
+        return 0.0
     # Split k: values[:k] predicted different, values[k:] same (k = 0 .. len(values)).
     errors = np.concatenate([[0.0], np.cumsum(pos)]) + \
         np.concatenate([[neg.sum()], neg.sum() - np.cumsum(neg)])
@@ -193,29 +203,80 @@ class MatchingResult:
 
 def leave_one_out_errors(scores: dict[str, np.ndarray], positive: dict[str, np.ndarray]
                          ) -> MatchingResult:
-    """Each sequence scored with the threshold that is best on the other sequences."""
+    """Each sequence scored with the threshold that is best on the other sequences.
+
+    The other sequences' counts per distinct score are all sequences' counts less the
+    sequence's own (integer counts, exact), so the pooled scores are sorted once, not once per
+    sequence; each sequence still takes a few passes over the pooled distinct scores (S x U
+    work for S sequences and U distinct scores: quadratic in S, with a small constant). The
+    same thresholds as :func:`best_threshold` of the other sequences' pairs."""
     names = [n for n in scores if len(scores[n])]
     errors = pos_errors = neg_errors = pairs = positives = 0
+    if len(names) == 1:
+        raise ValueError("the matching evaluation needs pairs in at least two sequences "
+                         "(thresholds are chosen on the other sequences)")
+    if names:
+        values, inverse = np.unique(np.concatenate([scores[n] for n in names]),
+                                    return_inverse=True)
+        truth_all = np.concatenate([positive[n] for n in names])
+        pos = np.bincount(inverse, weights=truth_all.astype(float), minlength=len(values))
+        neg = np.bincount(inverse, weights=(~truth_all).astype(float), minlength=len(values))
+        start = 0
     for name in names:
-        others = [n for n in names if n != name]
-        if not others:
-            raise ValueError("the matching evaluation needs pairs in at least two sequences "
-                             "(thresholds are chosen on the other sequences)")
-        threshold = best_threshold(np.concatenate([scores[n] for n in others]),
-                                   np.concatenate([positive[n] for n in others]))
-        same = scores[name] > threshold
+        rows = inverse[start:start + len(scores[name])]
+        start += len(scores[name])
         truth = positive[name]
+        own_pos = np.bincount(rows, weights=truth.astype(float), minlength=len(values))
+        own_neg = np.bincount(rows, weights=(~truth).astype(float), minlength=len(values))
+        threshold = _threshold_of_counts(values, pos - own_pos, neg - own_neg)
+        same = scores[name] > threshold
         pos_errors += int((~same & truth).sum())
         neg_errors += int((same & ~truth).sum())
         pairs += len(truth)
         positives += int(truth.sum())
     errors = pos_errors + neg_errors
     thresholds = {n: best_threshold(scores[n], positive[n]) for n in names}
-    pooled_scores = np.concatenate([scores[n] for n in names])
-    pooled_truth = np.concatenate([positive[n] for n in names])
-    pooled_same = pooled_scores > best_threshold(pooled_scores, pooled_truth)
-    return MatchingResult(errors, pos_errors, neg_errors, pairs, positives, thresholds,
-                          int((pooled_same != pooled_truth).sum()))
+    pooled = 0
+    if names:       # one threshold for all pairs: the pooled counts' best
+        same = values[inverse] > _threshold_of_counts(values, pos, neg)
+        pooled = int((same != truth_all).sum())
+    return MatchingResult(errors, pos_errors, neg_errors, pairs, positives, thresholds, pooled)
+
+
+def sequence_scores(seq: LabelledSequence, gate: GraphConfig,
+                    net_scores: Callable[[LabelledSequence, CandidatePairs], np.ndarray] | None
+                    = None) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """One sequence's part of the table: (method -> (P,) scores, (P,) positive) of its
+    candidate pairs under ``gate`` (``net_scores`` as :func:`matching_table`)."""
+    pairs = candidate_pairs(seq, gate)
+    scores = classic_scores(seq, pairs)
+    if net_scores is not None:
+        scores = {"match_net": net_scores(seq, pairs), **scores}
+    return scores, pairs.positive
+
+
+def true_detections(seq: LabelledSequence) -> int:
+    """The detections of ``seq`` that candidate pairs are made of (module docstring)."""
+    return int(((seq.gt_id >= 0) & ~seq.neutral).sum())
+
+
+def table_from_scores(scores: dict[str, dict[str, np.ndarray]], positive: dict[str, np.ndarray],
+                      with_images: bool, n_true_detections: int
+                      ) -> tuple[dict[str, MatchingResult], dict[str, int]]:
+    """({method: result}, counts) from every sequence's part (:func:`sequence_scores`):
+    ``scores`` sequence -> method -> (P,), ``positive`` sequence -> (P,), in the sequences'
+    order; appearance methods only ``with_images`` (every sequence has images)."""
+    by_method: dict[str, dict[str, np.ndarray]] = {}
+    for name, methods in scores.items():
+        for method, values in methods.items():
+            by_method.setdefault(method, {})[name] = values
+    table = {m: leave_one_out_errors(v, positive) for m, v in by_method.items()
+             if with_images or m not in APPEARANCE}
+    n_pos = sum(int(p.sum()) for p in positive.values())
+    n_all = sum(len(p) for p in positive.values())
+    counts = {"sequences": len(positive), "pairs": n_all, "positives": n_pos,
+              "negatives": n_all - n_pos, "true_detections": n_true_detections}
+    return table, counts
 
 
 def matching_table(sequences: list[LabelledSequence], gate: GraphConfig,
@@ -224,28 +285,16 @@ def matching_table(sequences: list[LabelledSequence], gate: GraphConfig,
     """({method: result}, counts) over ``sequences`` (module docstring).
 
     ``net_scores(seq, pairs)``: the match net's scores of a sequence's pairs (None: classic
-    methods only). Appearance methods are included when every sequence has images.
+    methods only). Appearance methods are included when every sequence has images. The same
+    as :func:`table_from_scores` of every sequence's :func:`sequence_scores` (the report
+    merges those one sequence at a time).
     """
-    pairs = {s.name: candidate_pairs(s, gate) for s in sequences}
-    by_method: dict[str, dict[str, np.ndarray]] = {}
+    scores, positive = {}, {}
     for seq in sequences:
-        p = pairs[seq.name]
-        scores = classic_scores(seq, p)
-        if net_scores is not None:
-            scores = {"match_net": net_scores(seq, p), **scores}
-        for method, values in scores.items():
-            by_method.setdefault(method, {})[seq.name] = values
-    positive = {n: p.positive for n, p in pairs.items()}
-    with_images = all(s.inputs.crops is not None for s in sequences)
-    table = {m: leave_one_out_errors(v, positive) for m, v in by_method.items()
-             if with_images or m not in APPEARANCE}
-    n_pos = sum(int(p.positive.sum()) for p in pairs.values())
-    n_all = sum(len(p) for p in pairs.values())
-    counts = {"sequences": len(sequences), "pairs": n_all, "positives": n_pos,
-              "negatives": n_all - n_pos,
-              "true_detections": sum(int(((s.gt_id >= 0) & ~s.neutral).sum())
-                                     for s in sequences)}
-    return table, counts
+        scores[seq.name], positive[seq.name] = sequence_scores(seq, gate, net_scores)
+    return table_from_scores(scores, positive,
+                             all(s.inputs.crops is not None for s in sequences),
+                             sum(true_detections(s) for s in sequences))
 
 
 def net_pair_scores(net, pairs: CandidatePairs) -> np.ndarray:

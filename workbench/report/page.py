@@ -113,8 +113,7 @@ def _summary(data: ReportData) -> str:
         lines.append(f"<p>First of each error kind (opens the viewer there, paused): "
                      f"{' &middot; '.join(firsts)}.</p>")
     lines.append(legend_html())
-    missing = sorted({k for a in data.analyses for k, v in a.run.sequence.sensors.items()
-                      if not v})
+    missing = data.missing_sensors
     if missing:
         lines.append(f'<p class="note">Missing in the data: {e(", ".join(missing))} (no '
                      f'image crops or lighting without images: BEV sketches instead).</p>')
@@ -200,7 +199,7 @@ def _decision_text(data: ReportData, i: int) -> str:
 def _gallery(data: ReportData, items: list[GalleryItem], row_of_event: dict[str, int]) -> str:
     if not items:
         return '<p class="note">No errors to show.</p>'
-    frames = {a.run.sequence.name: a.run.sequence.num_frames for a in data.analyses}
+    frames = data.num_frames
     boxes = error_boxes(data.errors)
     out = []
     for group in GROUPS:
