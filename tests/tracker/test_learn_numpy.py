@@ -44,6 +44,15 @@ from tracker.nets.numpy_net import ROW_BLOCK, bag_sum
 COMBINATIONS = [c for k in range(len(TORCH_FREE_BRANCHES) + 1)
                 for c in itertools.combinations(TORCH_FREE_BRANCHES, k)]
 TOLERANCE = 1e-5                # max abs difference, relative to the scale of theta
+#: (branches, grid_pair): every combination with the paper's pairing, and those with a grid
+#: branch also with ``difference`` (one shared table per grid).
+CASES = [(c, "concat") for c in COMBINATIONS] + \
+    [(c, "difference") for c in COMBINATIONS if {"bev", "frontal"} & set(c)]
+
+
+def case_id(case) -> str:
+    branches, pair = case
+    return ("+".join(branches) or "none") + ("" if pair == "concat" else "-difference")
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -69,11 +78,13 @@ def window(seed: int, ego_motion: bool):
     return graph, dets, links
 
 
-def random_net(branches: tuple[str, ...], seed: int, dets, links) -> TrackingNet:
+def random_net(branches: tuple[str, ...], seed: int, dets, links, grid_pair: str = "concat"
+               ) -> TrackingNet:
     """A net with weights of a trained net's scale: unit-variance layers, biases that switch
     some ReLUs on and some off, the standardisation fitted to the window's features."""
     g = torch.Generator().manual_seed(seed)
-    net = TrackingNet(NetConfig(branches=branches, hidden=16, grid_hidden=8), g)
+    net = TrackingNet(NetConfig(branches=branches, hidden=16, grid_hidden=8,
+                                grid_pair=grid_pair), g)
     with torch.no_grad():
         for name, p in net.named_parameters():
             if p.dim() == 2 and "table" not in name and "_src" not in name \
@@ -99,9 +110,10 @@ def assert_close(numpy_value: np.ndarray, torch_value: torch.Tensor, scale: floa
     return diff
 
 
-@pytest.mark.parametrize("branches", COMBINATIONS, ids=lambda c: "+".join(c) or "none")
-def test_state_names_and_shapes_are_the_torch_state_dict(branches):
-    config = NetConfig(branches=branches, hidden=16, grid_hidden=4)
+@pytest.mark.parametrize("case", CASES, ids=case_id)
+def test_state_names_and_shapes_are_the_torch_state_dict(case):
+    branches, grid_pair = case
+    config = NetConfig(branches=branches, hidden=16, grid_hidden=4, grid_pair=grid_pair)
     torch_state = TrackingNet(config).state_dict()
     assert state_shapes(config) == {k: tuple(v.shape) for k, v in torch_state.items()}
     with pytest.raises(ValueError, match="numpy inference computes only"):
@@ -109,11 +121,12 @@ def test_state_names_and_shapes_are_the_torch_state_dict(branches):
 
 
 @pytest.mark.parametrize("ego_motion", [False, True], ids=["no-poses", "ego-motion"])
-@pytest.mark.parametrize("branches", COMBINATIONS, ids=lambda c: "+".join(c) or "none")
-def test_numpy_forward_equals_the_torch_forward(branches, ego_motion):
-    seed = 10 + COMBINATIONS.index(branches) + 100 * ego_motion
+@pytest.mark.parametrize("case", CASES, ids=case_id)
+def test_numpy_forward_equals_the_torch_forward(case, ego_motion):
+    branches, grid_pair = case
+    seed = 10 + CASES.index(case) + 100 * ego_motion
     graph, dets, links = window(seed, ego_motion)
-    net = random_net(branches, seed, dets, links)
+    net = random_net(branches, seed, dets, links, grid_pair)
     expected = torch_theta(net, dets, links)
     got = NumpyTrackingNet(net.config, {k: v.numpy() for k, v in net.state_dict().items()}
                            )(dets, links)
@@ -266,3 +279,17 @@ def test_npz_files_that_are_not_learned_models_fail_with_their_name(tmp_path):
     save_learned_model(good, net, None, {"note": "ok"})
     model, tracker = load_model(good)
     assert tracker is None and model.notes == {"note": "ok"}
+
+
+@pytest.mark.parametrize("branch", ["bev", "frontal"])
+def test_a_difference_grid_pair_is_zero_in_the_first_layer_for_the_same_cells(branch):
+    """grid_pair="difference": a link between two detections on the same cells gets the
+    branch's value at a zero first layer, whatever the position (the concat pairing does not)."""
+    graph, dets, links = window(3, False)
+    net = random_net((branch,), 3, dets, links, "difference")
+    numpy_net = NumpyTrackingNet(net.config, {k: v.numpy() for k, v in net.state_dict().items()})
+    cells = getattr(dets, branch)
+    src_first, dst_first = numpy_net._pair(branch, cells, cells)
+    assert np.abs(src_first + dst_first).max() == 0          # each detection with itself
+    assert np.abs(dst_first).max() > 0
+    assert f"match.{branch}_dst.weight" not in net.state_dict()

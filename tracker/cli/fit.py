@@ -1,12 +1,17 @@
 """Fit the spatial cost model and the tracker settings on labelled KITTI sequences.
 
     python -m tracker.fit --data ../shared/kitti --dets ../shared/kitti/detections/pointrcnn/Car \\
-        --out runs/spatial_car.json [--cls Car] [--seqs ...] [--quick] [--overwrite]
+        --out runs/spatial_car.json [--cls Car] [--seqs ...] [--quick] [--overwrite] [--cv K]
 
 The method is documented in :mod:`tracker.learn.spatial_fit`. Shows a progress bar (stderr) over the
 search's settings, then prints the train and leave-one-sequence-out MOTA, the chosen settings
 and where the model went. Write under an ignored folder (``runs/``) and copy a model over a
 shipped one (``tracker/models/``) only on purpose.
+
+``--cv K`` also cross-validates the whole fit on the learned model's K folds (those of
+``python -m tracker.train --cv K``; :func:`tracker.learn.spatial_fit.cross_validate_fit`): the
+figure to compare with the learned model's cross-validated MOTA. It is printed and stored in
+the model's notes (``cv``); the model itself is fitted on all sequences as without it.
 """
 
 from __future__ import annotations
@@ -32,6 +37,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--cls", default="Car", help="class (any case)")
     parser.add_argument("--seqs", default=None)
     parser.add_argument("--quick", action="store_true", help="a small grid (for smoke tests)")
+    parser.add_argument("--cv", type=int, default=0, metavar="K",
+                        help="also cross-validate the whole fit over the learned model's K folds")
     return parser
 
 
@@ -65,6 +72,8 @@ def _run(args: argparse.Namespace) -> int:
     # Before minutes of fitting, not after; only a model file is ever replaced.
     check_output_file(args.out, overwrite=args.overwrite, is_own=is_model_file,
                       what="a model file")
+    if args.cv < 0 or args.cv == 1:
+        raise DataError(f"--cv {args.cv}: needs at least 2 folds")
     names = sequence_names(args.seqs, list_sequences(args.data))
     sequences = load_sequences(args.data, args.dets, names, cls)
     names = [s.name for s in sequences]
@@ -90,6 +99,19 @@ def _run(args: argparse.Namespace) -> int:
         "train_fn": full["fn"], "loso_cv_mota": cv["mota"], "loso_cv_ids": cv["ids"],
         "candidates": len(candidates),
     }
+    if args.cv:
+        from tracker.learn.data import default_folds
+
+        folds = default_folds(sequences, args.cv)
+        total_cv = len(folds) * total
+        with tqdm(total=total_cv, desc=f"cv {cls}", unit="setting", file=sys.stderr) as bar:
+            folded = fit.cross_validate_fit(sequences, folds, config, grid,
+                                            progress=lambda done, _: bar.update(done - bar.n))
+        notes["cv"] = {k: folded[k] for k in ("mota", "motp", "ids", "frag", "fp", "fn",
+                                               "folds")}
+        print(f"{len(folds)}-fold CV of the whole fit (folds {folds}): MOTA "
+              f"{100 * folded['mota']:.2f} % IDS {folded['ids']} FP {folded['fp']} FN "
+              f"{folded['fn']}")
     save_model(args.out, best.model, best.tracker, notes,
                TrainingData.of_sequences(sequences, cls))
     model_fields = set(SpatialCostModel.__dataclass_fields__)

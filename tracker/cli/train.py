@@ -2,7 +2,8 @@
 
     python -m tracker.train --data ROOT --dets DIR --out runs/NAME [--mode end2end|piecewise]
         [--seqs 0000,0002] [--val-seqs 0020] [--epochs N] [--window F]
-        [--resume | --overwrite] [--rrd runs/NAME/train.rrd] [--cv K]
+        [--resume | --overwrite] [--rrd runs/NAME/train.rrd] [--cv K] [--crop-px 32]
+        [--grid-pair concat|difference]
 
 Writes into ``--out``: ``config.json`` (the effective training configuration, data and command),
 ``checkpoint.pt`` after every epoch (``--resume`` continues from it), ``steps.jsonl`` (one record
@@ -94,6 +95,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--branches", default=None,
                         help="network branches (geometry,bev,frontal,appearance); those whose "
                              "inputs the data lack are dropped")
+    parser.add_argument("--crop-px", type=int, default=None,
+                        help="side of the appearance branches' image crops in pixels "
+                             "(default: the net's, 64 for the small trunk)")
+    parser.add_argument("--grid-pair", choices=("concat", "difference"), default=None,
+                        help="how the match net's BEV / frontal branches combine a link's two "
+                             "grids (tracker.nets.config.GRID_PAIRS; default concat, the "
+                             "paper's)")
     parser.add_argument("--seed", type=int, default=None)
     parser.add_argument("--base-model", default=None,
                         help="model file whose tracker settings the learned model uses "
@@ -184,6 +192,10 @@ def training_config(args: argparse.Namespace, cls: str):
         net = NetConfig()
         if args.branches:
             net = replace(net, branches=tuple(split_names(args.branches)))
+        if args.crop_px is not None:
+            net = replace(net, crop_px=args.crop_px)
+        if args.grid_pair is not None:
+            net = replace(net, grid_pair=args.grid_pair)
         return TrainConfig(net=net, **changes), str(base)
     except ValueError as exc:
         raise DataError(str(exc)) from None
@@ -387,7 +399,8 @@ def _train(sequences, validation, config, out: Path, resume: bool, effective: di
 def _cross_validate(sequences, config, out: Path, k: int, effective: dict, observer) -> int:
     from tracker.costs.learned import save_learned_model
     from tracker.domain import TrainingData
-    from tracker.learn.cv import cross_validate, default_folds
+    from tracker.learn.cv import cross_validate
+    from tracker.learn.data import default_folds
     from tracker.outputs import write_manifest
 
     folds = default_folds(sequences, k)

@@ -1,10 +1,10 @@
 """Leave-sequences-out cross-validation of a training configuration on labelled sequences.
 
-The sequences are split into folds (:func:`default_folds`). For every fold a model is trained
-on the other folds' sequences only and, after every epoch, it tracks the fold's held-out
-sequences (the devkit MOTA of exactly what ``python -m tracker.track`` would write) and scores
-their candidate pairs (:mod:`tracker.learn.matching`). Nothing about a held-out sequence is
-seen by its fold's training.
+The sequences are split into folds (:func:`tracker.learn.data.default_folds`). For every fold a
+model is trained on the other folds' sequences only and, after every epoch, it tracks the fold's
+held-out sequences (the devkit MOTA of exactly what ``python -m tracker.track`` would write)
+and scores their candidate pairs (:mod:`tracker.learn.matching`). Nothing about a held-out
+sequence is seen by its fold's training.
 
 The number of epochs is itself chosen without looking at the sequence it is scored on: for
 every fold, the epoch with the best summed MOTA over the *other* folds' held-out sequences is
@@ -39,19 +39,6 @@ from tracker.learn.records import EpochRecord, StepRecord, TrainedModel
 from tracker.learn.train import TrainConfig, train
 from tracker.metrics.clear import MotCounts
 from tracker.nets import TrackingNet
-
-
-def default_folds(sequences: list[LabelledSequence], k: int) -> list[list[str]]:
-    """``k`` folds of sequence names, balanced by frame count (largest first, each to the
-    fold with the fewest frames so far; ties to the lower fold)."""
-    k = max(1, min(k, len(sequences)))
-    folds: list[list[str]] = [[] for _ in range(k)]
-    frames = [0] * k
-    for seq in sorted(sequences, key=lambda s: (-s.num_frames, s.name)):
-        i = int(np.argmin(frames))
-        folds[i].append(seq.name)
-        frames[i] += seq.num_frames
-    return [sorted(f) for f in folds]
 
 
 @dataclass(eq=False)

@@ -201,3 +201,16 @@ def make_windows(sequences: list[LabelledSequence], frames: int, stride: int,
                 if w is not None:
                     out.append(w)
     return out
+
+
+def default_folds(sequences: list[LabelledSequence], k: int) -> list[list[str]]:
+    """``k`` folds of sequence names, balanced by frame count (largest first, each to the
+    fold with the fewest frames so far; ties to the lower fold)."""
+    k = max(1, min(k, len(sequences)))
+    folds: list[list[str]] = [[] for _ in range(k)]
+    frames = [0] * k
+    for seq in sorted(sequences, key=lambda s: (-s.num_frames, s.name)):
+        i = int(np.argmin(frames))
+        folds[i].append(seq.name)
+        frames[i] += seq.num_frames
+    return [sorted(f) for f in folds]

@@ -31,6 +31,10 @@ and the output-settings search are those of the learned model's training
    counts are summed. Only the choice is validated: the two regressions of steps 2 and 3
    (15 weights) are fitted once, on all sequences. The learned model's cross-validation
    (:func:`tracker.learn.cv.cross_validate`) has the other job: it trains one model per fold.
+6. :func:`cross_validate_fit` (``tracker.fit --cv K``) validates the whole fit on the learned
+   model's folds (:func:`tracker.learn.data.default_folds`): per fold, steps 2-4 on the other
+   folds' sequences only, then the chosen model tracks the held-out sequences, whose counts
+   are summed: the figure to compare with the learned model's cross-validated MOTA.
 
 The command line is :mod:`tracker.cli.fit`::
 
@@ -41,6 +45,7 @@ The command line is :mod:`tracker.cli.fit`::
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -52,7 +57,7 @@ from tracker.costs import SpatialCostModel
 from tracker.features import detection_features, link_features
 from tracker.graph import GraphConfig, build_graph
 from tracker.learn.data import LabelledSequence
-from tracker.learn.evaluate import summarise, track_sequences
+from tracker.learn.evaluate import sequence_counts, summarise, track_sequences
 from tracker.learn.output_settings import ScoredSettings, best_index, score_output_settings
 from tracker.tracking import estimate_velocities
 
@@ -184,3 +189,27 @@ def cross_validate_choice(candidates: Sequence[ScoredSettings], names: Sequence[
         picks[name] = best_index(candidates, [n for n in names if n != name])
         held_out.append(candidates[picks[name]].counts[name])
     return {**summarise(held_out), "picks": picks}
+
+
+def cross_validate_fit(sequences: Sequence[LabelledSequence], folds: Sequence[Sequence[str]],
+                       config: TrackerConfig, grid: dict[str, list[Any]],
+                       progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """Step 6 of the module docstring: the whole fit validated on ``folds`` (lists of sequence
+    names). Returns :func:`tracker.learn.evaluate.summarise` of the summed held-out counts,
+    plus ``folds`` (the names) and ``per_fold`` (each fold's summary). ``progress(done,
+    total)`` counts grid combinations over all folds."""
+    per_fold, held_counts = [], []
+    total = len(folds) * math.prod(len(values) for values in grid.values())
+    for i, held_names in enumerate(folds):
+        rest = [s for s in sequences if s.name not in held_names]
+        held = [s for s in sequences if s.name in held_names]
+        model = fit_cost_model(rest, replace(config.graph, max_gap=LINK_FIT_MAX_GAP))
+        done = i * total // len(folds)
+        candidates = search(rest, model, config, grid, progress=None if progress is None
+                            else lambda k, _, done=done: progress(done + k, total))
+        best = candidates[best_index(candidates)]
+        counts = sequence_counts(held, track_sequences(best.model, held, best.tracker),
+                                 config.cls)
+        per_fold.append(summarise(counts.values()))
+        held_counts += list(counts.values())
+    return {**summarise(held_counts), "folds": [list(f) for f in folds], "per_fold": per_fold}

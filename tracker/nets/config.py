@@ -14,6 +14,11 @@ from tracker.errors import ConfigError, check_int, check_keys
 from tracker.nets.inputs import DEFAULT_CROP_PX
 
 BRANCHES = ("geometry", "bev", "frontal", "appearance")
+#: How the match net's BEV and frontal-view branches combine a link's two grids
+#: (:mod:`.networks`): ``concat``, the paper's FC layer on the concatenation, W_src g_src +
+#: W_dst g_dst; ``difference``, one table for both ends, W (g_dst - g_src), zero when the two
+#: boxes occupy the same cells.
+GRID_PAIRS = ("concat", "difference")
 #: The branches :mod:`.numpy_net` computes: a model made of these runs without torch.
 TORCH_FREE_BRANCHES = ("geometry", "bev", "frontal")
 
@@ -45,6 +50,12 @@ class NetConfig:
                     :data:`MIN_CROP_PX`..:data:`MAX_CROP_PX`.
     skip_pool_px:   the match net's skip-pooling averages each stage to at most this side;
                     1..:data:`MAX_SKIP_POOL_PX`.
+    grid_pair:      how the match net's grid branches combine a link's two grids, one of
+                    :data:`GRID_PAIRS`. ``concat`` is the paper's; with it, the branches learn
+                    an offset per position that is the same for true and false links (on
+                    generated sequences: part means within 0.4 of each other, spread 2-6,
+                    against a geometry part 8 apart), which swamps the affinity a threshold
+                    reads; ``difference`` can only tell how the two boxes' cells differ.
 
     The ranges (checked when made: a ConfigError names the setting) keep a model file from
     declaring an architecture whose weights would not fit in memory.
@@ -56,6 +67,7 @@ class NetConfig:
     trunk: str = "small"
     crop_px: int = DEFAULT_CROP_PX
     skip_pool_px: int = 4
+    grid_pair: str = "concat"
 
     def __post_init__(self) -> None:
         if not isinstance(self.branches, tuple) or not all(isinstance(b, str)
@@ -68,6 +80,9 @@ class NetConfig:
                               f"{', '.join(BRANCHES)})")
         if len(set(self.branches)) != len(self.branches):
             raise ConfigError(f"branches named twice: {list(self.branches)}")
+        if self.grid_pair not in GRID_PAIRS:
+            raise ConfigError(f"unknown grid_pair {self.grid_pair!r} (known: "
+                              f"{', '.join(GRID_PAIRS)})")
         if self.trunk not in LAYOUTS:
             raise ConfigError(f"unknown trunk {self.trunk!r} (known: {', '.join(LAYOUTS)})")
         check_int("hidden", self.hidden, 1, MAX_WIDTH)

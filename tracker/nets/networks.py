@@ -16,7 +16,9 @@ branch's contribution to theta is an exact additive part (shown by the replay):
   W [g_src; g_dst] = W_src g_src + W_dst g_dst, so both terms are computed once per detection
   (the earlier box drawn in the later frame: once per (detection, later frame) pair when poses
   exist) and only added per link, followed by ReLU and two small FC layers (plus a linear
-  skip of the first layer).
+  skip of the first layer). With ``NetConfig(grid_pair="difference")`` both ends share one
+  table with opposite signs, W (g_dst - g_src): the first layer is zero for two boxes on the
+  same cells, so the branch sees how the boxes differ, not where they are.
 - ``frontal``: the same on the 124 x 37 frontal-view grids.
 - ``appearance``: a VGG-style trunk (:mod:`tracker.nets.vgg`) on the crop. The detection net
   pools its last stage and applies two FC layers. The match net is siamese (one trunk, shared
@@ -234,15 +236,17 @@ class MatchNet(nn.Module):
         width = config.grid_hidden
         self.geometry = _Geometry(len(LINK_FEATURE_NAMES), config.hidden) \
             if "geometry" in has else None
+        # ``difference`` (NetConfig.grid_pair): one table for both ends, no ``*_dst`` table.
+        self.difference = config.grid_pair == "difference"
         if "bev" in has:
-            self.bev_src, self.bev_dst = _grid_table(BEV_CELLS, width), \
-                _grid_table(BEV_CELLS, width)
+            self.bev_src = _grid_table(BEV_CELLS, width)
+            self.bev_dst = None if self.difference else _grid_table(BEV_CELLS, width)
             self.bev_head = _GridHead(width)
         else:
             self.bev_src = None
         if "frontal" in has:
-            self.frontal_src, self.frontal_dst = _grid_table(FRONTAL_CELLS, width), \
-                _grid_table(FRONTAL_CELLS, width)
+            self.frontal_src = _grid_table(FRONTAL_CELLS, width)
+            self.frontal_dst = None if self.difference else _grid_table(FRONTAL_CELLS, width)
             self.frontal_head = _GridHead(width)
         else:
             self.frontal_src = None
@@ -268,10 +272,10 @@ class MatchNet(nn.Module):
         bev_src = bev_dst = frontal_src = frontal_dst = None
         if self.bev_src is not None and dets.bev is not None:
             own = dets.bev if links is None or links.bev_src is None else links.bev_src
-            bev_src, bev_dst = _bag(self.bev_src, own), _bag(self.bev_dst, dets.bev)
+            bev_src, bev_dst = self._pair(self.bev_src, self.bev_dst, own, dets.bev)
         if self.frontal_src is not None and dets.frontal is not None:
-            frontal_src = _bag(self.frontal_src, dets.frontal)
-            frontal_dst = _bag(self.frontal_dst, dets.frontal)
+            frontal_src, frontal_dst = self._pair(self.frontal_src, self.frontal_dst,
+                                                  dets.frontal, dets.frontal)
         stages, weighted = [], []
         if self.trunk is not None and dets.crops is not None and len(dets):
             for k, out in enumerate(self.trunk(dets.crops)):
@@ -282,6 +286,14 @@ class MatchNet(nn.Module):
                 stages.append(pooled)
                 weighted.append(pooled * self.skip_weights[k])
         return DetectionEmbedding(bev_src, bev_dst, frontal_src, frontal_dst, stages, weighted)
+
+    def _pair(self, src_table: nn.EmbeddingBag, dst_table: nn.EmbeddingBag | None,
+              earlier: TorchRagged, later: TorchRagged) -> tuple[torch.Tensor, torch.Tensor]:
+        """The two first-layer terms of a grid branch, added per link: (W_src g_src,
+        W_dst g_dst), or (-W g_src, W g_dst) for ``grid_pair="difference"``."""
+        if self.difference:
+            return -_bag(src_table, earlier), _bag(src_table, later)
+        return _bag(src_table, earlier), _bag(dst_table, later)
 
     def forward(self, dets: TorchDetections, links: TorchLinks,
                 embedding: DetectionEmbedding | None = None

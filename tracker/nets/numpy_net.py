@@ -18,8 +18,9 @@ The branches (module docstring of :mod:`.networks`), per row of N detections / L
 
 - ``geometry``: z = (x - mean) / std; part = W_out [ReLU(W_h z + b_h); z].
 - ``bev`` / ``frontal``: first = sum of the table rows of the occupied cells (the first FC
-  layer on the 0/1 grid, :func:`bag_sum`); for a link, first = W_src g_src + W_dst g_dst with
-  each term computed once per detection (BEV: once per (earlier detection, later frame) pair
+  layer on the 0/1 grid, :func:`bag_sum`); for a link, first = W_src g_src + W_dst g_dst
+  (``grid_pair="difference"``: W g_dst - W g_src, one table) with each term computed once per
+  detection (BEV: once per (earlier detection, later frame) pair
   when the links carry ego-compensated cells); part = W_out [ReLU(W_fc ReLU(first + b) + b_fc);
   first].
 - ``bias``: a learned scalar per net; theta = sum of the parts; theta_new / theta_end scalars.
@@ -75,7 +76,8 @@ def state_shapes(config: NetConfig) -> dict[str, tuple[int, ...]]:
         for branch, cells, det_table, match_tables in _GRIDS:
             if branch not in has:
                 continue
-            for table in ((det_table,) if net == "detection" else match_tables):
+            tables = match_tables[:1] if config.grid_pair == "difference" else match_tables
+            for table in ((det_table,) if net == "detection" else tables):
                 shapes[f"{net}.{table}.weight"] = (cells, width)
             head = f"{net}.{branch}_head"
             shapes |= {f"{head}.bias": (width,), f"{head}.fc.weight": (width, width),
@@ -212,6 +214,16 @@ class NumpyTrackingNet:
 
         return _by_row_blocks(block, first)
 
+    def _pair(self, branch: str, earlier: Ragged, later: Ragged
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """The match net's two first-layer terms of a grid branch: (W_src g_src, W_dst g_dst),
+        or (-W g_src, W g_dst) for ``grid_pair="difference"`` (one table)."""
+        src_table = self.weights[f"match.{branch}_src.weight"]
+        if self.config.grid_pair == "difference":
+            return -bag_sum(src_table, earlier), bag_sum(src_table, later)
+        return bag_sum(src_table, earlier), bag_sum(self.weights[f"match.{branch}_dst.weight"],
+                                                    later)
+
     # ------------------------------------------------------------------------ nets
     def detection(self, dets: DetectionInputs) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """((N,) theta_det, {branch: (N,) part}): the detection net."""
@@ -240,12 +252,12 @@ class NumpyTrackingNet:
             # The earlier end drawn in the later frame (ego motion), when the links carry it.
             earlier = dets.bev if links.bev_src is None else links.bev_src
             src_row = src if links.bev_src_row is None else links.bev_src_row
-            first = (bag_sum(w["match.bev_src.weight"], earlier)[src_row]
-                     + bag_sum(w["match.bev_dst.weight"], dets.bev)[dst])
-            parts["bev"] = self._grid_head("match.bev_head", first)
+            src_first, dst_first = self._pair("bev", earlier, dets.bev)
+            parts["bev"] = self._grid_head("match.bev_head",
+                                           src_first[src_row] + dst_first[dst])
         if "frontal" in has and dets.frontal is not None:
-            first = (bag_sum(w["match.frontal_src.weight"], dets.frontal)[src]
-                     + bag_sum(w["match.frontal_dst.weight"], dets.frontal)[dst])
-            parts["frontal"] = self._grid_head("match.frontal_head", first)
+            src_first, dst_first = self._pair("frontal", dets.frontal, dets.frontal)
+            parts["frontal"] = self._grid_head("match.frontal_head",
+                                               src_first[src] + dst_first[dst])
         parts["bias"] = np.full(len(src), w["match.bias"], np.float32)
         return _sum_parts(parts), parts
