@@ -13,7 +13,8 @@ every sequence is scored by the fold model that was not trained on it. A single 
 scored sequences gives a training error, and the command says so. Without a learned model the
 classic affinities are still scored. Prints a table with the counts; ``--json`` prints one
 object: method -> error rate (0..1), plus ``positive_error`` / ``negative_error`` per method and
-the counts.
+the counts. Crops (for the appearance affinities, where the data have images) are 64 px, or
+the side an appearance model was trained on (``--crop-px`` of ``tracker.train``).
 """
 
 from __future__ import annotations
@@ -97,7 +98,11 @@ def _run(args: argparse.Namespace) -> int:
         import torch
 
         torch.set_num_threads(max(1, args.threads))
-    sequences = load_sequences(args.data, args.dets, names, cls, DEFAULT_CROP_PX)
+    # An appearance model reads crops of the side it was trained on; the classic appearance
+    # affinities are then computed on those crops too.
+    crop_px = next((m.config.crop_px for m, _, _ in models
+                    if "appearance" in m.config.branches), DEFAULT_CROP_PX)
+    sequences = load_sequences(args.data, args.dets, names, cls, crop_px)
     gate = next((g for _, _, g in models if g is not None), GraphConfig())
     names = {s.name for s in sequences}
     trained_on_scored = sorted(set().union(*(t for _, t, _ in models)) & names) \
