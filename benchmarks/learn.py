@@ -18,6 +18,12 @@ Measured with a single torch thread, as the commands run it:
    in ``benchmarks/cv_runs``; ``--run-cv K`` first runs their commands again here, out under
    ``runs/``: slow), plus the spatial model's leave-one-sequence-out figures stored with it
    by ``tracker.fit``. ``--skip-speed`` gives this table alone.
+5. ``--sample``: the sample world's own model (the shipped model chosen for the sample's
+   ``sim`` detections, ``tracker/models/learned_car_sim.md``) on the sample
+   (``sample_data/rendered``, rendered on first use): seconds per end2end training step with
+   its branches (``tracker.train``'s batch: 4 windows of 10 frames, its crop size where it has
+   the appearance branch), network inference milliseconds per frame and tracking frames per
+   second on the backend tracking uses.
 """
 
 from __future__ import annotations
@@ -49,24 +55,29 @@ SHIPPED_CV_RUNS = [_cli.REPO / "benchmarks" / "cv_runs" / name
                                 "cv_piecewise")]
 
 
-def training_step_seconds(sequences, tracker, steps: int) -> tuple[float, int]:
+def training_step_seconds(sequences, tracker, steps: int, net_config=None, batch: int = 1
+                          ) -> tuple[float, int]:
+    """(seconds per end2end step of ``batch`` 10-frame windows, mean detections per window);
+    ``net_config``: the architecture (None: the default)."""
     import numpy as np
     import torch
 
     from tracker.learn.data import make_windows
     from tracker.learn.train import TrainConfig, _step, new_net
 
-    config = TrainConfig(tracker=tracker, window=10, batch_windows=1)
+    extra = {} if net_config is None else {"net": net_config}
+    config = TrainConfig(tracker=tracker, window=10, batch_windows=batch, **extra)
     windows = make_windows(sequences, 10, 10, tracker, ("gt",))
     net = new_net(config, sequences, windows)
     optimiser = torch.optim.AdamW(net.parameters(), lr=config.lr)
     rng = np.random.default_rng(0)
-    chosen = rng.choice(len(windows), min(steps, len(windows)), replace=False)
-    _step(net, optimiser, [windows[chosen[0]]], config)            # warm-up
+    chosen = rng.choice(len(windows), min(steps * batch, len(windows)), replace=False)
+    batches = [chosen[i:i + batch] for i in range(0, len(chosen) - batch + 1, batch)]
+    _step(net, optimiser, [windows[i] for i in batches[0]], config)            # warm-up
     start = time.perf_counter()
-    for i in chosen:
-        _step(net, optimiser, [windows[i]], config)
-    return (time.perf_counter() - start) / len(chosen), int(np.mean(
+    for b in batches:
+        _step(net, optimiser, [windows[i] for i in b], config)
+    return (time.perf_counter() - start) / len(batches), int(np.mean(
         [windows[i].graph.n_det for i in chosen]))
 
 
@@ -143,6 +154,37 @@ def measure_speed(args, model_path: Path) -> dict:
             "cost_model_ms_per_frame": {name: ms for name, (_, ms) in best.items()}}
 
 
+def measure_sample(args) -> dict:
+    """Section 5 of the module docstring."""
+    from tracker.learn.data import load_sequences
+    from tracker.model_io import choose_model
+    from tracker.sequence import Sequence
+    from workbench.sim.sample_data import ensure_sample_data
+
+    root = ensure_sample_data()
+    dets = root / "detections" / "sim" / "Car"
+    choice = choose_model("Car", detector="sim")
+    model, config = choice.model, choice.config
+    net = model.config
+    crop_px = net.crop_px if "appearance" in net.branches else None
+    names = sorted(p.stem for p in dets.glob("*.txt"))
+    _cli.progress("5. the sample model: loading the sample")
+    sequences = load_sequences(root, dets, names, "Car", crop_px)
+    steps = max(1, min(args.steps, 10))
+    _cli.progress(f"5. the sample model: {steps} training steps")
+    seconds, n_det = training_step_seconds(sequences, config, steps, net, batch=4)
+    raw = [Sequence(root, n, dets) for n in names]
+    best = (0.0, 0.0)
+    for _ in range(args.repeat):
+        fps, net_ms = tracking_speed(model, config, raw)
+        best = max(best, (fps, net_ms))
+    return {"model": _cli.shown_path(choice.path), "branches": list(net.branches),
+            "crop_px": crop_px, "backend": model.backend, "sequences": len(names),
+            "frames": sum(s.num_frames for s in sequences), "batch_windows": 4,
+            "training_step_ms": 1000 * seconds, "window_detections": n_det,
+            "inference_ms_per_frame": best[1], "frames_per_s": best[0]}
+
+
 def run_cv_again(args) -> list[Path]:
     """The table's runs again, each with the command in its config.json (K folds, out under
     runs/)."""
@@ -195,6 +237,8 @@ def measure(args) -> dict:
     out = {"model": _cli.shown_path(model_path)}
     if not args.skip_speed:
         out["speed"] = measure_speed(args, model_path)
+    if args.sample:
+        out["sample"] = measure_sample(args)
     dirs = args.cv_dirs or (run_cv_again(args) if args.run_cv else SHIPPED_CV_RUNS)
     out["cv"] = cv_table(dirs)
     return out
@@ -236,6 +280,16 @@ def table(f: dict) -> list[str]:
         sp = cv["spatial"]
         lines.append(f"   {'spatial (LOSO, tracker.fit)':{w}s}{100 * sp['loso_cv_mota']:8.2f}"
                      f"{'':24s}{sp['loso_cv_ids']:8d}   (other fields not stored)")
+    if "sample" in f:
+        s = f["sample"]
+        crop = f", {s['crop_px']} px crops" if s["crop_px"] else ""
+        lines += [f"5. the sample model {s['model']} ({', '.join(s['branches'])}{crop}; "
+                  f"{s['backend']} backend) on the sample's {s['sequences']} sequences, "
+                  f"{s['frames']} frames",
+                  f"   training step (end2end, {s['batch_windows']} 10-frame windows, "
+                  f"~{s['window_detections']} detections each): {s['training_step_ms']:.1f} ms",
+                  f"   network inference: {s['inference_ms_per_frame']:.3f} ms per frame; "
+                  f"tracking {s['frames_per_s']:.0f} frames/s"]
     return lines
 
 
@@ -254,6 +308,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="tracking passes per model (the best counts)")
     p.add_argument("--steps", type=int, default=60, help="training steps timed")
     p.add_argument("--skip-speed", action="store_true", help="only the CV table")
+    p.add_argument("--sample", action="store_true",
+                   help="also time the sample world's model on the sample (section 5)")
     args = p.parse_args(argv)
     return _cli.run(NAME, argv, args, measure, table)
 

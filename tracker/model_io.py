@@ -237,10 +237,14 @@ class ModelChoice:
         return self.path.name if self.path is not None else "untuned defaults"
 
     def line(self) -> str:
-        """``model NAME: REASON (trained on ...)``: which model ran and why, in one line."""
+        """``model NAME: REASON (trained on ...)``: which model ran and why, in one line; a
+        learned model's name is followed by its backend, ``(numpy inference)`` or ``(torch
+        inference)`` (:class:`~tracker.costs.learned.LearnedCostModel`)."""
         trained = f" (trained on {self.training.describe()})" if self.training is not None \
             else ""
-        return f"model {self.name}: {self.reason}{trained}"
+        backend = getattr(self.model, "backend", None)
+        on = f" ({backend} inference)" if backend else ""
+        return f"model {self.name}{on}: {self.reason}{trained}"
 
 
 def choose_model(cls: str, path: str | Path | None = None,

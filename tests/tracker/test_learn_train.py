@@ -108,6 +108,21 @@ def test_piecewise_training_of_every_branch_lowers_the_matching_error(sequences)
     assert float(result.net.theta_new.detach()) < 0 and float(result.net.theta_end.detach()) < 0
 
 
+@pytest.mark.parametrize("branches,grid_pair", [
+    (("geometry",), "concat"), (("bev",), "concat"), (("frontal",), "concat"),
+    (("appearance",), "concat"), (("bev", "frontal"), "difference")],
+    ids=["geometry", "bev", "frontal", "appearance", "bev+frontal-difference"])
+def test_end2end_training_of_each_branch_alone_lowers_the_loss(sequences, branches, grid_pair):
+    """Each branch can learn on its own through the LP: the hinge falls over three epochs
+    (the detection and match nets of that branch only, plus the biases and new / end)."""
+    config = small_config(branches, epochs=3)
+    config = replace(config, net=replace(config.net, grid_pair=grid_pair))
+    result = train(sequences, config)
+    assert set(result.net.config.branches) == set(branches)
+    per_epoch = mean_loss_per_epoch(result)
+    assert per_epoch[-1] < 0.9 * per_epoch[0], per_epoch
+
+
 def test_detections_only_training_drops_the_appearance_branch(world):
     boxes_only = load_sequences(world, world / "detections" / "sim" / "Car", ["0000"],
                                 crop_px=None)

@@ -63,9 +63,9 @@ def test_the_registry_lists_the_shipped_models_of_a_class_defaults_first():
 def test_kittis_pointrcnn_detections_get_the_models_trained_on_them(kitti_root):
     car = choice_for(kitti_root, kitti_root / "detections" / "pointrcnn" / "Car")
     assert car.path == MODELS / "learned_car.npz"
-    assert car.line() == ("model learned_car.npz: the shipped Car model for pointrcnn "
-                          "detections (trained on pointrcnn Car detections of kitti: 10 "
-                          "sequences, 28,022 detections)")
+    assert car.line() == ("model learned_car.npz (numpy inference): the shipped Car model "
+                          "for pointrcnn detections (trained on pointrcnn Car detections of "
+                          "kitti: 10 sequences, 28,022 detections)")
     walkers = choice_for(kitti_root, kitti_root / "detections" / "pointrcnn" / "Pedestrian",
                          "Pedestrian")
     assert walkers.path == MODELS / "spatial_pedestrian.json"
@@ -125,8 +125,9 @@ def test_track_says_which_model_ran_and_model_forces_a_file(kitti_root, tmp_path
     dets = kitti_root / "detections" / "pointrcnn" / "Car"
     default = track(kitti_root, dets, tmp_path / "a", "--seqs", "0000,0020")
     assert said(default, "model ") == [
-        "model learned_car.npz: the shipped Car model for pointrcnn detections (trained on "
-        "pointrcnn Car detections of kitti: 10 sequences, 28,022 detections)"]
+        "model learned_car.npz (numpy inference): the shipped Car model for pointrcnn "
+        "detections (trained on pointrcnn Car detections of kitti: 10 sequences, 28,022 "
+        "detections)"]
     assert said(default, "warning:") == []
     forced = track(kitti_root, dets, tmp_path / "b", "--seqs", "0000,0020", "--model",
                    MODELS / "spatial_car.json")

@@ -18,9 +18,9 @@ from tracker.kitti import load_detections, write_detections
 from tracker.model_io import check_model_domain, choose_model, load_model
 
 LEARNED = Path(__file__).resolve().parents[2] / "tracker" / "models" / "learned_car.npz"
-SIM_CHOICE = ("model learned_car.npz: no shipped Car model was trained on sim detections; the "
-              "class's default (trained on pointrcnn Car detections of kitti: 10 sequences, "
-              "28,022 detections)")
+SIM_CHOICE = ("model learned_car.npz (numpy inference): no shipped Car model was trained on "
+              "sim detections; the class's default (trained on pointrcnn Car detections of "
+              "kitti: 10 sequences, 28,022 detections)")
 
 
 def replay(world_root: Path, rrd: Path, capsys, *args: str) -> tuple[list[str], str]:
