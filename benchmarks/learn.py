@@ -18,8 +18,8 @@ Measured with a single torch thread, as the commands run it:
    in ``benchmarks/cv_runs``; ``--run-cv K`` first runs their commands again here, out under
    ``runs/``: slow), plus the spatial model's leave-one-sequence-out figures stored with it
    by ``tracker.fit``. ``--skip-speed`` gives this table alone.
-5. ``--sample``: the sample world's own model (the shipped model chosen for the sample's
-   ``sim`` detections, ``tracker/models/learned_car_sim.md``) on the sample
+5. ``--sample``: the sample world's model (the shipped model chosen for the sample's ``sim``
+   detections, or ``--sample-model``) on the sample
    (``sample_data/rendered``, rendered on first use): seconds per end2end training step with
    its branches (``tracker.train``'s batch: 4 windows of 10 frames, its crop size where it has
    the appearance branch), network inference milliseconds per frame and tracking frames per
@@ -163,7 +163,7 @@ def measure_sample(args) -> dict:
 
     root = ensure_sample_data()
     dets = root / "detections" / "sim" / "Car"
-    choice = choose_model("Car", detector="sim")
+    choice = choose_model("Car", args.sample_model, detector="sim")
     model, config = choice.model, choice.config
     net = model.config
     crop_px = net.crop_px if "appearance" in net.branches else None
@@ -310,6 +310,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--skip-speed", action="store_true", help="only the CV table")
     p.add_argument("--sample", action="store_true",
                    help="also time the sample world's model on the sample (section 5)")
+    p.add_argument("--sample-model", type=Path, default=None,
+                   help="with --sample: this model instead of the one chosen for the sample")
     args = p.parse_args(argv)
     return _cli.run(NAME, argv, args, measure, table)
 
