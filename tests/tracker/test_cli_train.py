@@ -89,6 +89,7 @@ def test_resume_refuses_a_missing_checkpoint(world, tmp_path):
     (("--lr", "-1"), "--lr must be >= 0, got -1"),
     (("--stride", "0"), "--stride must be >= 1"),
     (("--task-weights", "nan,1,1"), "--task-weights det must be a finite number"),
+    (("--crop-px", "8"), "--crop-px must be"),
     (("--seqs", "0000,0003"), "0003.txt: label file not found (sequence 0003; training needs "
                               "labels; sequences with labels and detections: 0000, 0001)"),
     (("--val-seqs", "0000,0001"), "none is left to train on"),

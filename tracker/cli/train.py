@@ -148,6 +148,7 @@ def training_config(args: argparse.Namespace, cls: str):
     from tracker.learn.train import TrainConfig
     from tracker.model_io import load_model
     from tracker.nets import NetConfig
+    from tracker.nets.config import MAX_CROP_PX, MIN_CROP_PX
 
     base = args.base_model or tracked_class(cls).spatial_model_path
     _, tracker = load_model(base)
@@ -193,6 +194,7 @@ def training_config(args: argparse.Namespace, cls: str):
         if args.branches:
             net = replace(net, branches=tuple(split_names(args.branches)))
         if args.crop_px is not None:
+            check_int("--crop-px", args.crop_px, MIN_CROP_PX, MAX_CROP_PX)
             net = replace(net, crop_px=args.crop_px)
         if args.grid_pair is not None:
             net = replace(net, grid_pair=args.grid_pair)
