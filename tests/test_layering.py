@@ -106,8 +106,9 @@ KNOWN_CYCLES = {
     frozenset({"workbench.annotate.review", "workbench.annotate.review_server"}):
         "review_server imports ReviewApp for its type hints (TYPE_CHECKING)",
     frozenset({"workbench.annotate", "workbench.replay"}):
-        "replay.cli -> annotate.rerun_tags -> replay.rerun_log: rerun_tags moves into the "
-        "replay package",
+        "the replay shows tags (replay.tags, replay.cli -> annotate.store / records) and the "
+        "review server opens recordings in the viewer (annotate.review_viewer -> "
+        "replay.catalog / viewer_control): the review app becomes its own package over both",
 }
 
 
