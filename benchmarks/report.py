@@ -138,7 +138,7 @@ def renamed_partials(source: Path, base: list[str], folder: Path, count: int) ->
 
     import numpy as np
 
-    from workbench.report.partial import read_partial, write_partial
+    from workbench.report.partial_files import read_partial, write_partial
 
     parts = {n: read_partial(source, n) for n in base}
     for i in range(count):

@@ -31,10 +31,9 @@ from workbench.report.partial import (
     FRAGILE_KEPT,
     CountsFold,
     margin_counts,
-    read_partial,
     reduce_sequence,
-    write_partial,
 )
+from workbench.report.partial_files import read_partial, write_partial
 from workbench.report.sections import TOP_DECISIONS
 
 

@@ -44,10 +44,9 @@ from workbench.report.partial import (
     DecisionSummary,
     PartialMerge,
     empty_histograms,
-    read_partial,
     reduce_sequence,
-    write_partial,
 )
+from workbench.report.partial_files import read_partial, write_partial
 
 #: Metrics compared between two runs (ClearMot / HOTA field names).
 COMPARED_CLEAR = ("mota", "motp", "precision", "recall", "fp", "fn", "ids", "frag", "tp")

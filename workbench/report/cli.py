@@ -215,7 +215,7 @@ def _write_partials(args: argparse.Namespace) -> int:
     """The map step: each sequence's partial into ``--write-partials DIR``
     (:func:`workbench.report.build.write_partials`); DIR holds partials only."""
     from workbench.report.build import write_partials
-    from workbench.report.partial import check_partials_folder
+    from workbench.report.partial_files import check_partials_folder
 
     folder = check_partials_folder(args.write_partials)
     options = _resolve(args)

@@ -18,7 +18,8 @@ from workbench.report.build import (
     merge_partials,
     write_data,
 )
-from workbench.report.partial import MARGIN_EDGES, gallery_sources
+from workbench.report.partial import MARGIN_EDGES
+from workbench.report.partial_files import gallery_sources
 
 
 def write_report(options: ReportOptions, out: Path, per_group: int = 8,
