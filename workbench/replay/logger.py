@@ -17,9 +17,6 @@ shows the chain. LIDAR is stored at most :data:`DEFAULT_MAX_POINTS` points a sca
 
 from __future__ import annotations
 
-import importlib.metadata
-import json
-
 import cv2
 import numpy as np
 import rerun as rr
@@ -57,6 +54,7 @@ from workbench.palette import (
 from workbench.replay import DEFAULT_MAX_POINTS
 from workbench.replay.chunks import HeavyRows
 from workbench.replay.error_layer import HISTOGRAM_NAMES, ErrorLayer, format_percent
+from workbench.replay.info import model_lines, model_values, package_version, summary_markdown
 from workbench.replay.rerun_log import (
     encode_jpeg,
     encode_png,
@@ -172,7 +170,7 @@ class ReplayLogger:
             f"tracks: {len(np.unique(self.data.tracks.track_id))}",
             f"* missing sensors: {', '.join(self.missing) if self.missing else 'none'}",
             f"* mot-workbench {tracker.__version__}, rerun-sdk {rr.__version__}",
-            *self._model_lines(),
+            *model_lines(self.data),
         ]
         if ev is not None:
             t = ev.total
@@ -181,17 +179,17 @@ class ReplayLogger:
         log_static_setup(self.rec, self.seq.calib, "\n".join(lines))
         if self.seq.sensors["velodyne"]:
             log_lidar_radius(self.rec)
-        log_markdown(self.rec, "summary", self._summary_markdown())
+        log_markdown(self.rec, "summary", summary_markdown(self.data, self.errors))
         log_markdown(self.rec, "legend", legend_markdown())
         log_encoded_image(self.rec, "legend/swatches", legend_image(), lossless=True,
                           static=True)
         self.rec.log("info", rr.AnyValues(
             rerun_sdk_version=np.array([rr.__version__]),
             workbench_version=np.array([tracker.__version__]),
-            torch_version=np.array([_version("torch")]),
+            torch_version=np.array([package_version("torch")]),
             sequence=np.array([self.seq.name]),
             missing_sensors=np.array([", ".join(self.missing) or "none"]),
-            **{k: np.array([v]) for k, v in self._model_values().items()}), static=True)
+            **{k: np.array([v]) for k, v in model_values(self.data).items()}), static=True)
         if self.errors is not None:
             self.errors.log_histograms()
         # Several series per entity (one row per frame instead of one per series), with the
@@ -224,38 +222,6 @@ class ReplayLogger:
         if self.errors is None:
             return None
         return min(self.errors.first_frames(frames).values(), default=None)
-
-    def _summary_markdown(self) -> str:
-        """The headline metrics and what the errors come from (the first panel), then which
-        model ran and whether the detections fit it."""
-        if self.errors is None:
-            text = "\n".join([f"# {self.seq.name} · {self.data.cls}", "",
-                              "No labels of this class: no metrics."])
-        else:
-            text = self.errors.summary_markdown()
-        return "\n".join([text, "", *self._model_lines()])
-
-    def _model_lines(self) -> list[str]:
-        """Markdown lines: the model and why, its file and hash, the domain check."""
-        record = self.data.model_record()
-        lines = [f"* {record['model_choice']}"] if record["model_choice"] else []
-        if record["model_path"] is not None:
-            lines.append(f"* model file `{record['model_path']}` (SHA-256 "
-                         f"`{record['model_sha256']}`)")
-        check = record["domain_check"]
-        if check is not None:
-            lines.append(f"* **{check['warning']}**" if check["warning"] else
-                         f"* the detections fit the model: {self.data.domain.statistics()}")
-        return lines
-
-    def _model_values(self) -> dict[str, str]:
-        """The recording's ``info`` values of what made it (:meth:`RunData.model_record`;
-        structured values as JSON) and the domain check's warning (empty when it fits)."""
-        record = self.data.model_record()
-        if record["domain_check"] is not None:
-            record["domain_warning"] = record["domain_check"]["warning"] or ""
-        return {k: v if isinstance(v, str) else json.dumps(v, sort_keys=True)
-                for k, v in record.items() if v is not None}
 
     # --------------------------------------------------------------------------- frames
     def log_frame(self, t: int) -> None:
@@ -510,10 +476,3 @@ def _brightness(integral: np.ndarray | None, boxes: BoxesCam) -> dict[str, np.nd
     """The boxes' mean grey level as an attribute, or nothing without an image (not a column
     of NaN)."""
     return {} if integral is None else {"brightness": box_brightness(integral, boxes.box2d_px)}
-
-
-def _version(package: str) -> str:
-    try:
-        return importlib.metadata.version(package)
-    except importlib.metadata.PackageNotFoundError:
-        return "not installed"
