@@ -103,8 +103,6 @@ def test_tracking_imports_torch_only_for_training_or_appearance_models():
 #: Import circles that exist today, each with what removes it. The list only shrinks: a new
 #: circle fails, and so does an entry that is no longer a circle (delete it).
 KNOWN_CYCLES = {
-    frozenset({"workbench.annotate.review", "workbench.annotate.review_server"}):
-        "review_server imports ReviewApp for its type hints (TYPE_CHECKING)",
     frozenset({"workbench.annotate", "workbench.replay"}):
         "the replay shows tags (replay.tags, replay.cli -> annotate.store / records) and the "
         "review server opens recordings in the viewer (annotate.review_viewer -> "

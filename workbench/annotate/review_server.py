@@ -34,13 +34,24 @@ import time
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Any, Protocol
 from urllib.parse import parse_qs, unquote, urlsplit
 
 from tracker.errors import DataError
 
-if TYPE_CHECKING:
-    from workbench.annotate.review import ReviewApp
+
+class ReviewBackend(Protocol):
+    """What the server serves: :class:`workbench.annotate.review.ReviewApp` (the API is
+    described there); the server needs only this of it, so it imports nothing of the app."""
+
+    report: Path
+    viewer: Any
+
+    def state(self) -> dict: ...
+
+    def save(self, payload: Any) -> dict: ...
+
+    def delete(self, annotation_id: int) -> dict: ...
 
 STATIC = Path(__file__).parent / "static"
 PREFIX = "/_review/"
@@ -71,12 +82,12 @@ def is_loopback(host: str) -> bool:
 
 
 class ReviewServer(ThreadingHTTPServer):
-    """The HTTP server of a :class:`ReviewApp` (module docstring)."""
+    """The HTTP server of a :class:`ReviewBackend` (module docstring)."""
 
     daemon_threads = True
     request_queue_size = LISTEN_BACKLOG
 
-    def __init__(self, app: ReviewApp, host: str = "127.0.0.1", port: int = DEFAULT_PORT,
+    def __init__(self, app: ReviewBackend, host: str = "127.0.0.1", port: int = DEFAULT_PORT,
                  allow_remote: bool = False):
         check_port(port)
         if not is_loopback(host) and not allow_remote:
