@@ -33,7 +33,7 @@ CASES = {
               ("ray", "rerun", "matplotlib", "open3d", "torch")),
     # annotations, the review server and the report's tag summary: the standard library and
     # the core's file readers; the evaluation (scipy) only for `annotate auto`
-    "annotate": ("import workbench.annotate.cli, workbench.annotate.review, "
+    "annotate": ("import workbench.annotate.cli, workbench.review.app, workbench.review.cli, "
                  "workbench.annotate.summary, workbench.annotate.corrections",
                  ("rerun", "matplotlib", "open3d", "torch", "scipy", "ortools")),
 }
@@ -103,10 +103,6 @@ def test_tracking_imports_torch_only_for_training_or_appearance_models():
 #: Import circles that exist today, each with what removes it. The list only shrinks: a new
 #: circle fails, and so does an entry that is no longer a circle (delete it).
 KNOWN_CYCLES = {
-    frozenset({"workbench.annotate", "workbench.replay"}):
-        "the replay shows tags (replay.tags, replay.cli -> annotate.store / records) and the "
-        "review server opens recordings in the viewer (annotate.review_viewer -> "
-        "replay.catalog / viewer_control): the review app becomes its own package over both",
 }
 
 
@@ -263,8 +259,6 @@ def test_the_core_never_imports_the_workbench():
 #: Command code outside the one mechanism today, each with what removes it (only shrinks).
 KNOWN_ENTRY_EXCEPTIONS = {
     "workbench.replay.cli": "a cli module with its own __main__ tail",
-    "workbench.annotate.review": "the review command outside a cli module, with a __main__ tail",
-    "workbench.review": "a shim to workbench.annotate.review, which is not a cli module",
 }
 
 

@@ -21,7 +21,7 @@ COMMANDS = {
     "fit-detector": ("workbench.sim.cli.fit_detector", "python -m workbench.sim.fit_detector"),
     "report": ("workbench.report.cli", "python -m workbench.report"),
     "annotate": ("workbench.annotate.cli", "python -m workbench.annotate"),
-    "review": ("workbench.annotate.review", "python -m workbench.review"),
+    "review": ("workbench.review.cli", "python -m workbench.review"),
     "batch": ("workbench.batch.cli", "python -m workbench.batch"),
 }
 

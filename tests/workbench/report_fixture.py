@@ -1,6 +1,6 @@
 """A small real report folder following the report's contract, for the review page tests.
 
-The contract (see :mod:`workbench.annotate.review`): ``index.html`` whose gallery items and
+The contract (see :mod:`workbench.review.cli`): ``index.html`` whose gallery items and
 error rows carry ``data-event-id`` (plus ``data-seq``, ``data-frame``), ``errors.csv`` with an
 ``event_id`` column, ``metrics.json`` naming ``data_root`` and ``results``, and PNG plots.
 """

@@ -9,8 +9,8 @@
 - :mod:`.auto`: automatic tags of a run's error events from their conditions.
 - :mod:`.cli` (the options) and :mod:`.commands` (the subcommands): ``python -m
   workbench.annotate``; :mod:`.terminal`: stored text made safe to print.
-- :mod:`.review` (the app and its command) and :mod:`.review_server` (HTTP):
-  ``python -m workbench.review``, the local review page over a report.
+- The review page (``python -m workbench.review``, the local review page over a report, its
+  viewer links) is its own package, :mod:`workbench.review`, over this one and the replay.
 - :mod:`.summary`: tags per error event for the report. The annotations in a replay recording
   are :mod:`workbench.replay.tags` (all Rerun code is in :mod:`workbench.replay`).
 """

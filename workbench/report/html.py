@@ -25,7 +25,7 @@ from workbench.analysis.errors import box_instances
 from workbench.analysis.events import ERROR_CODES
 from workbench.palette import ERROR_COLOURS, hex_colour, legend, track_colour
 
-#: Where the review server answers a viewer link (:mod:`workbench.annotate.review`).
+#: Where the review server answers a viewer link (:mod:`workbench.review`).
 VIEWER_PATH = "_review/view"
 
 

@@ -18,8 +18,8 @@ from tests.workbench.annotate.conftest import (
 )
 from tests.workbench.report_fixture import report_events
 from tracker.errors import DataError
-from workbench.annotate.review import ReviewApp
-from workbench.annotate.review_server import ReviewServer
+from workbench.review.app import ReviewApp
+from workbench.review.server import ReviewServer
 
 
 @pytest.fixture

@@ -1,4 +1,4 @@
-"""The review server under hostile and heavy use (workbench.annotate.review_server): a real
+"""The review server under hostile and heavy use (workbench.review.server): a real
 server process on 127.0.0.1, raw sockets for requests no well-behaved client sends, 60 clients
 at once."""
 
@@ -17,7 +17,7 @@ import pytest
 
 from tests.workbench.annotate.conftest import request, run_cli, start_server, stop_server
 from tests.workbench.report_fixture import report_events
-from workbench.annotate.review_server import MAX_BODY_BYTES, READ_TIMEOUT_S, json_depth
+from workbench.review.server import MAX_BODY_BYTES, READ_TIMEOUT_S, json_depth
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,6 @@
 """The review page's HTTP server: the standard library's threading server, hardened.
 
-Serves :class:`workbench.annotate.review.ReviewApp` (the API is described there): report files
+Serves :class:`workbench.review.app.ReviewApp` (the API is described there): report files
 with the review script and style injected, ``/_review/`` static files, the JSON API.
 
 Robustness: the request body is at most :data:`MAX_BODY_BYTES` and its JSON at most
@@ -41,7 +41,7 @@ from tracker.errors import DataError
 
 
 class ReviewBackend(Protocol):
-    """What the server serves: :class:`workbench.annotate.review.ReviewApp` (the API is
+    """What the server serves: :class:`workbench.review.app.ReviewApp` (the API is
     described there); the server needs only this of it, so it imports nothing of the app."""
 
     report: Path
@@ -220,7 +220,7 @@ class _Handler(BaseHTTPRequestHandler):
             self._json(HTTPStatus.BAD_REQUEST,
                        {"error": "box: an error box's number in its frame, e.g. box=0"})
             return
-        from workbench.annotate.review_viewer import ViewerUnavailableError
+        from workbench.review.viewer import ViewerUnavailableError
 
         try:
             url, status = viewer.open(sequence, int(frame_text),
@@ -241,7 +241,7 @@ class _Handler(BaseHTTPRequestHandler):
         viewer = self._viewer()
         if viewer is None:
             return
-        from workbench.annotate.review_viewer import ViewerUnavailableError
+        from workbench.review.viewer import ViewerUnavailableError
 
         try:
             self._answer(HTTPStatus.OK, lambda: action(viewer))

@@ -3,7 +3,7 @@ and what the user selected there.
 
 A report links every gallery item, error row and blame cell to ``_review/view?seq=S&frame=N``
 (:func:`workbench.report.html.viewer_link`). :class:`ReviewViewer` answers it: when the
-sequence's recording is there (:class:`~workbench.annotate.recordings.RecordingJobs`), with the
+sequence's recording is there (:class:`~workbench.review.recordings.RecordingJobs`), with the
 address of rerun's web viewer on it at that frame, paused, in its own layout
 (:class:`workbench.replay.catalog.RecordingCatalog`); when it is not, it starts rendering it
 and the page shows the progress until it can go on.
@@ -29,7 +29,7 @@ import threading
 from pathlib import Path
 
 from tracker.errors import DataError
-from workbench.annotate.recordings import RecordingJobs, RecordingStatus
+from workbench.review.recordings import RecordingJobs, RecordingStatus
 
 
 class ViewerUnavailableError(Exception):

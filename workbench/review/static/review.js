@@ -1,5 +1,5 @@
 // Review widgets for a report page: tags, a tag selector and a note on every [data-event-id].
-// Served and injected by `python -m workbench.review` (workbench/annotate/review.py, which
+// Served and injected by `python -m workbench.review` (workbench/review/app.py, which
 // documents the contract and the API). Plain ES2017, no dependencies, no requests except to
 // this server's /_review/api.
 (() => {
