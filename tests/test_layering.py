@@ -257,9 +257,7 @@ def test_the_core_never_imports_the_workbench():
 
 # --------------------------------------------------------------- python -m and command modules
 #: Command code outside the one mechanism today, each with what removes it (only shrinks).
-KNOWN_ENTRY_EXCEPTIONS = {
-    "workbench.replay.cli": "a cli module with its own __main__ tail",
-}
+KNOWN_ENTRY_EXCEPTIONS: dict[str, str] = {}
 
 
 def _is_cli_module(name: str) -> bool:

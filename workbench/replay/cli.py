@@ -369,6 +369,3 @@ def progress(frames: range, desc: str) -> Iterator[int]:
     yield from tqdm(frames, desc=desc, unit="frame", file=sys.stderr,
                     disable=None if sys.stderr.isatty() else False, mininterval=0.5)
 
-
-if __name__ == "__main__":
-    sys.exit(main())
