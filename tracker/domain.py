@@ -17,7 +17,11 @@ detections, the quantiles of their scores at :data:`SCORE_PROBABILITIES` and the
    construction of the 0.5 / 99.5 % range).
 3. ``theta_rank``: the rank (Spearman) correlation of the model's theta_det with the score. A
    model that read the detector's scores as its training detector's meant them follows the
-   score; fails below :data:`THETA_RANK_MIN` (needs no record: it runs the model).
+   score; fails below :data:`THETA_RANK_MIN`, or, where the record holds the model's own rank
+   on its training detections (``TrainingData.theta_rank``, written by ``tracker.train``),
+   below :data:`THETA_RANK_FRACTION` of it when that is lower: a model whose detection net
+   reads other sensors (BEV occupancy) follows the score less on its own data too (the sample
+   world's model: 0.57 on its training world, 0.37 on sample 0000 alone).
 
 Thresholds, measured (KITTI train split, PointRCNN Car, the shipped models; the calibrated
 sample world, ``sample_data/``). KITTI pooled: KS 0.005, outside 1.0 %, rank 0.83 (learned) /
@@ -56,6 +60,8 @@ CHECKED_FEATURES = ("score", "log_height_px", "range_10m")
 SCORE_KS_MAX = 0.3
 OUTSIDE_MAX = 0.10
 THETA_RANK_MIN = 0.5
+#: With a recorded training rank r the rank test's bound is min(THETA_RANK_MIN, this x r).
+THETA_RANK_FRACTION = 0.6
 
 
 def detector_name(dets_dir: str | Path, cls: str) -> str:
@@ -84,6 +90,9 @@ class TrainingData:
     score_quantiles: (101,) non-decreasing scores at :data:`SCORE_PROBABILITIES`.
     feature_ranges:  {feature of :data:`CHECKED_FEATURES`: (low, high)} at
                      :data:`RANGE_QUANTILES`.
+    theta_rank:      the model's rank correlation of theta_det with the score on these
+                     detections (None: not recorded; the rank test then uses
+                     :data:`THETA_RANK_MIN`).
     """
 
     data: str
@@ -93,6 +102,7 @@ class TrainingData:
     detections: int
     score_quantiles: tuple[float, ...]
     feature_ranges: dict[str, tuple[float, float]] = field(hash=False)
+    theta_rank: float | None = None
 
     def __post_init__(self) -> None:
         q = np.asarray(self.score_quantiles, np.float64)
@@ -107,6 +117,16 @@ class TrainingData:
             if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi):
                 raise ConfigError(f"training_data.feature_ranges.{name} must be finite, low "
                                   f"<= high")
+        if self.theta_rank is not None and not (isinstance(self.theta_rank, float)
+                                                and -1.0 <= self.theta_rank <= 1.0):
+            raise ConfigError("training_data.theta_rank must be a number in [-1, 1]")
+
+    @property
+    def rank_bound(self) -> float:
+        """The rank test's bound for this model (module docstring, test 3)."""
+        if self.theta_rank is None:
+            return THETA_RANK_MIN
+        return min(THETA_RANK_MIN, THETA_RANK_FRACTION * self.theta_rank)
 
     @classmethod
     def of(cls, detections: BoxesCam, data_root: str | Path, dets_dir: str | Path,
@@ -140,23 +160,28 @@ class TrainingData:
                 f"sequences, {self.detections:,} detections")
 
     def to_dict(self) -> dict[str, Any]:
-        return {"data": self.data, "detector": self.detector, "cls": self.cls,
-                "sequences": self.sequences, "detections": self.detections,
-                "score_quantiles": list(self.score_quantiles),
-                "feature_ranges": {k: list(v) for k, v in self.feature_ranges.items()}}
+        out = {"data": self.data, "detector": self.detector, "cls": self.cls,
+               "sequences": self.sequences, "detections": self.detections,
+               "score_quantiles": list(self.score_quantiles),
+               "feature_ranges": {k: list(v) for k, v in self.feature_ranges.items()}}
+        if self.theta_rank is not None:
+            out["theta_rank"] = self.theta_rank
+        return out
 
     @classmethod
     def from_dict(cls, data: Any) -> TrainingData:
         """From :meth:`to_dict`'s form; ConfigError naming what is wrong."""
         values = check_keys("training_data", data, {"data", "detector", "cls", "sequences",
                                                     "detections", "score_quantiles",
-                                                    "feature_ranges"})
+                                                    "feature_ranges", "theta_rank"})
         try:
             ranges = {k: (float(v[0]), float(v[1])) for k, v in
                       dict(values["feature_ranges"]).items()}
             return cls(str(values["data"]), str(values["detector"]), str(values["cls"]),
                        int(values["sequences"]), int(values["detections"]),
-                       tuple(float(v) for v in values["score_quantiles"]), ranges)
+                       tuple(float(v) for v in values["score_quantiles"]), ranges,
+                       None if values.get("theta_rank") is None
+                       else float(values["theta_rank"]))
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             if isinstance(exc, ConfigError):
                 raise
@@ -197,10 +222,17 @@ class DomainCheck:
             if share > OUTSIDE_MAX:
                 out.append(f"{100 * share:.0f} % of their {name} lie outside its training "
                            f"range (> {100 * OUTSIDE_MAX:g} %)")
-        if self.theta_rank is not None and self.theta_rank < THETA_RANK_MIN:
+        bound = self.rank_bound
+        if self.theta_rank is not None and self.theta_rank < bound:
             out.append(f"its theta_det follows their score with rank correlation "
-                       f"{self.theta_rank:.2f} (< {THETA_RANK_MIN:g})")
+                       f"{self.theta_rank:.2f} (< {bound:.2g})")
         return out
+
+    @property
+    def rank_bound(self) -> float:
+        """The rank test's bound: the training record's (:attr:`TrainingData.rank_bound`),
+        else :data:`THETA_RANK_MIN`."""
+        return self.training.rank_bound if self.training is not None else THETA_RANK_MIN
 
     @property
     def fits(self) -> bool:
@@ -235,7 +267,7 @@ class DomainCheck:
                 "theta_rank": self.theta_rank, "fits": self.fits,
                 "failures": self.failures, "warning": self.warning(),
                 "thresholds": {"score_ks_max": SCORE_KS_MAX, "outside_max": OUTSIDE_MAX,
-                               "theta_rank_min": THETA_RANK_MIN},
+                               "theta_rank_min": self.rank_bound},
                 "training_data": self.training.to_dict() if self.training else None}
 
 

@@ -55,7 +55,8 @@ def models_dir(tmp_path, monkeypatch) -> Path:
 
 def test_the_registry_lists_the_shipped_models_of_a_class_defaults_first():
     assert [m.path.name for m in shipped_models("car")] == ["learned_car.npz",
-                                                           "spatial_car.json"]
+                                                           "spatial_car.json",
+                                                           "learned_car_sim.npz"]
     assert [m.path.name for m in shipped_models("Cyclist")] == ["spatial_cyclist.json"]
     assert shipped_models("Truck") == []
 
@@ -73,28 +74,29 @@ def test_kittis_pointrcnn_detections_get_the_models_trained_on_them(kitti_root):
 
 
 def test_another_detectors_detections_get_the_class_default_and_say_so(kitti_root, tmp_path):
-    dets = copy_kitti_detections(kitti_root, tmp_path / "data" / "detections" / "sim" / "Car")
+    dets = copy_kitti_detections(kitti_root, tmp_path / "data" / "detections" / "other" / "Car")
     choice = choice_for(kitti_root, dets)
     assert choice.path == MODELS / "learned_car.npz"
-    assert choice.reason == "no shipped Car model was trained on sim detections; the class's " \
-                            "default"
+    assert choice.reason == "no shipped Car model was trained on other detections; the " \
+                            "class's default"
 
 
 def test_a_model_dropped_in_for_a_detector_is_chosen_for_its_detections_only(
         kitti_root, tmp_path, models_dir):
-    """Both directions: sim detections get the sim model, PointRCNN's keep theirs."""
+    """Both directions: a new detector's detections get its model, PointRCNN's keep theirs."""
     shipped = read_learned_file(models_dir / "learned_car.npz")
-    write_learned_file(models_dir / "learned_car_sim.npz", shipped.net_config, shipped.state,
+    write_learned_file(models_dir / "learned_car_mydet.npz", shipped.net_config, shipped.state,
                        shipped.tracker, {"made": "for this test"},
-                       {**shipped.training_data, "detector": "sim", "data": "rendered"})
+                       {**shipped.training_data, "detector": "mydet", "data": "rendered"})
     assert [m.path.name for m in shipped_models("Car")] == ["learned_car.npz",
                                                            "spatial_car.json",
+                                                           "learned_car_mydet.npz",
                                                            "learned_car_sim.npz"]
-    sim = copy_kitti_detections(kitti_root, tmp_path / "data" / "detections" / "sim" / "Car")
-    chosen = choice_for(kitti_root, sim)
-    assert chosen.path == models_dir / "learned_car_sim.npz"
-    assert chosen.reason == "the shipped Car model for sim detections"
-    assert chosen.training.describe().startswith("sim Car detections of rendered")
+    mine = copy_kitti_detections(kitti_root, tmp_path / "data" / "detections" / "mydet" / "Car")
+    chosen = choice_for(kitti_root, mine)
+    assert chosen.path == models_dir / "learned_car_mydet.npz"
+    assert chosen.reason == "the shipped Car model for mydet detections"
+    assert chosen.training.describe().startswith("mydet Car detections of rendered")
     kitti = choice_for(kitti_root, kitti_root / "detections" / "pointrcnn" / "Car")
     assert kitti.path == models_dir / "learned_car.npz"
 

@@ -391,11 +391,29 @@ def _train(sequences, validation, config, out: Path, resume: bool, effective: di
              "theta_end": float(result.net.theta_end.detach())}
     if result.epochs and result.epochs[-1].val is not None:
         notes["validation_by_epoch"] = [e.val for e in result.epochs]
+    training = TrainingData.of_sequences(sequences, config.tracker.cls)
     save_learned_model(out / "model.npz", result.net, result.tracker.to_dict(), notes,
-                       TrainingData.of_sequences(sequences, config.tracker.cls).to_dict())
+                       training.to_dict())
+    # The record's rank of theta_det with the score, of the model as saved (the domain check's
+    # reference for this model: tracker/domain.py).
+    training = replace(training, theta_rank=training_rank(out / "model.npz", sequences))
+    save_learned_model(out / "model.npz", result.net, result.tracker.to_dict(), notes,
+                       training.to_dict())
     print(f"wrote {out / 'model.npz'}, {out / 'checkpoint.pt'}, {out / 'steps.jsonl'} and "
           f"{out / 'config.json'}")
     return 0
+
+
+def training_rank(path: Path, sequences) -> float | None:
+    """The saved model's rank correlation of theta_det with the score over its training
+    sequences (:class:`tracker.learn.data.LabelledSequence`)."""
+    from tracker.domain import detection_sample, rank_correlation
+    from tracker.model_io import load_model
+
+    model, _ = load_model(path)
+    scores, _, theta = detection_sample(model, ((s.detections, s.sensors) for s in sequences))
+    rank = rank_correlation(theta, scores)
+    return None if rank is None else round(float(rank), 4)
 
 
 def _cross_validate(sequences, config, out: Path, k: int, effective: dict, observer) -> int:
