@@ -148,9 +148,10 @@ def estimate_motions(detections: BoxesCam, num_frames: int,
     evidence."""
     config = config or EgoMotionConfig()
     keep = detections.score >= config.min_score
-    frames = detections.frame[keep]
-    centres = detections.xyz_cam_m[keep][:, [0, 2]]
-    by_frame = [centres[frames == f] for f in range(num_frames)]
+    order = np.argsort(detections.frame[keep], kind="stable")
+    frames = detections.frame[keep][order]
+    centres = detections.xyz_cam_m[keep][order][:, [0, 2]]
+    by_frame = np.split(centres, np.searchsorted(frames, np.arange(1, num_frames)))
     motions = np.zeros((max(num_frames - 1, 0), 3))
     inliers = np.zeros(len(motions), dtype=np.int64)
     guess = np.zeros(3)

@@ -268,17 +268,19 @@ def _replay(spec: TaskSpec, result: TaskResult) -> None:
         temporary_path(target).write_bytes(b"partial recording")
         _maybe_kill(spec, temporary_path(target))
     argv = ["--data", spec.data, "--seq", spec.sequence, "--cls", spec.cls, "--save",
-            str(target)]
-    if spec.dets is not None:
-        argv += ["--dets", spec.dets]
-    if spec.model is not None:
-        argv += ["--model", spec.model]
+            str(target), *_inputs(spec)]
     run_main(replay_main, argv, "python -m workbench.replay")
     if not target.is_file():
         raise CommandError("internal", f"the replay exited 0 but wrote no {target}")
     result.output, result.output_bytes = str(target), target.stat().st_size
     seq = Sequence(spec.data, spec.sequence, spec.dets)
     result.frames, result.frames_source = seq.frame_count
+
+
+def _inputs(spec: TaskSpec) -> list[str]:
+    """The ``--dets`` and ``--model`` options of a command run for ``spec`` (where set)."""
+    return [*(["--dets", spec.dets] if spec.dets is not None else []),
+            *(["--model", spec.model] if spec.model is not None else [])]
 
 
 def _report_partial(spec: TaskSpec, result: TaskResult) -> None:
@@ -288,11 +290,7 @@ def _report_partial(spec: TaskSpec, result: TaskResult) -> None:
 
     target = spec.target
     argv = ["--data", spec.data, "--seqs", spec.sequence, "--cls", spec.cls,
-            "--write-partials", str(target.parent)]
-    if spec.dets is not None:
-        argv += ["--dets", spec.dets]
-    if spec.model is not None:
-        argv += ["--model", spec.model]
+            "--write-partials", str(target.parent), *_inputs(spec)]
     run_main(report_main, argv, "python -m workbench.report")
     if not target.is_file():
         raise CommandError("internal", f"the report exited 0 but wrote no {target}")
