@@ -31,15 +31,16 @@ detector_name`: the folder ``detections/D/CLASS``):
 1. the shipped models of the class trained on D's detections, if any: "the shipped Car model
    for pointrcnn detections";
 2. else the class's defaults of :mod:`tracker.classes` (no shipped model knows D): "no shipped
-   Car model was trained on sim detections; the class's default";
+   Car model was trained on other detections; the class's default";
 
 learned before spatial in both, the learned one only when the data have its inputs
 (:meth:`LearnedCostModel.missing_inputs`) and it can be read; the reason says why it fell back.
 Then :func:`check_model_domain` checks the run's detections against what the chosen (or
 given) model was trained on (:mod:`tracker.domain`) and gives the one warning line when they
-do not fit. The sample world's detector is ``sim``; no shipped model was trained on it yet, so
-the sample runs the class default (``learned_car.npz``, trained on KITTI's PointRCNN), and the
-check finds the calibrated detector's detections fit it (:mod:`tracker.domain` has the figures).
+do not fit. The sample world's detector is ``sim``: its detections get
+``learned_car_sim.npz``, trained on a generated world (``tracker/models/learned_car_sim.md``);
+KITTI's ``learned_car.npz`` given with ``--model`` fits them too (the detector is calibrated to
+PointRCNN; :mod:`tracker.domain` has the figures).
 """
 
 from __future__ import annotations

@@ -5,6 +5,7 @@ the detections are not what the model was trained on."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -104,6 +105,25 @@ def test_each_test_fails_alone_and_the_warning_names_it():
     assert unrecorded.fits and unrecorded.score_ks is None      # only the rank is checked
 
 
+def test_a_recorded_training_rank_sets_the_rank_bound():
+    """A model that follows the score less on its own training data (rank 0.5 there) is held
+    to 0.6 x that rank, never to more than THETA_RANK_MIN."""
+    rng = np.random.default_rng(2)
+    scores = rng.normal(4.0, 2.0, 2000)
+    features = np.column_stack([scores, np.full(2000, 4.0), np.full(2000, 3.0)])
+    theta = scores + rng.normal(0.0, 4.0, 2000)                 # rank about 0.44
+    plain = check_domain("m.json", record(scores), "det", scores, features, theta)
+    assert 0.3 < plain.theta_rank < THETA_RANK_MIN and not plain.fits
+    own = replace(record(scores), theta_rank=0.5)
+    assert own.rank_bound == pytest.approx(0.3)
+    loose = check_domain("m.json", own, "det", scores, features, theta)
+    assert loose.fits and loose.to_dict()["thresholds"]["theta_rank_min"] == pytest.approx(0.3)
+    worse = check_domain("m.json", own, "det", scores, features, rng.normal(0, 1, 2000))
+    assert worse.failures == [f"its theta_det follows their score with rank correlation "
+                              f"{worse.theta_rank:.2f} (< 0.3)"]
+    assert replace(record(scores), theta_rank=0.95).rank_bound == THETA_RANK_MIN
+
+
 def test_the_record_round_trips_and_a_bad_one_is_refused():
     training = record(np.linspace(-1, 9, 500))
     assert TrainingData.from_dict(json.loads(json.dumps(training.to_dict()))) == training
@@ -115,6 +135,11 @@ def test_the_record_round_trips_and_a_bad_one_is_refused():
         TrainingData.from_dict({**training.to_dict(), "feature_ranges": {"score": [0, 1]}})
     with pytest.raises(DataError, match="unknown setting"):
         TrainingData.from_dict({**training.to_dict(), "extra": 1})
+    ranked = replace(training, theta_rank=0.57)
+    assert TrainingData.from_dict(json.loads(json.dumps(ranked.to_dict()))) == ranked
+    assert "theta_rank" not in training.to_dict()
+    with pytest.raises(DataError, match="theta_rank must be a number in"):
+        TrainingData.from_dict({**training.to_dict(), "theta_rank": 1.5})
 
 
 def test_the_detector_is_the_folder_above_the_class(tmp_path):
@@ -128,9 +153,22 @@ def kitti_sequences(kitti_root: Path, folder: str = CAR) -> list[Sequence]:
     return [Sequence(kitti_root, p.stem, dets) for p in sorted(dets.glob("*.txt"))]
 
 
+#: The sample world's model and its training world, rendered by (learned_car_sim.md):
+#: python -m workbench.generate --out DIR/simtrain --seqs 9 --frames 100 --seed 101
+SIM_MODEL = MODELS / "learned_car_sim.npz"
+SIM_WORLD = {"num_sequences": 9, "num_frames": 100, "seed": 101}
+
+
 def test_every_shipped_model_records_what_it_was_trained_on(kitti_root):
+    """KITTI's models' records recomputed from ../shared/kitti; the sample world's model's
+    record names its generated world (recomputed in the slow test below)."""
     for path in sorted([*MODELS.glob("*.json"), *MODELS.glob("*.npz")]):
         training = read_training_data(path)
+        if path == SIM_MODEL:
+            assert (training.data, training.detector, training.cls, training.sequences) == \
+                ("simtrain", "sim", "Car", SIM_WORLD["num_sequences"])
+            assert 0.5 < training.theta_rank < 0.7
+            continue
         cls = {"car": "Car", "pedestrian": "Pedestrian", "cyclist": "Cyclist"}[
             path.stem.split("_")[1]]
         assert (training.data, training.detector, training.cls, training.sequences) == \
@@ -142,6 +180,43 @@ def test_every_shipped_model_records_what_it_was_trained_on(kitti_root):
                                            kitti_root / f"detections/pointrcnn/{cls}", cls,
                                            10), path
         assert set(training.feature_ranges) == set(CHECKED_FEATURES)
+
+
+@pytest.mark.slow
+def test_the_sample_worlds_model_is_what_its_command_makes_of_its_generated_world(tmp_path):
+    """learned_car_sim.npz's record, its training-time rank included, recomputed from its
+    training world rendered again, and its weights and settings made again by the command it
+    records (about 2.5 minutes on 2 cores)."""
+    from tracker.cli.train import main as train_main
+    from tracker.cli.train import training_rank
+    from tracker.learn.data import load_sequences
+    from workbench.sim.generate import GenerateConfig, generate
+
+    world = generate(tmp_path / "simtrain", GenerateConfig(**SIM_WORLD), progress=False,
+                     workers=2)
+    dets = world / "detections" / "sim" / "Car"
+    names = [f"{i:04d}" for i in range(SIM_WORLD["num_sequences"])]
+    boxes = BoxesCam.concatenate([Sequence(world, n, dets).detections.of_class("Car")
+                                  for n in names])
+    recorded = read_training_data(SIM_MODEL)
+    assert replace(recorded, theta_rank=None) == TrainingData.of(boxes, world, dets, "Car",
+                                                                 len(names))
+    assert training_rank(SIM_MODEL, load_sequences(world, dets, names, "Car")) == \
+        recorded.theta_rank
+    shipped = np.load(SIM_MODEL)
+    notes = json.loads(str(shipped["__model__"]))["notes"]
+    args = notes["command"].replace("runs/simtrain", str(world)).split()[3:]
+    assert args[args.index("--out") + 1] == "runs/learned_car_sim"
+    args[args.index("--out") + 1] = str(tmp_path / "run")
+    assert train_main(args) == 0
+    made = np.load(tmp_path / "run" / "model.npz")
+    assert made.files == shipped.files
+    for key in made.files:
+        if key != "__model__":
+            assert np.array_equal(made[key], shipped[key]), key
+    record, again = (json.loads(str(z["__model__"])) for z in (shipped, made))
+    assert (again["tracker"], again["training_data"]) == (record["tracker"],
+                                                          record["training_data"])
 
 
 @pytest.mark.parametrize("model", ["learned_car.npz", "spatial_car.json"])

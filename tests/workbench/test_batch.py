@@ -317,9 +317,10 @@ def test_a_batch_of_another_classs_detections_is_refused_before_any_task(world_r
 
 # -------------------------------------------------------------- faults: bad input, killed workers
 def corrupt_detections(world_root: Path, tmp_path: Path) -> tuple[Path, Path]:
-    """A detections folder whose 0001.txt has a bad number on line 3 (0000.txt intact)."""
-    dets = tmp_path / "dets"
-    dets.mkdir()
+    """A detections folder of the same detector (``sim``: the same model is chosen) whose
+    0001.txt has a bad number on line 3 (0000.txt intact)."""
+    dets = tmp_path / "sim" / "Car"
+    dets.mkdir(parents=True)
     source = world_root / "detections" / "sim" / "Car"
     (dets / "0000.txt").write_bytes((source / "0000.txt").read_bytes())
     lines = (source / "0001.txt").read_text().splitlines(keepends=True)

@@ -599,14 +599,14 @@ def test_every_cause_has_a_hand_built_test():
 
 @pytest.fixture(scope="module")
 def simulated():
-    """The sample world's sequence 0002 (the junction: crossing traffic) with its shipped model
-    (interpolation, smoothing, start extension on): IDS and FRAG of several kinds, competing
-    tracks among them (0000, whose detector fits the model, has none)."""
+    """The sample world's sequence 0001 (dusk to night, the exposure jump) with its shipped
+    model (learned_car_sim.npz; interpolation, smoothing, start extension on): IDS and FRAG of
+    several kinds, a competing track among them (0000 and 0002 have none)."""
     from workbench.analysis.run import default_detections
     from workbench.sim.sample_data import ensure_sample_data
 
     root = ensure_sample_data()
-    run = prepare_run(Sequence(root, "0002", default_detections(root, "Car")), "Car")
+    run = prepare_run(Sequence(root, "0001", default_detections(root, "Car")), "Car")
     return run, explained(run)
 
 

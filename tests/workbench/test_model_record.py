@@ -1,7 +1,8 @@
 """What made a run, recorded and said: the replay's headline, recording info and summary, and the
 report's terminal, page and metrics.json carry the model, why it ran, its SHA-256, the tracker
-settings (tracker.outputs.settings_record) and the domain check (tracker.domain); the
-calibrated simulated detector's detections fit KITTI's learned model."""
+settings (tracker.outputs.settings_record) and the domain check (tracker.domain); the simulated
+world's detections get the sample world's model (learned_car_sim.npz), and the calibrated
+simulated detector's detections fit KITTI's learned model too."""
 
 from __future__ import annotations
 
@@ -17,10 +18,12 @@ from tracker.config import TrackerConfig
 from tracker.kitti import load_detections, write_detections
 from tracker.model_io import check_model_domain, choose_model, load_model
 
-LEARNED = Path(__file__).resolve().parents[2] / "tracker" / "models" / "learned_car.npz"
-SIM_CHOICE = ("model learned_car.npz (numpy inference): no shipped Car model was trained on "
-              "sim detections; the class's default (trained on pointrcnn Car detections of "
-              "kitti: 10 sequences, 28,022 detections)")
+MODELS = Path(__file__).resolve().parents[2] / "tracker" / "models"
+LEARNED = MODELS / "learned_car.npz"
+SIM_MODEL = MODELS / "learned_car_sim.npz"
+SIM_CHOICE = ("model learned_car_sim.npz (numpy inference): the shipped Car model for sim "
+              "detections (trained on sim Car detections of simtrain: 9 sequences, 8,920 "
+              "detections)")
 
 
 def replay(world_root: Path, rrd: Path, capsys, *args: str) -> tuple[list[str], str]:
@@ -44,9 +47,9 @@ def test_the_recording_says_which_model_ran_its_hash_and_its_settings(world_root
     headline = next(i for i, line in enumerate(out) if line.startswith("0000 Car "))
     assert out[headline - 1] == SIM_CHOICE
     assert "warning:" not in err
-    assert info(rrd, "model_path") == str(LEARNED)
-    assert info(rrd, "model_sha256") == hashlib.sha256(LEARNED.read_bytes()).hexdigest()
-    _, shipped = load_model(LEARNED)
+    assert info(rrd, "model_path") == str(SIM_MODEL)
+    assert info(rrd, "model_sha256") == hashlib.sha256(SIM_MODEL.read_bytes()).hexdigest()
+    _, shipped = load_model(SIM_MODEL)
     assert TrackerConfig.from_dict(json.loads(info(rrd, "tracker"))) == shipped
     assert info(rrd, "model_choice") == SIM_CHOICE
     check = json.loads(info(rrd, "domain_check"))
@@ -65,9 +68,10 @@ def test_the_replay_warns_when_the_detections_do_not_fit(world_root, tmp_path, c
     out, err = replay(world_root, rrd, capsys, "--dets", str(dets))
     warnings = [line for line in err.splitlines() if line.startswith("warning:")]
     assert len(warnings) == 1
-    assert warnings[0].startswith("warning: model learned_car.npz was trained on pointrcnn Car "
-                                  "detections of kitti: 10 sequences, 28,022 detections; these "
+    assert warnings[0].startswith("warning: model learned_car_sim.npz was trained on sim Car "
+                                  "detections of simtrain: 9 sequences, 8,920 detections; these "
                                   "detections (sim ")
+    assert "of their score lie outside its training range" in warnings[0]
     assert info(rrd, "domain_warning") == warnings[0]
     summary = column(rrd, "/summary", "TextDocument:text", static=True)[0][1][0]
     assert f"**{warnings[0]}**" in summary
@@ -83,9 +87,9 @@ def test_the_report_records_the_model_and_the_check_over_its_sequences(world_roo
     assert SIM_CHOICE in capsys.readouterr().out.splitlines()
     metrics = json.loads((out / "metrics.json").read_text())
     (model,) = metrics["models"]
-    assert model["model_path"] == str(LEARNED) and model["sequences"] == ["0000", "0001"]
-    assert model["model_sha256"] == hashlib.sha256(LEARNED.read_bytes()).hexdigest()
-    assert model["tracker"] == load_model(LEARNED)[1].to_dict()
+    assert model["model_path"] == str(SIM_MODEL) and model["sequences"] == ["0000", "0001"]
+    assert model["model_sha256"] == hashlib.sha256(SIM_MODEL.read_bytes()).hexdigest()
+    assert model["tracker"] == load_model(SIM_MODEL)[1].to_dict()
     assert model["model_choice"] == SIM_CHOICE
     check = model["domain_check"]
     assert check["fits"] and check["warning"] is None
@@ -96,20 +100,23 @@ def test_the_report_records_the_model_and_the_check_over_its_sequences(world_roo
 
 
 @pytest.mark.slow
-def test_the_calibrated_sample_fits_kittis_learned_model():
+@pytest.mark.parametrize("path, rank", [(LEARNED, 0.7), (SIM_MODEL, 0.5)])
+def test_the_calibrated_sample_fits_its_model_and_kittis(path, rank):
     """The sample world (3 sequences x 100 frames, rendered on first use): its detections fit
-    the model trained on KITTI's PointRCNN, pooled and one sequence at a time (measured: KS
-    0.030 pooled, 0.11-0.15 per sequence; at most 2.8 % outside a training range; theta_det
-    rank correlation 0.76 pooled, 0.70-0.76 per sequence)."""
+    its own model and the model trained on KITTI's PointRCNN, pooled and one sequence at a
+    time (measured for KITTI's: KS 0.030 pooled, 0.11-0.15 per sequence; at most 2.8 % outside
+    a training range; theta_det rank correlation 0.76 pooled, 0.70-0.76 per sequence; for
+    the sample's: KS 0.030 pooled, 0.13-0.17 per sequence, at most 1.5 % outside, rank 0.57
+    pooled, 0.37-0.66 per sequence against its bound 0.34)."""
     from tracker.sequence import Sequence
     from workbench.sim.sample_data import ensure_sample_data
 
     root = ensure_sample_data()
     seqs = [Sequence(root, n, root / "detections" / "sim" / "Car") for n in ("0000", "0001",
                                                                               "0002")]
-    choice = choose_model("Car", LEARNED)
+    choice = choose_model("Car", path)
     pooled = check_model_domain(choice, "Car", seqs)
-    assert pooled.fits and pooled.score_ks < 0.06 and pooled.theta_rank > 0.7
+    assert pooled.fits and pooled.score_ks < 0.06 and pooled.theta_rank > rank
     for seq in seqs:
         alone = check_model_domain(choice, "Car", [seq])
         assert alone.fits, (seq.name, alone.failures)

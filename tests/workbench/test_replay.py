@@ -111,19 +111,21 @@ def test_every_fn_ids_frag_row_names_its_cause_and_ids(kitti_rrd, sample_rrd):
             if level in ("IDS", "FRAG"):
                 assert text.startswith(f"{level} gt ") and "track " in text
                 assert "det " in text and ("link" in text or "filled in" in text), text
-        causes = [c for _, cell in column(rrd, "/world/ego/errors", "cause") for c in cell]
+        # One box per object and frame: an IDS and its FRAG share one, their causes joined.
+        causes = [c for _, cell in column(rrd, "/world/ego/errors", "cause") for joined in cell
+                  for c in joined.split(" + ")]
         assert causes and set(causes) <= set(CAUSES)
     levels = {lv for _, cell in column(kitti_rrd, "/errors/log", "TextLog:level") for lv in cell}
     assert {"MISS", "DROP", "FP", "FRAG"} <= levels
 
 
 def test_dropped_detections_are_their_own_error_kind(sample_rrd, kitti_rrd):
-    errors = column(sample_rrd, "/world/ego/errors", "error")
-    kinds = {k for _, cell in errors for k in cell}
-    assert {"MISS", "DROP"} <= kinds
+    kinds = {name: {k for _, cell in column(rrd, "/world/ego/errors", "error") for k in cell}
+             for name, rrd in (("sample", sample_rrd), ("kitti", kitti_rrd))}
+    assert {"MISS", "DROP"} <= kinds["kitti"] and "MISS" in kinds["sample"]
     # Every DROP box names the detection that was dropped; that detection was left out by the
-    # LP (lp_value 0) and belongs to no track. On both recordings: with the PointRCNN-like
-    # detector the sample's first 30 frames have only a few drops.
+    # LP (lp_value 0) and belongs to no track. On both recordings (the sample's model drops no
+    # true detection in sequence 0000: its drops are KITTI's).
     checked = {}
     for name, rrd in (("sample", sample_rrd), ("kitti", kitti_rrd)):
         det_ids = dict(column(rrd, "/world/ego/errors", "det_id"))
@@ -139,7 +141,7 @@ def test_dropped_detections_are_their_own_error_kind(sample_rrd, kitti_rrd):
                     lp, track = detections[frame]
                     assert lp[det] == 0 and track[det] == -1
                     checked[name] += 1
-    assert checked["sample"] >= 1 and sum(checked.values()) > 5, checked
+    assert checked["kitti"] > 5, checked
 
 
 # ------------------------------------------------------------------- the chain of ids (defect 2)

@@ -151,20 +151,16 @@ def test_identity_metrics_per_sequence_and_in_total(report, world_root):
 def test_the_matching_section_is_the_matching_command_on_the_same_data(report, world_root):
     """The report's matching table equals ``python -m tracker.evaluate_matching`` run on the
     same sequences and detections with the run's model (the command, as an independent path)."""
-    from tracker.costs import SequenceSensors
-    from tracker.model_io import choose_model
-    from tracker.sequence import Sequence
-
     dets = world_root / "detections" / "sim" / "Car"
-    seq = Sequence(world_root, "0000", dets)
-    choice = choose_model("Car", None, seq.detections.of_class("Car"),
-                          SequenceSensors.from_sequence(seq))
+    metrics = json.loads((report / "metrics.json").read_text())
+    (model,) = metrics["models"]                 # the sample world's model, chosen for sim
+    assert Path(model["model_path"]).name == "learned_car_sim.npz"
     command = subprocess.run(
         [sys.executable, "-m", "tracker.evaluate_matching", "--data", str(world_root),
-         "--dets", str(dets), "--model", str(choice.path), "--json"],
+         "--dets", str(dets), "--model", model["model_path"], "--json"],
         capture_output=True, text=True, cwd=REPO, check=True)
     expected = json.loads(command.stdout)
-    matching = json.loads((report / "metrics.json").read_text())["matching"]
+    matching = metrics["matching"]
     assert matching["counts"] == expected["counts"] and matching["counts"]["pairs"] > 0
     assert set(matching["methods"]) == set(expected) - {
         "positive_error", "negative_error", "pooled_error", "thresholds", "counts",
