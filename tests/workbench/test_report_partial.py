@@ -240,5 +240,8 @@ def test_errors_csv_written_in_chunks_has_the_bytes_of_one_write(world_root, tmp
     write_csv(tmp_path / "whole.csv", table)
     monkeypatch.setattr(build, "CSV_CHUNK_ROWS", 7)
     assert len(table) > 7
-    build.write_errors_csv(tmp_path / "chunked.csv", table)
+    build.write_errors_csv(tmp_path / "chunked.csv", [table])
     assert (tmp_path / "chunked.csv").read_bytes() == (tmp_path / "whole.csv").read_bytes()
+    # One sequence's table at a time (the fleet report's stream) gives the same bytes.
+    build.write_errors_csv(tmp_path / "streamed.csv", tables)
+    assert (tmp_path / "streamed.csv").read_bytes() == (tmp_path / "whole.csv").read_bytes()

@@ -361,7 +361,7 @@ def csv_rows(table: ErrorTable) -> list[dict[str, str]]:
     bins = table.conditions.bins()
     labels = {c.name: np.array(c.labels) for c in CONDITIONS}
     removed = np.full(len(table), "", dtype=object)
-    for name, flags in table.removed_by.items():
+    for name, flags in sorted(table.removed_by.items()):     # in a merged table's order
         removed = np.where(flags, removed + np.where(removed == "", "", ";") + name, removed)
     rows = []
     for i in range(len(table)):

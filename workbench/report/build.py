@@ -10,7 +10,7 @@ from __future__ import annotations
 import csv
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -28,25 +28,26 @@ from tracker.metrics import (
 from tracker.metrics.hota import HotaEvaluation, evaluate_hota
 from tracker.metrics.identity import IdentityEvaluation
 from tracker.sequence import Sequence
-from workbench.analysis.blame import FAILURE_MODES, ORACLE_RUNS
+from workbench.analysis.blame import ORACLE_RUNS
 from workbench.analysis.errors import (
     CSV_COLUMNS,
     ErrorTable,
+    box_instances,
     csv_rows,
     read_csv,
     same_events,
 )
-from workbench.analysis.events import ERROR_CODES, ERROR_KINDS
 from workbench.analysis.histograms import ConditionHistogram
 from workbench.analysis.pipeline import analyse_sequence
 from workbench.analysis.run import eval_config_for, prepare_run
+from workbench.report.listing import ErrorCounts
 from workbench.report.partial import (
     DecisionSummary,
     PartialMerge,
     empty_histograms,
     reduce_sequence,
 )
-from workbench.report.partial_files import read_partial, write_partial
+from workbench.report.partial_files import read_error_table, read_partial, write_partial
 
 #: Metrics compared between two runs (ClearMot / HOTA field names).
 COMPARED_CLEAR = ("mota", "motp", "precision", "recall", "fp", "fn", "ids", "frag", "tp")
@@ -83,8 +84,8 @@ class Comparison:
     """This run against another: metric deltas and the events each run has alone.
 
     other: what was compared with; deltas: metric -> (this, other); fixed: the other run's
-    error rows absent here (list of dicts, the other's errors.csv columns); introduced: this
-    run's error rows absent there (indices into this run's error table).
+    error rows absent here (list of dicts, the other's errors.csv columns); introduced: the
+    event ids of this run's error rows absent there (of all its rows, listed or not).
     """
 
     other: str
@@ -144,6 +145,30 @@ class ReportData:
     oracle_notes: list[str] = field(default_factory=list)
     models: list[dict] = field(default_factory=list)
     partials: Path | None = None
+    error_rows: np.ndarray | None = None
+    error_boxes: np.ndarray | None = None
+    error_counts: ErrorCounts = field(default_factory=ErrorCounts)
+
+    @property
+    def listed_boxes(self) -> np.ndarray:
+        """(K,) the error box of each row of ``errors`` among all its frame's (the viewer
+        link's ``box``)."""
+        if self.error_boxes is None:
+            r = self.errors.records
+            return box_instances(r.sequence, r.frame, self.errors.error, r.gt_id)
+        return self.error_boxes
+
+    @property
+    def listed_rows(self) -> np.ndarray:
+        """(K,) the 1-based errors.csv row of each row of ``errors``."""
+        if self.error_rows is None:
+            return np.arange(1, len(self.errors) + 1)
+        return self.error_rows
+
+    @property
+    def errors_capped(self) -> bool:
+        """Whether the page lists fewer rows than errors.csv holds (:mod:`.listing`)."""
+        return len(self.errors) < self.error_counts.rows
 
     @property
     def has_blame(self) -> bool:
@@ -210,7 +235,7 @@ def merge_partials(options: ReportOptions, folder: Path) -> ReportData:
     matching = matching_report(options, merge)
     timings["matching"] = time.perf_counter() - start
 
-    errors = merge.error_table()
+    errors, error_rows, error_boxes = merge.error_table()
     mota_by_oracle = merge.oracle_mota()
     sources = {name: merge.sources[name] for name in mota_by_oracle}
     reproduced = all(merge.reproduced) if merge.reproduced else None
@@ -225,7 +250,8 @@ def merge_partials(options: ReportOptions, folder: Path) -> ReportData:
                       merge.histograms if merge.histograms is not None else empty_histograms(),
                       mota_by_oracle, reproduced, merge.decisions, None, timings, tags, identity,
                       matching, sources, merge.oracle_notes(), models_record(options, merge),
-                      partials=Path(folder))
+                      partials=Path(folder), error_rows=error_rows, error_boxes=error_boxes,
+                      error_counts=merge.listing.counts)
     if options.compare is not None:
         start = time.perf_counter()
         data = _with_comparison(data, compare_runs(data, options.compare))
@@ -324,17 +350,19 @@ def compare_runs(data: ReportData, other: Path) -> Comparison:
     for mode, h in data.hota.items():
         if other_hota.get(mode):
             deltas[f"hota_{mode}"] = (h.total.hota, float(other_hota[mode]["hota"]))
-    this_records = data.errors.records
+    # Every row of this run, a few columns of each (the page may list fewer: .listing).
+    parts = [(t.records.sequence, t.records.frame, t.records.kind, t.records.gt_id,
+              t.box2d_px, t.event_id) for t in all_error_tables(data)]
+    this = [np.concatenate([part[j] for part in parts]) for j in range(6)]
     o_seq = np.array([r["sequence"] for r in rows], dtype="<U16")
     o_frame = np.array([int(r["frame"]) for r in rows], np.int64)
     o_kind = np.array([r["kind"] for r in rows], dtype="<U10")
     o_gt = np.array([int(r["gt_id"]) for r in rows], np.int64)
     o_box = np.array([[float(r[k]) for k in ("x1", "y1", "x2", "y2")] for r in rows],
                      np.float64).reshape(-1, 4)
-    here = (this_records.sequence, this_records.frame, this_records.kind, this_records.gt_id,
-            data.errors.box2d_px)
+    here = tuple(this[:5])
     there = (o_seq, o_frame, o_kind, o_gt, o_box)
-    introduced = np.flatnonzero(~same_events(*here, *there))
+    introduced = this[5][~same_events(*here, *there)].astype(str)
     fixed_mask = ~same_events(*there, *here)
     fixed = [rows[i] for i in np.flatnonzero(fixed_mask)]
     return Comparison(str(other), deltas, fixed, introduced)
@@ -366,19 +394,6 @@ def models_record(options: ReportOptions, merge: PartialMerge) -> list[dict]:
 
 
 # ------------------------------------------------------------------------------ data files
-def blame_counts(errors: ErrorTable, by_code: bool = False) -> dict[str, dict[str, int]]:
-    """failure mode -> kind (the devkit's, or with ``by_code`` the finer error code) -> number
-    of events (only modes that occur)."""
-    column, names = (errors.error, ERROR_CODES) if by_code else (errors.records.kind,
-                                                                   ERROR_KINDS)
-    out = {}
-    for mode in FAILURE_MODES:
-        rows = errors.blame == mode
-        if rows.any():
-            out[mode] = {k: int((rows & (column == k)).sum()) for k in names}
-    return out
-
-
 def metrics_payload(data: ReportData) -> dict:
     """The content of metrics.json (strict JSON: undefined ratios are null)."""
     o = data.options
@@ -397,8 +412,8 @@ def metrics_payload(data: ReportData) -> dict:
                         "per_sequence": {k: finite_values(v.as_dict())
                                          for k, v in h.per_sequence.items()}}
                  for mode, h in data.hota.items()},
-        "errors": {k: int((data.errors.records.kind == k).sum()) for k in ERROR_KINDS},
-        "error_codes": {k: int((data.errors.error == k).sum()) for k in ERROR_CODES},
+        "errors": dict(data.error_counts.kinds),
+        "error_codes": dict(data.error_counts.codes),
         "identity": ({"mode": data.identity.mode, "total": data.identity.total.as_dict(),
                       "per_sequence": {k: v.as_dict()
                                        for k, v in data.identity.per_sequence.items()}}
@@ -410,7 +425,7 @@ def metrics_payload(data: ReportData) -> dict:
         "oracle_sources": data.oracle_sources,
         "oracle_notes": data.oracle_notes,
         "baseline_reproduced": data.baseline_reproduced,
-        "blame": blame_counts(data.errors) if data.has_blame else None,
+        "blame": data.error_counts.blame_counts() if data.has_blame else None,
         "timings_s": {k: round(v, 3) for k, v in data.timings_s.items()},
         "annotations": _annotations_payload(data),
     }
@@ -453,19 +468,31 @@ def write_data(data: ReportData, out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(metrics_payload(data), indent=1,
                                                  allow_nan=False) + "\n")
-    write_errors_csv(out / "errors.csv", data.errors)
+    write_errors_csv(out / "errors.csv", all_error_tables(data))
+
+
+def all_error_tables(data: ReportData) -> Iterator[ErrorTable]:
+    """Every error row of the report, one sequence's table at a time, in errors.csv's order:
+    read back from the partials when the page lists fewer (:mod:`.listing`)."""
+    if not data.errors_capped:
+        yield data.errors
+        return
+    for name in data.options.seqs:
+        table = read_error_table(Path(data.partials), name)
+        yield replace(table, removed_by={}) if data.error_counts.uneven_removed_by else table
 
 
 #: Rows of errors.csv made at a time (a row's text depends on that row alone).
 CSV_CHUNK_ROWS = 2000
 
 
-def write_errors_csv(path: Path, table: ErrorTable) -> None:
-    """errors.csv (:func:`workbench.analysis.errors.csv_rows`) written a chunk of rows at a
-    time, so its rows as dicts never all exist at once (the same bytes as
-    :func:`workbench.analysis.errors.write_csv`)."""
+def write_errors_csv(path: Path, tables: Iterable[ErrorTable]) -> None:
+    """errors.csv (:func:`workbench.analysis.errors.csv_rows`) of the rows of ``tables`` in
+    turn, written a chunk of rows at a time, so its rows as dicts never all exist at once (the
+    same bytes as :func:`workbench.analysis.errors.write_csv` of their concatenation)."""
     with open(path, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
         writer.writeheader()
-        for start in range(0, len(table), CSV_CHUNK_ROWS):
-            writer.writerows(csv_rows(table[start:start + CSV_CHUNK_ROWS]))
+        for table in tables:
+            for start in range(0, len(table), CSV_CHUNK_ROWS):
+                writer.writerows(csv_rows(table[start:start + CSV_CHUNK_ROWS]))

@@ -204,7 +204,7 @@ def run(args: argparse.Namespace) -> int:
         if (model["domain_check"] or {}).get("warning"):
             print(model["domain_check"]["warning"], file=sys.stderr)
     t = data.timings_s
-    print(f"{len(options.seqs)} sequence(s), {len(data.errors)} error events in "
+    print(f"{len(options.seqs)} sequence(s), {data.error_counts.rows} error events in "
           f"{time.perf_counter() - start:.1f} s (blame re-solves {t.get('blame', 0.0):.1f} s)")
     print(f"report: {index}")
     return 0

@@ -13,7 +13,7 @@ import numpy as np
 
 from workbench.analysis.events import ERROR_CODES, describe_event
 from workbench.analysis.histograms import CONDITIONS
-from workbench.report import sections
+from workbench.report import listing, sections
 from workbench.report.build import ReportData
 from workbench.report.gallery import GROUPS, GalleryItem
 from workbench.report.html import (
@@ -21,7 +21,6 @@ from workbench.report.html import (
     cell,
     colour_css,
     e,
-    error_boxes,
     event_link,
     event_viewer_link,
     filter_link,
@@ -100,7 +99,7 @@ def _summary(data: ReportData) -> str:
                      + (f'<p><b>{e(check["warning"])}</b></p>' if check.get("warning")
                         else ""))
     errors = data.errors
-    boxes = error_boxes(errors)
+    boxes = data.listed_boxes
     firsts = []
     for code in ERROR_CODES:
         rows = np.flatnonzero(errors.error == code)
@@ -200,7 +199,7 @@ def _gallery(data: ReportData, items: list[GalleryItem], row_of_event: dict[str,
     if not items:
         return '<p class="note">No errors to show.</p>'
     frames = data.num_frames
-    boxes = error_boxes(data.errors)
+    boxes = data.listed_boxes
     out = []
     for group in GROUPS:
         chosen = [it for it in items if it.group == group]
@@ -240,8 +239,7 @@ def _comparison(data: ReportData, row_of_event: dict[str, int]) -> str:
         return ""
     rows = "".join(f'<tr><td class="l">{e(k)}</td><td>{a:.4g}</td><td>{b:.4g}</td>'
                    f"<td>{a - b:+.4g}</td></tr>" for k, (a, b) in c.deltas.items())
-    intro = "".join(f"<li>{event_link(str(data.errors.event_id[i]))}</li>"
-                    for i in c.introduced[:50])
+    intro = "".join(f"<li>{event_link(str(eid))}</li>" for eid in c.introduced[:50])
     fixed = "".join(f"<li>{e(r['event_id'])}</li>" for r in c.fixed[:50])
     verdict = "no change" if not c.changed else \
         f"{len(c.fixed)} error(s) fixed, {len(c.introduced)} introduced"
@@ -293,9 +291,11 @@ def _errors(data: ReportData) -> str:
     bins = table.conditions.bins()
     labels = {c.name: c.labels for c in CONDITIONS}
     r = table.records
-    boxes = error_boxes(table)
+    boxes = data.listed_boxes
     rows = []
+    numbers = data.listed_rows
     for i in range(len(table)):
+        n = int(numbers[i])
         kind, code = str(r.kind[i]), str(table.error[i])
         frame = int(r.frame[i])
         attrs = " ".join(f'data-bin-{c.name}="{e(labels[c.name][bins[c.name][i]])}"'
@@ -305,19 +305,23 @@ def _errors(data: ReportData) -> str:
         explanation = (f"<details><summary>{e(table.line[i])}</summary>{e(table.text[i])}"
                        f"</details>" if table.text[i] else "")
         rows.append(
-            f'<tr class="err" id="row-{i + 1}" data-event-id="{e(table.event_id[i])}" '
+            f'<tr class="err" id="row-{n}" data-event-id="{e(table.event_id[i])}" '
             f'data-seq="{e(r.sequence[i])}" data-frame="{int(r.frame[i])}" '
             f'data-kind="{e(kind)}" data-error="{e(code)}" data-cause="{e(table.cause[i])}" '
             f'data-blame="{e(table.blame[i])}" {attrs}{tag_attrs}>'
-            f"<td>{i + 1}</td><td class=l>{e(table.event_id[i])}</td>"
+            f"<td>{n}</td><td class=l>{e(table.event_id[i])}</td>"
             f"<td class=l>{event_viewer_link(table, i, boxes, f'frame {frame}')}</td>"
             f'<td class="l code-{code}">{e(code)}</td><td class=l>{e(table.cause[i])}</td>'
             f"<td class=l>{explanation}</td>"
             f"<td class=l>{e(_conditions_text(data, i))}</td><td class=l>{e(table.blame[i])}"
             f"</td><td>{margin_text(table.margin[i])}</td><td class=l>{e(tag_text)}</td></tr>")
-    return (f'<p>{len(table)} error events, one per row of <a href="errors.csv">errors.csv</a> '
-            f"(row number = CSV data row; error: the devkit's kind, FN split into MISS, DROP "
-            f"and FN; cause and explanation: workbench/analysis/explain.py).</p>"
+    listed = (f"{len(table)} error events, one per row of <a href=\"errors.csv\">errors.csv</a>"
+              if not data.errors_capped else
+              f"{data.error_counts.rows} error events in <a href=\"errors.csv\">errors.csv</a>; "
+              f"listed here: {len(table)}, the first {listing.LISTED_PER_CODE} of each error "
+              f"kind in the file's order (the counts above are of every event)")
+    return (f"<p>{listed} (row number = CSV data row; error: the devkit's kind, FN split into "
+            f"MISS, DROP and FN; cause and explanation: workbench/analysis/explain.py).</p>"
             f'<div id="filter-banner"><span></span><a class=filter id="filter-clear">show all'
             f"</a></div><table><tr><th>row</th><th class=l>event id</th><th class=l>viewer</th>"
             f"<th class=l>error</th>"
@@ -328,7 +332,8 @@ def _errors(data: ReportData) -> str:
 
 def render_page(data: ReportData, figures: dict[str, str], gallery: list[GalleryItem]) -> str:
     """The whole of index.html."""
-    row_of_event = {str(eid): i + 1 for i, eid in enumerate(data.errors.event_id)}
+    row_of_event = {str(eid): int(n) for eid, n in zip(data.errors.event_id, data.listed_rows,
+                                                       strict=True)}
     parts = [("summary", "Summary", _summary(data)),
                 ("clear", "CLEAR MOT", _clear_table(data)),
                 ("hota", "HOTA", _hota_tables(data, figures)),

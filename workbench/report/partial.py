@@ -65,6 +65,7 @@ from workbench.analysis.histograms import (
 )
 from workbench.analysis.margins import DECISION_LIMIT, DecisionTable
 from workbench.analysis.pipeline import SequenceAnalysis
+from workbench.report.listing import ErrorListing
 
 #: The correct decisions closest to flipping that the page lists (and each partial keeps).
 FRAGILE_KEPT = 25
@@ -315,7 +316,7 @@ class PartialMerge:
     matching: dict[str, MatchingPart] = field(default_factory=dict)
     models: dict[str | None, dict] = field(default_factory=dict)
     timings_s: dict[str, float] = field(default_factory=dict)
-    errors: list[ErrorTable] = field(default_factory=list)
+    listing: ErrorListing = field(default_factory=ErrorListing)
 
     def add(self, p: SequencePartial) -> None:
         self.num_frames[p.name] = p.num_frames
@@ -352,7 +353,7 @@ class PartialMerge:
         group["sequences"].append(p.name)
         for key, value in p.timings_s.items():
             self.timings_s[key] = self.timings_s.get(key, 0.0) + value
-        self.errors.append(p.errors)
+        self.listing.add(p.errors)
 
     # --- what the report reads
     @property
@@ -384,10 +385,10 @@ class PartialMerge:
         return notes_of_combinations(mota, {n: self.sources.get(n, dict.fromkeys(SOURCES, 0))
                                             for n in mota}) if mota else []
 
-    def error_table(self) -> ErrorTable:
-        """Every sequence's error rows in one table (the parts are let go)."""
-        table, self.errors = ErrorTable.concatenate(self.errors), []
-        return table
+    def error_table(self) -> tuple[ErrorTable, np.ndarray, np.ndarray]:
+        """The listed error rows, their row numbers in errors.csv and their error boxes
+        (:mod:`.listing`; below its bound, every sequence's rows)."""
+        return self.listing.table()
 
 
 def _sum_histograms(a: ConditionHistogram, b: ConditionHistogram) -> ConditionHistogram:

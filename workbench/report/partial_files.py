@@ -221,6 +221,14 @@ class GallerySource:
     run: GalleryRun
 
 
+def read_error_table(folder: Path, name: str) -> ErrorTable:
+    """Only the error table of sequence ``name``'s partial under ``folder`` (the rest stays on
+    disk): what errors.csv and the comparison stream, one sequence at a time."""
+    prefixes = ("records.", "conditions.", "removed_by.", "errors.")
+    with np.load(Path(folder) / f"{name}.npz", allow_pickle=False) as z:
+        return _table({k: z[k] for k in z.files if k.startswith(prefixes)})
+
+
 def gallery_sources(data, names: set[str]) -> dict[str, GallerySource]:
     """The runs of the sequences ``names`` of a report (:class:`~.build.ReportData`), their
     boxes read back from their partials (only the boxes: the rest of a partial stays on

@@ -89,7 +89,7 @@ def histogram_figure(h: ConditionHistogram, path: Path) -> str:
 
 def blame_figure(counts: dict[str, dict[str, int]], path: Path) -> str:
     """Stacked bars: errors per failure mode, by error code (``counts``: mode -> code -> n,
-    :func:`workbench.report.build.blame_counts` with ``by_code``)."""
+    :meth:`workbench.report.listing.ErrorCounts.blame_counts` with ``by_code``)."""
     plt = pyplot()
     modes = [m for m in FAILURE_MODES if m in counts]
     fig, ax = plt.subplots(figsize=(7.0, 3.2))

@@ -16,18 +16,16 @@ from workbench.analysis.blame import FAILURE_MODES, ORACLE_RUNS, PART_NAMES, SOU
 from workbench.analysis.events import ERROR_CODES, ERROR_NAMES
 from workbench.analysis.margins import DECISION_LIMIT
 from workbench.report.build import ReportData
-from workbench.report.gallery import GROUPS, group_of
+from workbench.report.gallery import GROUPS
 from workbench.report.html import (
     cell,
     e,
-    error_boxes,
     event_link,
     event_viewer_link,
     filter_link,
     margin_text,
 )
-
-TOP_DECISIONS = 25
+from workbench.report.listing import TOP_DECISIONS
 
 
 def code_header() -> str:
@@ -70,31 +68,31 @@ def blame(data: ReportData, figures: dict[str, str]) -> str:
                   else "blame was not computed (--no-blame)" if not data.options.blame
                   else "no labels")
         return f'<p class="note">No blame: {e(reason)}.</p>'
+    # Counts of every row (data.error_counts); the links open the first of each cell's events,
+    # which the listing keeps (workbench/report/listing.py).
     errors = data.errors
-    boxes = error_boxes(errors)
+    counts = data.error_counts
+    boxes = data.listed_boxes
     rows = []
     for mode in FAILURE_MODES:
-        of_mode = errors.blame == mode
-        if not of_mode.any():
+        if mode not in counts.blame:
             continue
+        of_mode = errors.blame == mode
         cells = "".join("<td>" + (filter_link(n, "data-blame", mode, f"blame {mode}, {code}",
                                               "data-error", code) + " " + _first_event_link(
                                                   errors, of_mode & (errors.error == code),
                                                   boxes)
                                   if n else "0") + "</td>"
-                        for code in ERROR_CODES
-                        for n in [int((of_mode & (errors.error == code)).sum())])
+                        for code in ERROR_CODES for n in [counts.blame[mode][code]])
         rows.append(f'<tr><td class="l">{filter_link(mode, "data-blame", mode, "blame " + mode)}'
-                    f"</td>{cells}<td>{int(of_mode.sum())}</td></tr>")
+                    f"</td>{cells}<td>{sum(counts.blame[mode].values())}</td></tr>")
     # By condition: failure mode x gallery group.
-    groups = group_of(errors)
     group_head = "".join(f"<th>{g}</th>" for g in GROUPS)
     group_rows = []
     for mode in FAILURE_MODES:
-        if not (errors.blame == mode).any():
+        if mode not in counts.blame_groups:
             continue
-        cells = "".join(f"<td>{int(((errors.blame == mode) & (groups == g)).sum())}</td>"
-                        for g in GROUPS)
+        cells = "".join(f"<td>{counts.blame_groups[mode][g]}</td>" for g in GROUPS)
         group_rows.append(f'<tr><td class="l">{e(mode)}</td>{cells}</tr>')
     imgs = "".join(f'<img src="{e(figures[k])}" alt="{k}">' for k in ("blame", "oracles")
                    if k in figures)
@@ -174,7 +172,7 @@ def decisions(data: ReportData, figures: dict[str, str]) -> str:
     errors = data.errors
     order = np.argsort(np.where(np.isnan(errors.margin), np.inf, errors.margin), kind="stable")
     order = [i for i in order if np.isfinite(errors.margin[i])][:TOP_DECISIONS]
-    boxes = error_boxes(errors)
+    boxes = data.listed_boxes
     err_rows = "".join(
         f'<tr class="decision" data-event-id="{e(errors.event_id[i])}" '
         f'data-seq="{e(errors.records.sequence[i])}" data-frame="{int(errors.records.frame[i])}">'

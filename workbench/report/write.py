@@ -13,7 +13,6 @@ from workbench.report import page, plots
 from workbench.report.build import (
     ReportData,
     ReportOptions,
-    blame_counts,
     collect,
     merge_partials,
     write_data,
@@ -52,7 +51,7 @@ def _write(data: ReportData, out: Path, per_group: int, progress: Callable[..., 
         figures[f"hist_{h.condition.name}"] = plots.histogram_figure(
             h, out / f"hist_{h.condition.name}.png")
     if data.has_blame:
-        counts = blame_counts(data.errors, by_code=True)
+        counts = data.error_counts.blame_counts(by_code=True)
         if counts:
             figures["blame"] = plots.blame_figure(counts, out / "blame.png")
         figures["oracles"] = plots.oracle_figure(data.oracle_mota, out / "oracles.png")
