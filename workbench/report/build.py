@@ -1,16 +1,15 @@
 """The report's data: runs, partials, metrics, comparison; and the two data files it writes.
 
 :func:`collect` tracks (or loads) every sequence, analyses it (:mod:`workbench.analysis`) and
-gathers the totals; :func:`write_data` writes ``metrics.json`` and ``errors.csv``. Nothing here
+gathers the totals; :mod:`.data_files` writes ``metrics.json`` and ``errors.csv``. Nothing here
 draws: :mod:`.plots`, :mod:`.gallery` and :mod:`.page` do.
 """
 
 from __future__ import annotations
 
-import csv
 import json
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -22,18 +21,13 @@ from tracker.metrics import (
     MotCounts,
     clear_mot,
     evaluate,
-    finite_or_none,
-    finite_values,
 )
 from tracker.metrics.hota import HotaEvaluation, evaluate_hota
 from tracker.metrics.identity import IdentityEvaluation
 from tracker.sequence import Sequence
-from workbench.analysis.blame import ORACLE_RUNS
 from workbench.analysis.errors import (
-    CSV_COLUMNS,
     ErrorTable,
     box_instances,
-    csv_rows,
     read_csv,
     same_events,
 )
@@ -47,7 +41,7 @@ from workbench.report.partial import (
     empty_histograms,
     reduce_sequence,
 )
-from workbench.report.partial_files import read_error_table, read_partial, write_partial
+from workbench.report.partial_files import all_error_tables, read_partial, write_partial
 
 #: Metrics compared between two runs (ClearMot / HOTA field names).
 COMPARED_CLEAR = ("mota", "motp", "precision", "recall", "fp", "fn", "ids", "frag", "tp")
@@ -372,7 +366,9 @@ def models_record(options: ReportOptions, merge: PartialMerge) -> list[dict]:
     """Per model file that made the report's tracks: what made them
     (:meth:`workbench.analysis.run.RunData.model_record`), its ``sequences``, and the domain
     check over all of them pooled (:func:`tracker.model_io.check_model_domain`, of the choice
-    the first of them was tracked with; per sequence in the recordings)."""
+    the first of them was tracked with; per sequence in the recordings). A fleet's check pools
+    its first :data:`DOMAIN_CHECK_SEQUENCES` sequences (it reads their detections and runs the
+    model on them) and names them (``checked_sequences``)."""
     from tracker.costs import SequenceSensors
     from tracker.model_io import check_model_domain, choose_model, detector_of
 
@@ -381,7 +377,8 @@ def models_record(options: ReportOptions, merge: PartialMerge) -> list[dict]:
         names = group["sequences"]
         record = {**group["record"], "sequences": list(names)}
         if record["model_choice"] is not None and len(names) > 1:
-            sequences = [Sequence(options.root, n, detections=options.dets) for n in names]
+            checked = names[:DOMAIN_CHECK_SEQUENCES]
+            sequences = [Sequence(options.root, n, detections=options.dets) for n in checked]
             first = sequences[0]
             choice = choose_model(options.cls, options.model,
                                   first.detections.of_class(options.cls),
@@ -389,110 +386,11 @@ def models_record(options: ReportOptions, merge: PartialMerge) -> list[dict]:
                                   detector_of(first, options.cls))
             record["domain_check"] = check_model_domain(choice, options.cls,
                                                         sequences).to_dict()
+            if len(checked) < len(names):
+                record["domain_check"]["checked_sequences"] = list(checked)
         out.append(record)
     return out
 
 
-# ------------------------------------------------------------------------------ data files
-def metrics_payload(data: ReportData) -> dict:
-    """The content of metrics.json (strict JSON: undefined ratios are null)."""
-    o = data.options
-    payload = {
-        # Absolute paths: the review server resolves the data and the run from them.
-        "data": str(Path(o.root).resolve()), "sequences": list(o.seqs), "class": o.cls,
-        "mode": o.mode, "detections": str(Path(o.dets).resolve()) if o.dets else None,
-        "results": str(Path(o.results).resolve()) if o.results else None,
-        # The review server replays the run with the same model (its viewer links).
-        "model": str(Path(o.model).resolve()) if o.model else None,
-        "config": data.config.as_dict() if data.config else None,
-        "models": data.models,
-        "total": finite_values(data.total.as_dict()) if data.total else None,
-        "per_sequence": {k: finite_values(v.as_dict()) for k, v in data.per_sequence.items()},
-        "hota": {mode: {"total": finite_values(h.total.as_dict()),
-                        "per_sequence": {k: finite_values(v.as_dict())
-                                         for k, v in h.per_sequence.items()}}
-                 for mode, h in data.hota.items()},
-        "errors": dict(data.error_counts.kinds),
-        "error_codes": dict(data.error_counts.codes),
-        "identity": ({"mode": data.identity.mode, "total": data.identity.total.as_dict(),
-                      "per_sequence": {k: v.as_dict()
-                                       for k, v in data.identity.per_sequence.items()}}
-                     if data.identity is not None else None),
-        "matching": _matching_payload(data.matching),
-        "histograms": [h.as_dict() for h in data.histograms],
-        "oracle_mota": {k: finite_or_none(v) for k, v in data.oracle_mota.items()},
-        "oracle_runs": {k: list(v) for k, v in ORACLE_RUNS.items()},
-        "oracle_sources": data.oracle_sources,
-        "oracle_notes": data.oracle_notes,
-        "baseline_reproduced": data.baseline_reproduced,
-        "blame": data.error_counts.blame_counts() if data.has_blame else None,
-        "timings_s": {k: round(v, 3) for k, v in data.timings_s.items()},
-        "annotations": _annotations_payload(data),
-    }
-    if data.comparison is not None:
-        c = data.comparison
-        payload["compare"] = {"other": c.other, "changed": c.changed,
-                              "deltas": {k: {"this": finite_or_none(a), "other": finite_or_none(b),
-                                             "delta": finite_or_none(a - b)}
-                                         for k, (a, b) in c.deltas.items()},
-                              "fixed": len(c.fixed), "introduced": int(len(c.introduced))}
-    return payload
-
-
-def _matching_payload(matching: MatchingReport | None) -> dict | None:
-    if matching is None:
-        return None
-    return {"methods": {m: {"error_rate": finite_or_none(r.error_rate),
-                            "positive_error_rate": finite_or_none(r.positive_error_rate),
-                            "negative_error_rate": finite_or_none(r.negative_error_rate),
-                            "errors": r.errors,
-                            "pooled_error_rate": finite_or_none(r.pooled_error_rate),
-                            "thresholds": {s: finite_or_none(v) for s, v in r.thresholds.items()}}
-                for m, r in matching.table.items()},
-            "counts": matching.counts, "notes": matching.notes}
-
-
-def _annotations_payload(data: ReportData) -> dict | None:
-    """Tags per failure, grouped by tag with the human / auto split (None without a db)."""
-    if data.options.db is None:
-        return None
-    from workbench.annotate.summary import group_by_tag, source_split
-
-    return {"db": str(data.options.db), "split": source_split(data.tags),
-            "by_tag": {g.tag: {"events": len(g.event_ids), "human": g.human, "auto": g.auto,
-                               "both": g.both} for g in group_by_tag(data.tags)}}
-
-
-def write_data(data: ReportData, out: Path) -> None:
-    """metrics.json and errors.csv into ``out``."""
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "metrics.json").write_text(json.dumps(metrics_payload(data), indent=1,
-                                                 allow_nan=False) + "\n")
-    write_errors_csv(out / "errors.csv", all_error_tables(data))
-
-
-def all_error_tables(data: ReportData) -> Iterator[ErrorTable]:
-    """Every error row of the report, one sequence's table at a time, in errors.csv's order:
-    read back from the partials when the page lists fewer (:mod:`.listing`)."""
-    if not data.errors_capped:
-        yield data.errors
-        return
-    for name in data.options.seqs:
-        table = read_error_table(Path(data.partials), name)
-        yield replace(table, removed_by={}) if data.error_counts.uneven_removed_by else table
-
-
-#: Rows of errors.csv made at a time (a row's text depends on that row alone).
-CSV_CHUNK_ROWS = 2000
-
-
-def write_errors_csv(path: Path, tables: Iterable[ErrorTable]) -> None:
-    """errors.csv (:func:`workbench.analysis.errors.csv_rows`) of the rows of ``tables`` in
-    turn, written a chunk of rows at a time, so its rows as dicts never all exist at once (the
-    same bytes as :func:`workbench.analysis.errors.write_csv` of their concatenation)."""
-    with open(path, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
-        writer.writeheader()
-        for table in tables:
-            for start in range(0, len(table), CSV_CHUNK_ROWS):
-                writer.writerows(csv_rows(table[start:start + CSV_CHUNK_ROWS]))
+#: Sequences a report's domain check pools at most, per model (:func:`models_record`).
+DOMAIN_CHECK_SEQUENCES = 50

@@ -14,7 +14,8 @@ from __future__ import annotations
 import json
 import os
 import re
-from dataclasses import dataclass, fields
+from collections.abc import Iterator
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -243,3 +244,15 @@ def gallery_sources(data, names: set[str]) -> dict[str, GallerySource]:
         out[name] = GallerySource(GalleryRun(Sequence(o.root, name, detections=o.dets), o.cls,
                                              tracks, detections))
     return out
+
+
+def all_error_tables(data) -> Iterator[ErrorTable]:
+    """Every error row of a report (:class:`~.build.ReportData`), one sequence's table at a
+    time, in errors.csv's order: read back from the partials when the page lists fewer
+    (:mod:`.listing`)."""
+    if not data.errors_capped:
+        yield data.errors
+        return
+    for name in data.options.seqs:
+        table = read_error_table(Path(data.partials), name)
+        yield replace(table, removed_by={}) if data.error_counts.uneven_removed_by else table

@@ -15,8 +15,8 @@ from workbench.report.build import (
     ReportOptions,
     collect,
     merge_partials,
-    write_data,
 )
+from workbench.report.data_files import write_data
 from workbench.report.partial import MARGIN_EDGES
 from workbench.report.partial_files import gallery_sources
 

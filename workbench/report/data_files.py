@@ -1,0 +1,109 @@
+"""The report's two data files: ``metrics.json`` (:func:`metrics_payload`) and ``errors.csv``
+(every error row, streamed one sequence's table at a time when the page lists fewer:
+:func:`workbench.report.partial_files.all_error_tables`)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Iterable
+from pathlib import Path
+
+from tracker.metrics import finite_or_none, finite_values
+from workbench.analysis.blame import ORACLE_RUNS
+from workbench.analysis.errors import CSV_COLUMNS, ErrorTable, csv_rows
+from workbench.report.build import MatchingReport, ReportData
+from workbench.report.partial_files import all_error_tables
+
+
+def metrics_payload(data: ReportData) -> dict:
+    """The content of metrics.json (strict JSON: undefined ratios are null)."""
+    o = data.options
+    payload = {
+        # Absolute paths: the review server resolves the data and the run from them.
+        "data": str(Path(o.root).resolve()), "sequences": list(o.seqs), "class": o.cls,
+        "mode": o.mode, "detections": str(Path(o.dets).resolve()) if o.dets else None,
+        "results": str(Path(o.results).resolve()) if o.results else None,
+        # The review server replays the run with the same model (its viewer links).
+        "model": str(Path(o.model).resolve()) if o.model else None,
+        "config": data.config.as_dict() if data.config else None,
+        "models": data.models,
+        "total": finite_values(data.total.as_dict()) if data.total else None,
+        "per_sequence": {k: finite_values(v.as_dict()) for k, v in data.per_sequence.items()},
+        "hota": {mode: {"total": finite_values(h.total.as_dict()),
+                        "per_sequence": {k: finite_values(v.as_dict())
+                                         for k, v in h.per_sequence.items()}}
+                 for mode, h in data.hota.items()},
+        "errors": dict(data.error_counts.kinds),
+        "error_codes": dict(data.error_counts.codes),
+        "identity": ({"mode": data.identity.mode, "total": data.identity.total.as_dict(),
+                      "per_sequence": {k: v.as_dict()
+                                       for k, v in data.identity.per_sequence.items()}}
+                     if data.identity is not None else None),
+        "matching": _matching_payload(data.matching),
+        "histograms": [h.as_dict() for h in data.histograms],
+        "oracle_mota": {k: finite_or_none(v) for k, v in data.oracle_mota.items()},
+        "oracle_runs": {k: list(v) for k, v in ORACLE_RUNS.items()},
+        "oracle_sources": data.oracle_sources,
+        "oracle_notes": data.oracle_notes,
+        "baseline_reproduced": data.baseline_reproduced,
+        "blame": data.error_counts.blame_counts() if data.has_blame else None,
+        "timings_s": {k: round(v, 3) for k, v in data.timings_s.items()},
+        "annotations": _annotations_payload(data),
+    }
+    if data.comparison is not None:
+        c = data.comparison
+        payload["compare"] = {"other": c.other, "changed": c.changed,
+                              "deltas": {k: {"this": finite_or_none(a), "other": finite_or_none(b),
+                                             "delta": finite_or_none(a - b)}
+                                         for k, (a, b) in c.deltas.items()},
+                              "fixed": len(c.fixed), "introduced": int(len(c.introduced))}
+    return payload
+
+
+def _matching_payload(matching: MatchingReport | None) -> dict | None:
+    if matching is None:
+        return None
+    return {"methods": {m: {"error_rate": finite_or_none(r.error_rate),
+                            "positive_error_rate": finite_or_none(r.positive_error_rate),
+                            "negative_error_rate": finite_or_none(r.negative_error_rate),
+                            "errors": r.errors,
+                            "pooled_error_rate": finite_or_none(r.pooled_error_rate),
+                            "thresholds": {s: finite_or_none(v) for s, v in r.thresholds.items()}}
+                for m, r in matching.table.items()},
+            "counts": matching.counts, "notes": matching.notes}
+
+
+def _annotations_payload(data: ReportData) -> dict | None:
+    """Tags per failure, grouped by tag with the human / auto split (None without a db)."""
+    if data.options.db is None:
+        return None
+    from workbench.annotate.summary import group_by_tag, source_split
+
+    return {"db": str(data.options.db), "split": source_split(data.tags),
+            "by_tag": {g.tag: {"events": len(g.event_ids), "human": g.human, "auto": g.auto,
+                               "both": g.both} for g in group_by_tag(data.tags)}}
+
+
+def write_data(data: ReportData, out: Path) -> None:
+    """metrics.json and errors.csv into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").write_text(json.dumps(metrics_payload(data), indent=1,
+                                                 allow_nan=False) + "\n")
+    write_errors_csv(out / "errors.csv", all_error_tables(data))
+
+
+#: Rows of errors.csv made at a time (a row's text depends on that row alone).
+CSV_CHUNK_ROWS = 2000
+
+
+def write_errors_csv(path: Path, tables: Iterable[ErrorTable]) -> None:
+    """errors.csv (:func:`workbench.analysis.errors.csv_rows`) of the rows of ``tables`` in
+    turn, written a chunk of rows at a time, so its rows as dicts never all exist at once (the
+    same bytes as :func:`workbench.analysis.errors.write_csv` of their concatenation)."""
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
+        writer.writeheader()
+        for table in tables:
+            for start in range(0, len(table), CSV_CHUNK_ROWS):
+                writer.writerows(csv_rows(table[start:start + CSV_CHUNK_ROWS]))
