@@ -119,3 +119,21 @@ def test_a_capped_page_lists_fewer_rows_and_says_the_rest(world_root, tmp_path, 
     assert summary[0] == summary[1]
     assert f"{len(csv_ids)} error events in <a href=\"errors.csv\">errors.csv</a>; listed " \
            f"here: {len(rows[1])}, the first 2 of each error kind" in sections[1]["errors"]
+
+
+def test_errors_csv_from_the_map_steps_rows_is_the_csv_of_the_merged_rows(world_root,
+                                                                          tmp_path):
+    """The reduce step concatenates the partials' NAME.csv rows; without them it formats the
+    rows again from the partials' tables: the same bytes either way."""
+    args = ["--data", str(world_root), "--dets", str(world_root / "detections" / "sim" / "Car")]
+    parts = tmp_path / "partials"
+    assert main([*args, "--write-partials", str(parts), "--no-images"]) == 0
+    assert sorted(p.name for p in parts.glob("*.csv")) == ["0000.csv", "0001.csv"]
+    assert main([*args, "--partials", str(parts), "--out", str(tmp_path / "a"),
+                 "--no-images", "--gallery", "0"]) == 0
+    for p in parts.glob("*.csv"):
+        p.unlink()
+    assert main([*args, "--partials", str(parts), "--out", str(tmp_path / "b"),
+                 "--no-images", "--gallery", "0"]) == 0
+    a, b = ((tmp_path / d / "errors.csv").read_bytes() for d in ("a", "b"))
+    assert a == b and a.count(b"\n") > 10

@@ -228,7 +228,7 @@ def test_a_partials_folder_holds_partials_only(world_root, tmp_path, capsys):
 
 def test_errors_csv_written_in_chunks_has_the_bytes_of_one_write(world_root, tmp_path,
                                                                  monkeypatch):
-    from workbench.report import data_files
+    from workbench.report import data_files, partial_files
 
     dets = world_root / "detections" / "sim" / "Car"
     config = EvalConfig(cls="Car", mode="2d")
@@ -238,7 +238,7 @@ def test_errors_csv_written_in_chunks_has_the_bytes_of_one_write(world_root, tmp
         tables.append(analyse_sequence(run, config, run.model).errors)
     table = ErrorTable.concatenate(tables)
     write_csv(tmp_path / "whole.csv", table)
-    monkeypatch.setattr(data_files, "CSV_CHUNK_ROWS", 7)
+    monkeypatch.setattr(partial_files, "CSV_CHUNK_ROWS", 7)
     assert len(table) > 7
     data_files.write_errors_csv(tmp_path / "chunked.csv", [table])
     assert (tmp_path / "chunked.csv").read_bytes() == (tmp_path / "whole.csv").read_bytes()

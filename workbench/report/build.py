@@ -219,7 +219,7 @@ def merge_partials(options: ReportOptions, folder: Path) -> ReportData:
     merge = PartialMerge(config)
     start = time.perf_counter()
     for name in options.seqs:
-        merge.add(read_partial(folder, name))
+        merge.add(read_partial(folder, name, boxes=False))
     for key, value in merge.timings_s.items():
         timings[key] = timings.get(key, 0.0) + value
     total = merge.total()

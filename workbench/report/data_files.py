@@ -6,14 +6,15 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 from collections.abc import Iterable
 from pathlib import Path
 
 from tracker.metrics import finite_or_none, finite_values
 from workbench.analysis.blame import ORACLE_RUNS
-from workbench.analysis.errors import CSV_COLUMNS, ErrorTable, csv_rows
+from workbench.analysis.errors import CSV_COLUMNS, ErrorTable
 from workbench.report.build import MatchingReport, ReportData
-from workbench.report.partial_files import all_error_tables
+from workbench.report.partial_files import all_error_tables, error_csv_parts, write_csv_rows
 
 
 def metrics_payload(data: ReportData) -> dict:
@@ -90,20 +91,22 @@ def write_data(data: ReportData, out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(metrics_payload(data), indent=1,
                                                  allow_nan=False) + "\n")
-    write_errors_csv(out / "errors.csv", all_error_tables(data))
-
-
-#: Rows of errors.csv made at a time (a row's text depends on that row alone).
-CSV_CHUNK_ROWS = 2000
+    parts = error_csv_parts(data)
+    if parts is None:
+        write_errors_csv(out / "errors.csv", all_error_tables(data))
+        return
+    with open(out / "errors.csv", "w", newline="") as f:      # the map step's rows, as made
+        csv.DictWriter(f, fieldnames=CSV_COLUMNS).writeheader()
+        for part in parts:
+            with open(part, newline="") as rows:
+                shutil.copyfileobj(rows, f)
 
 
 def write_errors_csv(path: Path, tables: Iterable[ErrorTable]) -> None:
     """errors.csv (:func:`workbench.analysis.errors.csv_rows`) of the rows of ``tables`` in
-    turn, written a chunk of rows at a time, so its rows as dicts never all exist at once (the
-    same bytes as :func:`workbench.analysis.errors.write_csv` of their concatenation)."""
+    turn, a chunk of rows at a time (the same bytes as
+    :func:`workbench.analysis.errors.write_csv` of their concatenation)."""
     with open(path, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
-        writer.writeheader()
+        csv.DictWriter(f, fieldnames=CSV_COLUMNS).writeheader()
         for table in tables:
-            for start in range(0, len(table), CSV_CHUNK_ROWS):
-                writer.writerows(csv_rows(table[start:start + CSV_CHUNK_ROWS]))
+            write_csv_rows(f, table)

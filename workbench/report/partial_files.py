@@ -11,6 +11,7 @@ sequences whose errors the gallery shows. The partial itself and its merge:
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import re
@@ -27,7 +28,7 @@ from tracker.metrics.hota import HotaCounts
 from tracker.metrics.identity import IdentityCounts
 from tracker.metrics.records import ErrorRecords
 from tracker.outputs import temporary_path, write_file_atomically
-from workbench.analysis.errors import ErrorTable, per_event_columns
+from workbench.analysis.errors import CSV_COLUMNS, ErrorTable, csv_rows, per_event_columns
 from workbench.analysis.histograms import BY_NAME, ConditionHistogram, ConditionValues
 from workbench.report.partial import (
     DecisionSummary,
@@ -129,6 +130,14 @@ def write_partial(folder: Path, partial: SequencePartial) -> None:
                               "trained_on": m.trained_on}
         arrays.update({f"matching.{k}": v for k, v in m.scores.items()})
         arrays["matching_positive"] = m.positive
+    target = folder / f"{p.name}.csv"
+    tmp = temporary_path(target)
+    try:
+        with open(tmp, "w", newline="") as f:
+            write_csv_rows(f, p.errors)
+        os.replace(tmp, target)
+    finally:
+        tmp.unlink(missing_ok=True)
     target = folder / f"{p.name}.npz"
     tmp = temporary_path(target)
     try:
@@ -140,7 +149,7 @@ def write_partial(folder: Path, partial: SequencePartial) -> None:
     write_file_atomically(folder / f"{p.name}.json", json.dumps(record, allow_nan=True) + "\n")
 
 
-_PARTIAL_FILE = re.compile(r"[^/]+\.(?:json|npz)|\..+\.tmp-\d+(?:\.\w+)?")
+_PARTIAL_FILE = re.compile(r"[^/]+\.(?:json|npz|csv)|\..+\.tmp-\d+(?:\.\w+)?")
 
 
 def check_partials_folder(folder: Path) -> Path:
@@ -153,20 +162,23 @@ def check_partials_folder(folder: Path) -> Path:
         foreign = sorted(e.name for e in folder.iterdir() if not _PARTIAL_FILE.fullmatch(e.name))
         if foreign:
             raise DataError(f"--write-partials {folder}: holds {foreign[0]}, not a partial "
-                            f"(a folder of partials holds NAME.json and NAME.npz only)")
+                            f"(a folder of partials holds NAME.json, NAME.npz and NAME.csv only)")
     folder.mkdir(parents=True, exist_ok=True)
     return folder
 
 
-def read_partial(folder: Path, name: str) -> SequencePartial:
-    """The partial of sequence ``name`` under ``folder`` (DataError when it is not there)."""
+def read_partial(folder: Path, name: str, boxes: bool = True) -> SequencePartial:
+    """The partial of sequence ``name`` under ``folder`` (DataError when it is not there);
+    without ``boxes`` its tracks and detections are left on disk (empty here: the merge does
+    not read them, the gallery reads them back for the sequences it shows)."""
     path = folder / f"{name}.json"
     if not path.is_file():
         raise DataError(f"{path}: no partial of sequence {name} (python -m workbench.report "
                         f"--write-partials {folder} --seqs {name} writes it)")
     r = json.loads(path.read_text())
+    skipped = () if boxes else ("tracks.", "detections.")
     with np.load(folder / f"{name}.npz", allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
+        arrays = {k: z[k] for k in z.files if not (skipped and k.startswith(skipped))}
     histograms = []
     for cname in r["histograms"]:
         key = f"hist.{cname}"
@@ -197,7 +209,9 @@ def read_partial(folder: Path, name: str) -> SequencePartial:
         None if r["oracles"] is None else
         {n: _counts(c, arrays, f"oracle.{n}") for n, c in r["oracles"].items()},
         r["sources"], r["baseline_reproduced"], decisions, matching, r["model"],
-        r["timings_s"], _table(arrays), _boxes(arrays, "tracks"), _boxes(arrays, "detections"))
+        r["timings_s"], _table(arrays),
+        *((_boxes(arrays, "tracks"), _boxes(arrays, "detections")) if boxes else
+          (BoxesCam.empty(), BoxesCam.empty())))
 
 
 # ------------------------------------------------------------------------------ the merge
@@ -256,3 +270,27 @@ def all_error_tables(data) -> Iterator[ErrorTable]:
     for name in data.options.seqs:
         table = read_error_table(Path(data.partials), name)
         yield replace(table, removed_by={}) if data.error_counts.uneven_removed_by else table
+
+
+#: Rows of errors.csv made at a time (a row's text depends on that row alone).
+CSV_CHUNK_ROWS = 2000
+
+
+def write_csv_rows(f, table: ErrorTable) -> None:
+    """The rows of ``table`` as errors.csv rows (:func:`workbench.analysis.errors.csv_rows`,
+    no header) into the open text file ``f``, a chunk of rows at a time, so its rows as dicts
+    never all exist at once."""
+    writer = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
+    for start in range(0, len(table), CSV_CHUNK_ROWS):
+        writer.writerows(csv_rows(table[start:start + CSV_CHUNK_ROWS]))
+
+
+def error_csv_parts(data) -> list[Path] | None:
+    """The partials' errors.csv rows of a report (:class:`~.build.ReportData`), in its
+    sequences' order, when they make its errors.csv as they are (None: format the rows again,
+    :func:`all_error_tables`: a partial without them, or blame of some sequences only, whose
+    merged table has no removed_by column)."""
+    if data.partials is None or data.error_counts.uneven_removed_by:
+        return None
+    parts = [Path(data.partials) / f"{name}.csv" for name in data.options.seqs]
+    return parts if all(p.is_file() for p in parts) else None
