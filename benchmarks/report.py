@@ -65,6 +65,20 @@ SUMMARY = [
                                                             "detector scoring"), "{:,}"),
     ("train split: errors blamed on the matching", ("cases", "kitti", "found", "blame",
                                                     "matching"), "{:,}"),
+    ("fleet: map step per sequence (its task)", ("fleet", "map", "s_per_sequence"), "{:.2f} s"),
+    ("fleet: reduce over 100 sequences: wall time", ("fleet", "reduce", "100", "wall_s"),
+     "{:.1f} s"),
+    ("fleet: reduce over 100 sequences: peak RSS", ("fleet", "reduce", "100", "peak_rss_mb"),
+     "{:.0f} MB"),
+    ("fleet: reduce over 1,000 sequences: wall time", ("fleet", "reduce", "1000", "wall_s"),
+     "{:.1f} s"),
+    ("fleet: reduce over 1,000 sequences: peak RSS", ("fleet", "reduce", "1000", "peak_rss_mb"),
+     "{:.0f} MB"),
+    ("fleet: reduce over 1,000 sequences: page size", ("fleet", "reduce", "1000", "page_mb"),
+     "{:.1f} MB"),
+    ("fleet: 100,000 sequences on 64 workers, report included (extrapolated)",
+     ("fleet", "extrapolated", "rows", "100000 sequences, 64 workers", "wall_s"),
+     "{:,.0f} s"),
 ]
 
 # Runs the command in-process and prints its peak RSS (kB on Linux) as the last line.
