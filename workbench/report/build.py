@@ -1,13 +1,12 @@
 """The report's data: runs, partials, metrics, comparison; and the two data files it writes.
 
 :func:`collect` tracks (or loads) every sequence, analyses it (:mod:`workbench.analysis`) and
-gathers the totals; :func:`write_data` writes ``metrics.json`` and ``errors.csv``. Nothing here
+gathers the totals; :mod:`.data_files` writes ``metrics.json`` and ``errors.csv``. Nothing here
 draws: :mod:`.plots`, :mod:`.gallery` and :mod:`.page` do.
 """
 
 from __future__ import annotations
 
-import csv
 import json
 import time
 from collections.abc import Callable
@@ -22,31 +21,27 @@ from tracker.metrics import (
     MotCounts,
     clear_mot,
     evaluate,
-    finite_or_none,
-    finite_values,
 )
 from tracker.metrics.hota import HotaEvaluation, evaluate_hota
 from tracker.metrics.identity import IdentityEvaluation
 from tracker.sequence import Sequence
-from workbench.analysis.blame import FAILURE_MODES, ORACLE_RUNS
 from workbench.analysis.errors import (
-    CSV_COLUMNS,
     ErrorTable,
-    csv_rows,
+    box_instances,
     read_csv,
     same_events,
 )
-from workbench.analysis.events import ERROR_CODES, ERROR_KINDS
 from workbench.analysis.histograms import ConditionHistogram
 from workbench.analysis.pipeline import analyse_sequence
 from workbench.analysis.run import eval_config_for, prepare_run
+from workbench.report.listing import ErrorCounts
 from workbench.report.partial import (
     DecisionSummary,
     PartialMerge,
     empty_histograms,
     reduce_sequence,
 )
-from workbench.report.partial_files import read_partial, write_partial
+from workbench.report.partial_files import all_error_tables, read_partial, write_partial
 
 #: Metrics compared between two runs (ClearMot / HOTA field names).
 COMPARED_CLEAR = ("mota", "motp", "precision", "recall", "fp", "fn", "ids", "frag", "tp")
@@ -83,8 +78,8 @@ class Comparison:
     """This run against another: metric deltas and the events each run has alone.
 
     other: what was compared with; deltas: metric -> (this, other); fixed: the other run's
-    error rows absent here (list of dicts, the other's errors.csv columns); introduced: this
-    run's error rows absent there (indices into this run's error table).
+    error rows absent here (list of dicts, the other's errors.csv columns); introduced: the
+    event ids of this run's error rows absent there (of all its rows, listed or not).
     """
 
     other: str
@@ -144,6 +139,30 @@ class ReportData:
     oracle_notes: list[str] = field(default_factory=list)
     models: list[dict] = field(default_factory=list)
     partials: Path | None = None
+    error_rows: np.ndarray | None = None
+    error_boxes: np.ndarray | None = None
+    error_counts: ErrorCounts = field(default_factory=ErrorCounts)
+
+    @property
+    def listed_boxes(self) -> np.ndarray:
+        """(K,) the error box of each row of ``errors`` among all its frame's (the viewer
+        link's ``box``)."""
+        if self.error_boxes is None:
+            r = self.errors.records
+            return box_instances(r.sequence, r.frame, self.errors.error, r.gt_id)
+        return self.error_boxes
+
+    @property
+    def listed_rows(self) -> np.ndarray:
+        """(K,) the 1-based errors.csv row of each row of ``errors``."""
+        if self.error_rows is None:
+            return np.arange(1, len(self.errors) + 1)
+        return self.error_rows
+
+    @property
+    def errors_capped(self) -> bool:
+        """Whether the page lists fewer rows than errors.csv holds (:mod:`.listing`)."""
+        return len(self.errors) < self.error_counts.rows
 
     @property
     def has_blame(self) -> bool:
@@ -200,7 +219,7 @@ def merge_partials(options: ReportOptions, folder: Path) -> ReportData:
     merge = PartialMerge(config)
     start = time.perf_counter()
     for name in options.seqs:
-        merge.add(read_partial(folder, name))
+        merge.add(read_partial(folder, name, boxes=False))
     for key, value in merge.timings_s.items():
         timings[key] = timings.get(key, 0.0) + value
     total = merge.total()
@@ -210,7 +229,7 @@ def merge_partials(options: ReportOptions, folder: Path) -> ReportData:
     matching = matching_report(options, merge)
     timings["matching"] = time.perf_counter() - start
 
-    errors = merge.error_table()
+    errors, error_rows, error_boxes = merge.error_table()
     mota_by_oracle = merge.oracle_mota()
     sources = {name: merge.sources[name] for name in mota_by_oracle}
     reproduced = all(merge.reproduced) if merge.reproduced else None
@@ -225,7 +244,8 @@ def merge_partials(options: ReportOptions, folder: Path) -> ReportData:
                       merge.histograms if merge.histograms is not None else empty_histograms(),
                       mota_by_oracle, reproduced, merge.decisions, None, timings, tags, identity,
                       matching, sources, merge.oracle_notes(), models_record(options, merge),
-                      partials=Path(folder))
+                      partials=Path(folder), error_rows=error_rows, error_boxes=error_boxes,
+                      error_counts=merge.listing.counts)
     if options.compare is not None:
         start = time.perf_counter()
         data = _with_comparison(data, compare_runs(data, options.compare))
@@ -324,17 +344,19 @@ def compare_runs(data: ReportData, other: Path) -> Comparison:
     for mode, h in data.hota.items():
         if other_hota.get(mode):
             deltas[f"hota_{mode}"] = (h.total.hota, float(other_hota[mode]["hota"]))
-    this_records = data.errors.records
+    # Every row of this run, a few columns of each (the page may list fewer: .listing).
+    parts = [(t.records.sequence, t.records.frame, t.records.kind, t.records.gt_id,
+              t.box2d_px, t.event_id) for t in all_error_tables(data)]
+    this = [np.concatenate([part[j] for part in parts]) for j in range(6)]
     o_seq = np.array([r["sequence"] for r in rows], dtype="<U16")
     o_frame = np.array([int(r["frame"]) for r in rows], np.int64)
     o_kind = np.array([r["kind"] for r in rows], dtype="<U10")
     o_gt = np.array([int(r["gt_id"]) for r in rows], np.int64)
     o_box = np.array([[float(r[k]) for k in ("x1", "y1", "x2", "y2")] for r in rows],
                      np.float64).reshape(-1, 4)
-    here = (this_records.sequence, this_records.frame, this_records.kind, this_records.gt_id,
-            data.errors.box2d_px)
+    here = tuple(this[:5])
     there = (o_seq, o_frame, o_kind, o_gt, o_box)
-    introduced = np.flatnonzero(~same_events(*here, *there))
+    introduced = this[5][~same_events(*here, *there)].astype(str)
     fixed_mask = ~same_events(*there, *here)
     fixed = [rows[i] for i in np.flatnonzero(fixed_mask)]
     return Comparison(str(other), deltas, fixed, introduced)
@@ -344,7 +366,9 @@ def models_record(options: ReportOptions, merge: PartialMerge) -> list[dict]:
     """Per model file that made the report's tracks: what made them
     (:meth:`workbench.analysis.run.RunData.model_record`), its ``sequences``, and the domain
     check over all of them pooled (:func:`tracker.model_io.check_model_domain`, of the choice
-    the first of them was tracked with; per sequence in the recordings)."""
+    the first of them was tracked with; per sequence in the recordings). A fleet's check pools
+    its first :data:`DOMAIN_CHECK_SEQUENCES` sequences (it reads their detections and runs the
+    model on them) and names them (``checked_sequences``)."""
     from tracker.costs import SequenceSensors
     from tracker.model_io import check_model_domain, choose_model, detector_of
 
@@ -353,7 +377,8 @@ def models_record(options: ReportOptions, merge: PartialMerge) -> list[dict]:
         names = group["sequences"]
         record = {**group["record"], "sequences": list(names)}
         if record["model_choice"] is not None and len(names) > 1:
-            sequences = [Sequence(options.root, n, detections=options.dets) for n in names]
+            checked = names[:DOMAIN_CHECK_SEQUENCES]
+            sequences = [Sequence(options.root, n, detections=options.dets) for n in checked]
             first = sequences[0]
             choice = choose_model(options.cls, options.model,
                                   first.detections.of_class(options.cls),
@@ -361,111 +386,11 @@ def models_record(options: ReportOptions, merge: PartialMerge) -> list[dict]:
                                   detector_of(first, options.cls))
             record["domain_check"] = check_model_domain(choice, options.cls,
                                                         sequences).to_dict()
+            if len(checked) < len(names):
+                record["domain_check"]["checked_sequences"] = list(checked)
         out.append(record)
     return out
 
 
-# ------------------------------------------------------------------------------ data files
-def blame_counts(errors: ErrorTable, by_code: bool = False) -> dict[str, dict[str, int]]:
-    """failure mode -> kind (the devkit's, or with ``by_code`` the finer error code) -> number
-    of events (only modes that occur)."""
-    column, names = (errors.error, ERROR_CODES) if by_code else (errors.records.kind,
-                                                                   ERROR_KINDS)
-    out = {}
-    for mode in FAILURE_MODES:
-        rows = errors.blame == mode
-        if rows.any():
-            out[mode] = {k: int((rows & (column == k)).sum()) for k in names}
-    return out
-
-
-def metrics_payload(data: ReportData) -> dict:
-    """The content of metrics.json (strict JSON: undefined ratios are null)."""
-    o = data.options
-    payload = {
-        # Absolute paths: the review server resolves the data and the run from them.
-        "data": str(Path(o.root).resolve()), "sequences": list(o.seqs), "class": o.cls,
-        "mode": o.mode, "detections": str(Path(o.dets).resolve()) if o.dets else None,
-        "results": str(Path(o.results).resolve()) if o.results else None,
-        # The review server replays the run with the same model (its viewer links).
-        "model": str(Path(o.model).resolve()) if o.model else None,
-        "config": data.config.as_dict() if data.config else None,
-        "models": data.models,
-        "total": finite_values(data.total.as_dict()) if data.total else None,
-        "per_sequence": {k: finite_values(v.as_dict()) for k, v in data.per_sequence.items()},
-        "hota": {mode: {"total": finite_values(h.total.as_dict()),
-                        "per_sequence": {k: finite_values(v.as_dict())
-                                         for k, v in h.per_sequence.items()}}
-                 for mode, h in data.hota.items()},
-        "errors": {k: int((data.errors.records.kind == k).sum()) for k in ERROR_KINDS},
-        "error_codes": {k: int((data.errors.error == k).sum()) for k in ERROR_CODES},
-        "identity": ({"mode": data.identity.mode, "total": data.identity.total.as_dict(),
-                      "per_sequence": {k: v.as_dict()
-                                       for k, v in data.identity.per_sequence.items()}}
-                     if data.identity is not None else None),
-        "matching": _matching_payload(data.matching),
-        "histograms": [h.as_dict() for h in data.histograms],
-        "oracle_mota": {k: finite_or_none(v) for k, v in data.oracle_mota.items()},
-        "oracle_runs": {k: list(v) for k, v in ORACLE_RUNS.items()},
-        "oracle_sources": data.oracle_sources,
-        "oracle_notes": data.oracle_notes,
-        "baseline_reproduced": data.baseline_reproduced,
-        "blame": blame_counts(data.errors) if data.has_blame else None,
-        "timings_s": {k: round(v, 3) for k, v in data.timings_s.items()},
-        "annotations": _annotations_payload(data),
-    }
-    if data.comparison is not None:
-        c = data.comparison
-        payload["compare"] = {"other": c.other, "changed": c.changed,
-                              "deltas": {k: {"this": finite_or_none(a), "other": finite_or_none(b),
-                                             "delta": finite_or_none(a - b)}
-                                         for k, (a, b) in c.deltas.items()},
-                              "fixed": len(c.fixed), "introduced": int(len(c.introduced))}
-    return payload
-
-
-def _matching_payload(matching: MatchingReport | None) -> dict | None:
-    if matching is None:
-        return None
-    return {"methods": {m: {"error_rate": finite_or_none(r.error_rate),
-                            "positive_error_rate": finite_or_none(r.positive_error_rate),
-                            "negative_error_rate": finite_or_none(r.negative_error_rate),
-                            "errors": r.errors,
-                            "pooled_error_rate": finite_or_none(r.pooled_error_rate),
-                            "thresholds": {s: finite_or_none(v) for s, v in r.thresholds.items()}}
-                for m, r in matching.table.items()},
-            "counts": matching.counts, "notes": matching.notes}
-
-
-def _annotations_payload(data: ReportData) -> dict | None:
-    """Tags per failure, grouped by tag with the human / auto split (None without a db)."""
-    if data.options.db is None:
-        return None
-    from workbench.annotate.summary import group_by_tag, source_split
-
-    return {"db": str(data.options.db), "split": source_split(data.tags),
-            "by_tag": {g.tag: {"events": len(g.event_ids), "human": g.human, "auto": g.auto,
-                               "both": g.both} for g in group_by_tag(data.tags)}}
-
-
-def write_data(data: ReportData, out: Path) -> None:
-    """metrics.json and errors.csv into ``out``."""
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "metrics.json").write_text(json.dumps(metrics_payload(data), indent=1,
-                                                 allow_nan=False) + "\n")
-    write_errors_csv(out / "errors.csv", data.errors)
-
-
-#: Rows of errors.csv made at a time (a row's text depends on that row alone).
-CSV_CHUNK_ROWS = 2000
-
-
-def write_errors_csv(path: Path, table: ErrorTable) -> None:
-    """errors.csv (:func:`workbench.analysis.errors.csv_rows`) written a chunk of rows at a
-    time, so its rows as dicts never all exist at once (the same bytes as
-    :func:`workbench.analysis.errors.write_csv`)."""
-    with open(path, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
-        writer.writeheader()
-        for start in range(0, len(table), CSV_CHUNK_ROWS):
-            writer.writerows(csv_rows(table[start:start + CSV_CHUNK_ROWS]))
+#: Sequences a report's domain check pools at most, per model (:func:`models_record`).
+DOMAIN_CHECK_SEQUENCES = 50
