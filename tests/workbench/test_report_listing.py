@@ -85,6 +85,11 @@ def test_a_capped_page_lists_fewer_rows_and_says_the_rest(world_root, tmp_path, 
     monkeypatch.setattr(listing, "LISTED_PER_CODE", 2)
     assert main([*args, "--out", str(tmp_path / "capped")]) == 0
     out = capsys.readouterr().out
+    # The comparison reads every row back, not the listed ones: against itself, no change.
+    assert main([*args, "--out", str(tmp_path / "compared"), "--compare",
+                 str(tmp_path / "whole")]) == 0
+    compare = json.loads((tmp_path / "compared" / "metrics.json").read_text())["compare"]
+    assert compare["changed"] is False and compare["introduced"] == 0
     whole, capped = tmp_path / "whole", tmp_path / "capped"
     assert (whole / "errors.csv").read_bytes() == (capped / "errors.csv").read_bytes()
     metrics = [json.loads((d / "metrics.json").read_text()) for d in (whole, capped)]
