@@ -161,7 +161,7 @@ def test_ray_batch_gives_the_serial_commands_outputs(world_root, serial, ray_ins
     assert report_metrics["sequences"] == list(WORLD_SEQS)
     # The report merged from the Ray tasks' partials is the report command's, number for number.
     assert sorted(p.name for p in (out / "partials").iterdir()) == \
-        sorted(f"{n}.{x}" for n in WORLD_SEQS for x in ("json", "npz"))
+        sorted(f"{n}.{x}" for n in WORLD_SEQS for x in ("json", "npz", "csv"))
     from workbench.report.cli import main as report_main
 
     assert report_main(["--data", str(world_root), "--out", str(tmp_path / "serial_report")]) == 0
