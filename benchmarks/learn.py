@@ -46,6 +46,12 @@ SUMMARY = [
      ("speed", "frames_per_s", "learned"), "{:,.0f} frames/s"),
     ("the same weights on torch", ("speed", "frames_per_s", "learned on torch"),
      "{:,.0f} frames/s"),
+    ("sample model (learned_car_sim.npz, geometry + BEV + frontal view): end2end training "
+     "step, 4 windows", ("sample", "training_step_ms"), "{:.1f} ms"),
+    ("sample model: network inference on the sample", ("sample", "inference_ms_per_frame"),
+     "{:.3f} ms per frame"),
+    ("sample model: tracking the sample (3 sequences)", ("sample", "frames_per_s"),
+     "{:,.0f} frames/s"),
 ]
 #: The cross-validation runs of docs/experiments.md's table (their cv.json and config.json; the
 #: fold models are not kept): end2end as shipped (detection-weighted task loss), end2end with
