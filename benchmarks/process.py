@@ -14,7 +14,15 @@ both; the figures are the medians over rounds of
 - frames per second net of interpreter start-up: frames / (wall - the wall time of
   ``python -c pass``, measured in the same rounds);
 
-and the result files of the two trees are compared byte for byte (``identical``).
+and the result files are compared byte for byte: this tree's against the ``--against`` tree's
+(``identical``: false where the tracker's output changed on purpose between the two, e.g. the
+output smoothing added after ``fd6b775``), and this tree's default run against one with the
+compiled BEV-IoU kernel on from the first pair (``identical_with_kernel``: the accelerator
+decision never changes a byte).
+
+Both trees' packages are byte-compiled first (``compileall``, as an installation does), so
+neither run compiles modules from source, even where ``PYTHONDONTWRITEBYTECODE`` is set (this
+machine's environment sets it: about 70 ms of every run would otherwise be compiling 33 modules).
 
 ``--against`` is a git revision of this checkout (default ``fd6b775``, the code when the
 fixed-cost issue was filed: the compiled kernel loaded for any batch of 20,000 pairs, BLAS
@@ -63,9 +71,16 @@ def _run(argv: list[str], cwd: Path) -> dict:
             "peak_rss_mb": usage.ru_maxrss / 1024}
 
 
-def _track(tree: Path, data: Path, out: Path) -> dict:
-    return _run([sys.executable, "-m", "tracker.track", "--data", str(data), "--dets",
+def _track(tree: Path, data: Path, out: Path, kernel_always: bool = False) -> dict:
+    start = ["-c", _KERNEL_ALWAYS] if kernel_always else ["-m", "tracker.track"]
+    return _run([sys.executable, *start, "--data", str(data), "--dets",
                  str(data / "detections" / "pointrcnn" / "Car"), "--out", str(out)], tree)
+
+
+#: ``python -m tracker.track`` with the compiled kernel on every batch (where numba is installed).
+_KERNEL_ALWAYS = ("import runpy, sys, tracker.geometry as g; g.KERNEL_MIN_PAIRS = 0; "
+                  "sys.argv[0] = 'tracker.track'; runpy.run_module('tracker.track', "
+                  "run_name='__main__')")
 
 
 def _same_files(a: Path, b: Path) -> bool:
@@ -97,6 +112,9 @@ def measure(args) -> dict:
             subprocess.run(["git", "worktree", "add", "--detach", "-q", str(trees["base"]),
                             against], cwd=_cli.REPO, check=True)
         try:
+            for tree in trees.values():
+                subprocess.run([sys.executable, "-m", "compileall", "-q", "tracker"],
+                               cwd=tree, check=True, stdout=subprocess.DEVNULL)
             runs: dict[str, list[dict]] = {k: [] for k in trees}
             startup = []
             identical = True
@@ -109,13 +127,16 @@ def measure(args) -> dict:
                 startup.append(_run([sys.executable, "-c", "pass"], _cli.REPO)["wall_s"])
                 if against is not None:
                     identical &= _same_files(tmp / f"this-{r}", tmp / f"base-{r}")
+            _cli.progress("this tree, compiled kernel on every batch")
+            _track(trees["this"], data, tmp / "kernel", kernel_always=True)
+            with_kernel = _same_files(tmp / "this-0", tmp / "kernel")
         finally:
             if against is not None:
                 subprocess.run(["git", "worktree", "remove", "--force", str(trees["base"])],
                                cwd=_cli.REPO, check=False)
     python_s = statistics.median(startup)
     figures: dict = {"frames": frames, "rounds": args.rounds, "against": against,
-                     "python_startup_s": python_s}
+                     "python_startup_s": python_s, "identical_with_kernel": with_kernel}
     for key, rows in runs.items():
         wall = _median(rows, "wall_s")
         figures[key] = {"wall_s": wall, "cpu_s": _median(rows, "cpu_s"),
@@ -140,6 +161,8 @@ def table(f: dict) -> list[str]:
             name = key if key == "this" else f["against"]
             lines.append(f"{name:<10}{r['wall_s']:>9.3f}{r['cpu_s']:>9.3f}"
                          f"{r['peak_rss_mb']:>9.0f}{r['frames_per_s_net']:>14,.0f}")
+    lines.append("result files with the compiled kernel on every batch: "
+                 f"{'identical' if f.get('identical_with_kernel') else 'DIFFER'}")
     if "paired" in f:
         p = f["paired"]
         lines.append(f"paired this/{f['against']}: wall {p['wall_ratio']:.3f}x, CPU "
