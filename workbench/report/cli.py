@@ -140,10 +140,12 @@ def _resolve(args: argparse.Namespace):
     if dets is None and args.results is None:
         raise DataError(f"no detections of {cls} under {root / 'detections'}: pass --dets DIR "
                         f"or --results DIR")
-    if args.results is None:
+    if args.results is None and args.partials is None:
         from tracker.sequence import Sequence
 
-        # A run with no detection of its class would report every object missed.
+        # A run with no detection of its class would report every object missed. (Not in the
+        # reduce step: its map step checked, and reading every sequence's detections again
+        # would cost the merge about 10 ms a sequence.)
         check_class_present({name: Sequence(root, name, dets).detections for name in seqs},
                             cls, dets)
     if args.gallery < 0:

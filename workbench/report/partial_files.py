@@ -2,8 +2,11 @@
 pickle-free, and what the gallery reads back of them.
 
 ``NAME.npz`` holds the arrays (the error rows' columns, the tracks' and detections' boxes, the
-CLEAR MOT term arrays), ``NAME.json`` everything else, written last, so a partial with its JSON
-is whole (:func:`write_partial`, :func:`read_partial`); a partials folder holds partials only
+CLEAR MOT term arrays), packed: one flat member per dtype and an index (``__index__``, JSON
+text: each array's member, offset and shape), because a member costs about 0.15 ms to read
+whatever its size and a partial has some 200 arrays (:func:`pack_arrays`, :func:`unpack_arrays`;
+a partial written before the packing, one member per array, reads as well). ``NAME.json`` holds
+everything else, written last, so a partial with its JSON is whole (:func:`write_partial`, :func:`read_partial`); a partials folder holds partials only
 (:func:`check_partials_folder`). :func:`gallery_sources` reads back only the boxes of the
 sequences whose errors the gallery shows. The partial itself and its merge:
 :mod:`workbench.report.partial`.
@@ -39,6 +42,46 @@ from workbench.report.partial import (
 
 
 # ------------------------------------------------------------------------------ files
+_INDEX = "__index__"
+
+
+def pack_arrays(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """npz members of ``arrays``: their values concatenated flat, one member per dtype, and the
+    index that takes them apart again (module docstring)."""
+    groups: dict[str, list[np.ndarray]] = {}       # dtype -> its arrays, flat
+    sizes: dict[str, int] = {}
+    index: dict[str, list] = {}
+    for key, value in arrays.items():
+        value = np.asarray(value)
+        kind = value.dtype.str
+        member = f"dtype{list(groups).index(kind) if kind in groups else len(groups)}"
+        index[key] = [member, sizes.get(kind, 0), list(value.shape)]
+        groups.setdefault(kind, []).append(value.reshape(-1))
+        sizes[kind] = sizes.get(kind, 0) + value.size
+    members = {f"dtype{i}": np.concatenate(parts) for i, parts in enumerate(groups.values())}
+    members[_INDEX] = np.array(json.dumps(index))
+    return members
+
+
+def unpack_arrays(z, wanted=lambda key: True) -> dict[str, np.ndarray]:
+    """The arrays of an open npz ``z`` whose key ``wanted`` accepts: each a copy (so a kept
+    array does not hold the whole member), as written; a partial of one member per array
+    (written before the packing) the same."""
+    if _INDEX not in z.files:
+        return {k: z[k] for k in z.files if wanted(k)}
+    index = json.loads(str(z[_INDEX]))
+    members: dict[str, np.ndarray] = {}
+    out = {}
+    for key, (member, offset, shape) in index.items():
+        if not wanted(key):
+            continue
+        if member not in members:
+            members[member] = z[member]
+        size = int(np.prod(shape, dtype=np.int64))
+        out[key] = members[member][offset:offset + size].reshape(shape).copy()
+    return out
+
+
 def _boxes_arrays(prefix: str, boxes: BoxesCam) -> dict[str, np.ndarray]:
     return {f"{prefix}.{f.name}": getattr(boxes, f.name) for f in fields(BoxesCam)}
 
@@ -142,7 +185,7 @@ def write_partial(folder: Path, partial: SequencePartial) -> None:
     tmp = temporary_path(target)
     try:
         with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
+            np.savez(f, **pack_arrays(arrays))
         os.replace(tmp, target)
     finally:
         tmp.unlink(missing_ok=True)
@@ -178,7 +221,7 @@ def read_partial(folder: Path, name: str, boxes: bool = True) -> SequencePartial
     r = json.loads(path.read_text())
     skipped = () if boxes else ("tracks.", "detections.")
     with np.load(folder / f"{name}.npz", allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files if not (skipped and k.startswith(skipped))}
+        arrays = unpack_arrays(z, lambda k: not (skipped and k.startswith(skipped)))
     histograms = []
     for cname in r["histograms"]:
         key = f"hist.{cname}"
@@ -241,7 +284,7 @@ def read_error_table(folder: Path, name: str) -> ErrorTable:
     disk): what errors.csv and the comparison stream, one sequence at a time."""
     prefixes = ("records.", "conditions.", "removed_by.", "errors.")
     with np.load(Path(folder) / f"{name}.npz", allow_pickle=False) as z:
-        return _table({k: z[k] for k in z.files if k.startswith(prefixes)})
+        return _table(unpack_arrays(z, lambda k: k.startswith(prefixes)))
 
 
 def gallery_sources(data, names: set[str]) -> dict[str, GallerySource]:
@@ -254,7 +297,8 @@ def gallery_sources(data, names: set[str]) -> dict[str, GallerySource]:
     out = {}
     for name in sorted(names):
         with np.load(Path(data.partials) / f"{name}.npz", allow_pickle=False) as z:
-            tracks, detections = _boxes(z, "tracks"), _boxes(z, "detections")
+            arrays = unpack_arrays(z, lambda k: k.startswith(("tracks.", "detections.")))
+        tracks, detections = _boxes(arrays, "tracks"), _boxes(arrays, "detections")
         out[name] = GallerySource(GalleryRun(Sequence(o.root, name, detections=o.dets), o.cls,
                                              tracks, detections))
     return out
