@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tracker.learn.matching import best_threshold, leave_one_out_errors
+from tracker.learn.matching import best_threshold, leave_one_out_errors, leave_one_out_thresholds
 
 
 def test_a_score_offset_per_sequence_misfires_left_out_but_not_pooled():
@@ -74,3 +74,34 @@ def test_pooled_leave_one_out_equals_the_direct_one():
         assert (result.positive_errors, result.negative_errors) == _direct(scores, positive), \
             trial
         assert result.pairs == sum(len(v) for v in scores.values())
+
+
+def test_left_out_thresholds_are_the_others_best_to_the_bit():
+    """Many sequences over a shared pool of coarse scores (ties, scores only one sequence has,
+    ranges longer than a block of tracker.rangemin): each threshold is exactly best_threshold
+    of the other sequences' pairs."""
+    rng = np.random.default_rng(5)
+    for trial in range(12):
+        n_seq = int(rng.integers(2, 30))
+        scores, positive = {}, {}
+        for i in range(n_seq):
+            n = int(rng.integers(0, 300))
+            values = np.round(rng.normal(size=n) * 3, int(rng.integers(0, 3)))
+            scores[f"{i:04d}"] = values + (rng.normal() if trial % 2 else 0.0)
+            positive[f"{i:04d}"] = rng.random(n) < 1 / (1 + np.exp(-values))
+        names = [n for n in scores if len(scores[n])]
+        if len(names) < 2:
+            continue
+        got = leave_one_out_thresholds(scores, positive)
+        assert list(got) == names
+        for name in names:
+            others = [n for n in names if n != name]
+            want = best_threshold(np.concatenate([scores[n] for n in others]),
+                                  np.concatenate([positive[n] for n in others]))
+            assert got[name] == want, (trial, name)
+
+
+def test_one_sequence_with_pairs_cannot_be_left_out():
+    with pytest.raises(ValueError, match="at least two sequences"):
+        leave_one_out_thresholds({"A": np.array([1.0]), "B": np.zeros(0)},
+                                 {"A": np.array([True]), "B": np.zeros(0, bool)})

@@ -203,44 +203,106 @@ class MatchingResult:
 
 def leave_one_out_errors(scores: dict[str, np.ndarray], positive: dict[str, np.ndarray]
                          ) -> MatchingResult:
-    """Each sequence scored with the threshold that is best on the other sequences.
-
-    The other sequences' counts per distinct score are all sequences' counts less the
-    sequence's own (integer counts, exact), so the pooled scores are sorted once, not once per
-    sequence; each sequence still takes a few passes over the pooled distinct scores (S x U
-    work for S sequences and U distinct scores: quadratic in S, with a small constant). The
-    same thresholds as :func:`best_threshold` of the other sequences' pairs."""
+    """Each sequence scored with the threshold that is best on the other sequences
+    (:func:`leave_one_out_thresholds`)."""
     names = [n for n in scores if len(scores[n])]
-    errors = pos_errors = neg_errors = pairs = positives = 0
-    if len(names) == 1:
-        raise ValueError("the matching evaluation needs pairs in at least two sequences "
-                         "(thresholds are chosen on the other sequences)")
-    if names:
-        values, inverse = np.unique(np.concatenate([scores[n] for n in names]),
-                                    return_inverse=True)
-        truth_all = np.concatenate([positive[n] for n in names])
-        pos = np.bincount(inverse, weights=truth_all.astype(float), minlength=len(values))
-        neg = np.bincount(inverse, weights=(~truth_all).astype(float), minlength=len(values))
-        start = 0
+    pos_errors = neg_errors = pairs = positives = 0
+    chosen = leave_one_out_thresholds({n: scores[n] for n in names},
+                                      {n: positive[n] for n in names})
     for name in names:
-        rows = inverse[start:start + len(scores[name])]
-        start += len(scores[name])
         truth = positive[name]
-        own_pos = np.bincount(rows, weights=truth.astype(float), minlength=len(values))
-        own_neg = np.bincount(rows, weights=(~truth).astype(float), minlength=len(values))
-        threshold = _threshold_of_counts(values, pos - own_pos, neg - own_neg)
-        same = scores[name] > threshold
+        same = scores[name] > chosen[name]
         pos_errors += int((~same & truth).sum())
         neg_errors += int((same & ~truth).sum())
         pairs += len(truth)
         positives += int(truth.sum())
-    errors = pos_errors + neg_errors
     thresholds = {n: best_threshold(scores[n], positive[n]) for n in names}
     pooled = 0
     if names:       # one threshold for all pairs: the pooled counts' best
-        same = values[inverse] > _threshold_of_counts(values, pos, neg)
-        pooled = int((same != truth_all).sum())
-    return MatchingResult(errors, pos_errors, neg_errors, pairs, positives, thresholds, pooled)
+        truth_all = np.concatenate([positive[n] for n in names])
+        every = np.concatenate([scores[n] for n in names])
+        pooled = int(((every > best_threshold(every, truth_all)) != truth_all).sum())
+    return MatchingResult(pos_errors + neg_errors, pos_errors, neg_errors, pairs, positives,
+                          thresholds, pooled)
+
+
+def leave_one_out_thresholds(scores: dict[str, np.ndarray], positive: dict[str, np.ndarray]
+                             ) -> dict[str, float]:
+    """Sequence -> :func:`best_threshold` of the *other* sequences' pairs, for every sequence
+    with pairs (ValueError when only one has any), without sorting or scanning the others'
+    pairs once per sequence.
+
+    Over the pooled distinct scores (sorted once), a split j (scores below position j
+    predicted different) makes E(j) errors on all pairs, and a sequence's own pairs make
+    e(j) of them, a step function that changes only at the sequence's own scores; the others'
+    errors are E(j) - e(j). Between two of its own scores e is constant, so the others' best
+    split there is the leftmost minimum of E over that range of positions
+    (:func:`tracker.rangemin.range_argmin`, all ranges of all sequences at once). Ties go to
+    the leftmost split, as in :func:`best_threshold`, and a score only the sequence itself has
+    is left out when the threshold is placed midway between the others' neighbouring scores:
+    the same thresholds, to the bit. Time about O(P log P) for P pairs in all (a scan per
+    sequence: O(S x P) for S sequences)."""
+    from tracker.rangemin import range_argmin
+
+    names = [n for n in scores if len(scores[n])]
+    if len(names) == 1:
+        raise ValueError("the matching evaluation needs pairs in at least two sequences "
+                         "(thresholds are chosen on the other sequences)")
+    if not names:
+        return {}
+    values, inverse = np.unique(np.concatenate([scores[n] for n in names]), return_inverse=True)
+    inverse = inverse.reshape(-1)
+    truth_all = np.concatenate([positive[n] for n in names]).astype(bool)
+    pos = np.bincount(inverse, weights=truth_all, minlength=len(values))
+    neg = np.bincount(inverse, weights=~truth_all, minlength=len(values))
+    # E(j), j = 0 .. U: positives below the split plus negatives at or above it.
+    errors = np.concatenate([[0.0], np.cumsum(pos)]) + \
+        (neg.sum() - np.concatenate([[0.0], np.cumsum(neg)]))
+    own, offsets, start = [], [0], 0
+    for name in names:               # each sequence's distinct scores and its counts at each
+        rows = inverse[start:start + len(scores[name])]
+        start += len(scores[name])
+        at, where = np.unique(rows, return_inverse=True)
+        truth = positive[name].astype(bool)
+        own.append((at, np.bincount(where.reshape(-1), weights=truth, minlength=len(at)),
+                    np.bincount(where.reshape(-1), weights=~truth, minlength=len(at))))
+        offsets.append(offsets[-1] + len(at) + 1)
+    # Ranges of splits between a sequence's own scores: [0, u1], [u1 + 1, u2], ..., [um + 1, U].
+    lo = np.concatenate([np.concatenate([[0], at + 1]) for at, _, _ in own])
+    hi = np.concatenate([np.concatenate([at, [len(values)]]) for at, _, _ in own])
+    best = range_argmin(errors, lo, hi)
+    out = {}
+    for i, (name, (at, own_pos, own_neg)) in enumerate(zip(names, own, strict=True)):
+        split = best[offsets[i]:offsets[i + 1]]
+        # e on each range: own positives below it plus own negatives from it on.
+        e = np.concatenate([[0.0], np.cumsum(own_pos)]) + \
+            (own_neg.sum() - np.concatenate([[0.0], np.cumsum(own_neg)]))
+        j = int(split[int(np.argmin(errors[split] - e))])      # leftmost of the leftmost
+        only_own = at[(pos[at] + neg[at]) == (own_pos + own_neg)]   # no other pair there
+        out[name] = _threshold_at_split(values, j, only_own)
+    return out
+
+
+def _threshold_at_split(values: np.ndarray, j: int, left_out: np.ndarray) -> float:
+    """:func:`_threshold_of_counts`' threshold for split ``j`` of ``values`` (scores below
+    position j predicted different) when the positions ``left_out`` (sorted) have no pairs:
+    midway between the nearest kept scores below and from j on, or 1 beyond the kept ones."""
+    def kept(i: int, step: int) -> int | None:
+        k = int(np.searchsorted(left_out, i))
+        if step < 0:
+            k = int(np.searchsorted(left_out, i, side="right")) - 1
+        while 0 <= i < len(values) and 0 <= k < len(left_out) and left_out[k] == i:
+            i, k = i + step, k + step
+        return i if 0 <= i < len(values) else None
+
+    below, above = kept(j - 1, -1), kept(j, 1)
+    if below is None and above is None:
+        return 0.0
+    if below is None:
+        return float(values[above]) - 1.0
+    if above is None:
+        return float(values[below]) + 1.0
+    return float((values[below] + values[above]) / 2)
 
 
 def sequence_scores(seq: LabelledSequence, gate: GraphConfig,

@@ -5,11 +5,11 @@ pickle-free, and what the gallery reads back of them.
 CLEAR MOT term arrays), packed: one flat member per dtype and an index (``__index__``, JSON
 text: each array's member, offset and shape), because a member costs about 0.15 ms to read
 whatever its size and a partial has some 200 arrays (:func:`pack_arrays`, :func:`unpack_arrays`;
-a partial written before the packing, one member per array, reads as well). ``NAME.json`` holds
-everything else, written last, so a partial with its JSON is whole (:func:`write_partial`, :func:`read_partial`); a partials folder holds partials only
-(:func:`check_partials_folder`). :func:`gallery_sources` reads back only the boxes of the
-sequences whose errors the gallery shows. The partial itself and its merge:
-:mod:`workbench.report.partial`.
+a partial written before the packing, one member per array, reads as well). ``NAME.json``
+holds everything else, written last, so a partial with its JSON is whole (:func:`write_partial`,
+:func:`read_partial`); a partials folder holds partials only (:func:`check_partials_folder`).
+:func:`gallery_sources` reads back only the boxes of the sequences whose errors the gallery
+shows. The partial itself and its merge: :mod:`workbench.report.partial`.
 """
 
 from __future__ import annotations
@@ -39,7 +39,6 @@ from workbench.report.partial import (
     MatchingPart,
     SequencePartial,
 )
-
 
 # ------------------------------------------------------------------------------ files
 _INDEX = "__index__"
