@@ -71,8 +71,10 @@ class CandidatePairs:
         return len(self.src)
 
 
-def candidate_pairs(seq: LabelledSequence, gate: GraphConfig) -> CandidatePairs:
-    """The candidate pairs of ``seq`` under ``gate`` (its max_gap is set to 1)."""
+def candidate_pairs(seq: LabelledSequence, gate: GraphConfig, bev: bool = True
+                    ) -> CandidatePairs:
+    """The candidate pairs of ``seq`` under ``gate`` (its max_gap is set to 1); ``bev`` False:
+    no BEV pair cells in the links' inputs (a match net without the BEV branch)."""
     rows = np.flatnonzero((seq.gt_id >= 0) & ~seq.neutral)
     poses = seq.sensors.T_world_from_cam
     graph = build_graph(seq.detections[rows], replace(gate, max_gap=1), poses)
@@ -80,7 +82,7 @@ def candidate_pairs(seq: LabelledSequence, gate: GraphConfig) -> CandidatePairs:
     return CandidatePairs(
         sequence=seq.name, src=src, dst=dst, positive=seq.gt_id[src] == seq.gt_id[dst],
         graph=graph, detections=seq.inputs.take(rows),
-        links=link_inputs(graph, link_features(graph), poses))
+        links=link_inputs(graph, link_features(graph), poses, bev))
 
 
 def classic_scores(seq: LabelledSequence, pairs: CandidatePairs) -> dict[str, np.ndarray]:
@@ -307,10 +309,11 @@ def _threshold_at_split(values: np.ndarray, j: int, left_out: np.ndarray) -> flo
 
 def sequence_scores(seq: LabelledSequence, gate: GraphConfig,
                     net_scores: Callable[[LabelledSequence, CandidatePairs], np.ndarray] | None
-                    = None) -> tuple[dict[str, np.ndarray], np.ndarray]:
+                    = None, bev: bool = True) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """One sequence's part of the table: (method -> (P,) scores, (P,) positive) of its
-    candidate pairs under ``gate`` (``net_scores`` as :func:`matching_table`)."""
-    pairs = candidate_pairs(seq, gate)
+    candidate pairs under ``gate`` (``net_scores`` as :func:`matching_table`; ``bev`` as
+    :func:`candidate_pairs`)."""
+    pairs = candidate_pairs(seq, gate, bev)
     scores = classic_scores(seq, pairs)
     if net_scores is not None:
         scores = {"match_net": net_scores(seq, pairs), **scores}

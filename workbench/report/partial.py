@@ -281,7 +281,11 @@ def _matching_part(analysis: SequenceAnalysis, dets: Path, crop_px: int | None
         return MatchingPart({}, np.zeros(0, bool), 0,
                             crop_px is not None and run.sequence.sensors["image_02"], learned,
                             trained_on)
-    [seq] = load_sequences(run.sequence.root, dets, [run.sequence.name], run.cls, crop_px)
+    # Only the inputs the match net reads (the shipped KITTI model: geometry alone; the
+    # classic affinities need boxes and crops): the grids cost ~0.1 s a sequence.
+    branches = set(model.config.branches) if learned else set()
+    [seq] = load_sequences(run.sequence.root, dets, [run.sequence.name], run.cls, crop_px,
+                           bev="bev" in branches, frontal="frontal" in branches)
     gate = run.config.graph if run.config is not None else GraphConfig()
 
     def net_scores(s, pairs) -> np.ndarray:
@@ -289,7 +293,8 @@ def _matching_part(analysis: SequenceAnalysis, dets: Path, crop_px: int | None
             return np.zeros(0)
         return model.link_theta(pairs.detections, pairs.links).astype(np.float64)
 
-    scores, positive = sequence_scores(seq, gate, net_scores if learned else None)
+    scores, positive = sequence_scores(seq, gate, net_scores if learned else None,
+                                       bev="bev" in branches)
     return MatchingPart(scores, positive, true_detections(seq), seq.has_images, learned,
                         trained_on)
 
