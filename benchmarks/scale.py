@@ -2,6 +2,7 @@
 
     python -m benchmarks.scale [--data ../shared/kitti] [--price 0.05]
         [--workers 1,2,16,64,256,1024] [--no-replay] [--no-report] [--no-ray]
+        [--reduce-counts 100,400]
         [--json | --out FILE]
 
 Measured on this machine (each figure from the function the batch's executors run,
@@ -17,17 +18,25 @@ imports are counted once, apart):
 - ``replay`` tasks of those 10 (detections only: no LIDAR or images here) and of one sample
   sequence (LIDAR + image per frame; its time, input and recording bytes per frame are scaled
   to the mean KITTI sequence length): the full-sensor replay is what moves bytes;
+- ``report`` tasks of the 10 labelled sequences with detections: the map step of the report
+  (the sequence's partial, :mod:`workbench.report.partial`), its time and bytes;
 - the serial part (Amdahl), which stays on the driver however many workers there are:
-  combining the per-sequence counts into the combined metrics (per sequence) and the report
-  over the 10 sequences (per frame; in a fresh process, with its peak memory);
+  combining the per-sequence counts into the combined metrics, and the report's reduce step
+  (``python -m workbench.report --partials``: merge, figures, gallery, page, in a fresh
+  process) over the 10 partials renamed to ``--reduce-counts`` sequences (default 100 and 400):
+  its fixed part and its growth per sequence (the line through the two), wall time and peak
+  memory;
 - Ray's start-up and its per-task cost at the driver (a local instance; no-op tasks submitted
   and collected as the batch does, at most N in flight).
 
-Model, per workload: ``wall(M, N) = start-up + M * t_task / N + M * (t_driver + t_serial)``,
-with t_serial the combined evaluation and the report per sequence; speed-up against N = 1;
-bytes moved = M * (bytes read + bytes written + bytes to the driver); cost = N workers held for
-the whole wall time (they idle through the serial tail unless released) at ``--price`` dollars
-per vCPU-hour (default 0.05, about an on-demand cloud vCPU; an assumption, change it). The
+Model, per workload (``--do track``; ``track,report``; and with the replay, detections only or
+with sensors, all three steps): ``wall(M, N) = Ray start-up + M * t_tasks / N + serial(M)``,
+``serial(M) = M * (t_combine + t_ray) + reduce_fixed + M * reduce_per_sequence`` (the reduce
+only with the report; it starts when the last task is done, as in ``workbench.batch``);
+speed-up against N = 1; bytes moved = M * (bytes read + bytes written + bytes to the driver);
+cost = N workers held for the whole wall time (they idle through the serial tail unless
+released) at ``--price`` dollars per vCPU-hour (default 0.05, about an on-demand cloud vCPU;
+an assumption, change it). The
 machine is shared: its load average is recorded with the figures.
 """
 
@@ -54,9 +63,12 @@ SUMMARY = [
      ("workloads", "+ replay with sensors", "task_s"), "{:.1f} s"),
     ("bytes it moves (LIDAR and images in, the recording out)",
      ("workloads", "+ replay with sensors", "mb"), "{:,.0f} MB"),
-    ("the report, serial on the driver, per sequence", ("serial", "report_s_per_sequence"),
-     "{:.2f} s"),
-    ("the report's memory per sequence", ("serial", "report_mb_per_sequence"), "{:.0f} MB"),
+    ("the report's map step (a task), per KITTI-length sequence",
+     ("serial", "report_map_s_per_sequence"), "{:.2f} s"),
+    ("the report's reduce step on the driver, per sequence", ("serial", "reduce_s_per_sequence"),
+     "{:.3f} s"),
+    ("the reduce step's memory per sequence", ("serial", "reduce_mb_per_sequence"),
+     "{:.2f} MB"),
     ("Ray: start-up of a local instance", ("ray", "startup_s"), "{:.1f} s"),
     ("Ray: driver cost per task", ("ray", "task_ms"), "{:.2f} ms"),
     ("100,000 sequences tracked + evaluated: CPU-hours", (
@@ -71,12 +83,18 @@ SUMMARY = [
     ("100,000 full-sensor replays on 1,024 workers: storage throughput", (
         "extrapolated", "+ replay with sensors", "100000 sequences, 1024 workers",
         "io_bytes_per_s"), "bytes/s"),
-    ("the same: speed-up (the report serial on the driver)", (
+    ("100,000 sequences tracked and reported (map-reduce) on 64 workers: wall", (
+        "extrapolated", "+ report (map-reduce)", "100000 sequences, 64 workers", "wall_s"),
+     "hours"),
+    ("the same: of it the reduce step on the driver", (
+        "extrapolated", "+ report (map-reduce)", "100000 sequences, 64 workers", "reduce_s"),
+     "hours"),
+    ("the same: the reduce step's peak memory", (
+        "extrapolated", "+ report (map-reduce)", "100000 sequences, 64 workers",
+        "reduce_peak_rss_mb"), "{:,.0f} MB"),
+    ("100,000 full-sensor replays and reports on 1,024 workers: speed-up", (
         "extrapolated", "+ replay with sensors", "100000 sequences, 1024 workers", "speed_up"),
-     "{:.1f}x"),
-    ("the same: speed-up with the report's analysis in the tasks", (
-        "extrapolated", "+ replay with sensors", "100000 sequences, 1024 workers",
-        "distributed_speed_up"), "{:.0f}x"),
+     "{:.0f}x"),
 ]
 
 
@@ -89,9 +107,9 @@ def folder_bytes(folder: Path) -> int:
         if folder.is_dir() else 0
 
 
-def measure_tasks(data: Path, tmp: Path, replay: bool) -> dict:
+def measure_tasks(data: Path, tmp: Path, replay: bool, report: bool) -> dict:
     from tracker.sequence import KITTI_TRAIN_FRAMES
-    from workbench.batch.tasks import TaskSpec, run_task
+    from workbench.batch.tasks import PARTIALS_DIR, TaskSpec, run_task
 
     real = data / "detections" / "pointrcnn" / "Car"
     dets = tmp / "dets"
@@ -120,6 +138,21 @@ def measure_tasks(data: Path, tmp: Path, replay: bool) -> dict:
                      "written": result.output_bytes, "read": read,
                      "to_driver": len(pickle.dumps(result)), "counts": result.counts})
     out = {"track": rows}
+    if report:
+        labelled = [r for r in rows if not r["empty"] and
+                    (data / "training" / "label_02" / f"{r['name']}.txt").is_file()]
+        run_task(spec("report", labelled[0]["name"], tmp / "warm"))
+        reports = []
+        for row in labelled:
+            result = run_task(spec("report", row["name"], tmp / "out"))
+            assert result.ok, result.message
+            written = sum(f.stat().st_size for f in (tmp / "out" / PARTIALS_DIR).glob(
+                f"{row['name']}.*"))
+            reports.append({"name": row["name"], "frames": row["frames"],
+                            "seconds": result.seconds, "written": written,
+                            "to_driver": len(pickle.dumps(result))})
+        out["report"] = reports
+        out["partials"] = str(tmp / "out" / PARTIALS_DIR)
     if replay:
         run_task(spec("replay", names[0], tmp / "warm"))
         replays = []
@@ -158,14 +191,27 @@ def measure_combine(rows: list[dict]) -> float:
     return (time.perf_counter() - start) / repeat / len(counts)
 
 
-def measure_report(data: Path, tmp: Path) -> tuple[float, float, int]:
-    """(wall s, peak RSS MB, frames) of the report over the labelled train sequences."""
-    from benchmarks.report import run_report
-    from tracker.sequence import KITTI_TRAIN_FRAMES
+def measure_reduce(data: Path, tmp: Path, partials: Path, base: list[str], counts: list[int]
+                   ) -> dict:
+    """The reduce step (fresh process) over each of ``counts`` sequences: the partials of
+    ``base`` renamed in turn, a data root of as many sequences (benchmarks.report's fleet)."""
+    from benchmarks.report import renamed_partials, replicate, run_report
 
-    labelled = sorted(p.stem for p in (data / "training" / "label_02").glob("*.txt"))
-    wall, rss_mb, _ = run_report(["--data", str(data)], tmp / "report")
-    return wall, rss_mb, sum(KITTI_TRAIN_FRAMES[n] for n in labelled)
+    dets = data / "detections" / "pointrcnn" / "Car"
+    names = replicate(data, dets, tmp / "fleet", base, max(counts))
+    rows = {}
+    for m in counts:
+        folder = tmp / f"partials_{m}"
+        renamed_partials(partials, base, folder, m)
+        _cli.progress(f"the reduce step over {m} sequences")
+        wall, rss, _ = run_report(["--data", str(tmp / "fleet"), "--seqs", ",".join(names[:m]),
+                                   "--partials", str(folder)], tmp / f"report_{m}")
+        rows[str(m)] = {"wall_s": wall, "peak_rss_mb": rss}
+    (a, b), (ma, mb) = (rows[str(m)] for m in counts[-2:]), counts[-2:]
+    slope_s = (b["wall_s"] - a["wall_s"]) / (mb - ma)
+    slope_mb = (b["peak_rss_mb"] - a["peak_rss_mb"]) / (mb - ma)
+    return {"rows": rows, "s_per_sequence": slope_s, "fixed_s": a["wall_s"] - slope_s * ma,
+            "mb_per_sequence": slope_mb, "fixed_mb": a["peak_rss_mb"] - slope_mb * ma}
 
 
 def measure_ray(workers: int = 2, tasks: int = 400) -> tuple[float, float]:
@@ -206,50 +252,46 @@ def hours(seconds: float) -> str:
     return f"{seconds / 3600:.1f} h"
 
 
-def extrapolate(workloads: dict, combine_s: float, report_s: float, ray_startup: float,
+def extrapolate(workloads: dict, combine_s: float, reduce: dict | None, ray_startup: float,
                 ray_task_s: float, workers: list[int], price: float) -> dict:
-    """Per workload, per M sequences and N workers: wall = Ray start-up + parallel (M x task /
-    N) + serial (M x (combined evaluation + report + Ray's driver cost per task)); the
-    ``distributed_*`` fields: the same with the report's per-sequence analysis run inside
-    the tasks (only its combination serial)."""
+    """Per workload, per M sequences and N workers (module docstring's model)."""
     out = {}
     for label, w in workloads.items():
         rows = {}
         for m in (1000, 100_000):
-            base = base_distributed = None
+            base = None
             for n in workers:
                 parallel = m * w["task_s"] / n
-                serial = m * (combine_s + report_s + ray_task_s)
-                wall = ray_startup + parallel + serial
+                serial = m * (combine_s + ray_task_s)
+                reduce_s = reduce_mb = 0.0
+                if w["report"] and reduce is not None:
+                    reduce_s = reduce["fixed_s"] + m * reduce["s_per_sequence"]
+                    reduce_mb = reduce["fixed_mb"] + m * reduce["mb_per_sequence"]
+                wall = ray_startup + parallel + serial + reduce_s
                 base = base or wall
-                distributed = (ray_startup + m * (w["task_s"] + report_s) / n
-                               + m * (combine_s + ray_task_s))
-                base_distributed = base_distributed or distributed
                 cpu_h = n * wall / 3600
                 rows[f"{m} sequences, {n} workers"] = {
-                             "sequences": m, "workers": n, "wall_s": wall,
-                             "parallel_s": parallel, "serial_s": serial,
-                             "speed_up": base / wall, "efficiency": base / wall / n,
-                             "cpu_hours": cpu_h, "cost_usd": cpu_h * price,
-                             "moved_bytes": m * w["bytes"],
-                             "io_bytes_per_s": m * w["bytes"] / parallel,
-                             "distributed_wall_s": distributed,
-                             "distributed_speed_up": base_distributed / distributed}
+                    "sequences": m, "workers": n, "wall_s": wall, "parallel_s": parallel,
+                    "serial_s": serial + reduce_s, "reduce_s": reduce_s,
+                    "reduce_peak_rss_mb": reduce_mb, "speed_up": base / wall,
+                    "efficiency": base / wall / n, "cpu_hours": cpu_h, "cost_usd": cpu_h * price,
+                    "moved_bytes": m * w["bytes"], "io_bytes_per_s": m * w["bytes"] / parallel}
         out[label] = rows
     return out
 
 
 def measure(args) -> dict:
+    reduce = None
     with tempfile.TemporaryDirectory() as name:
         tmp = Path(name)
         _cli.progress("per-task costs")
-        measured = measure_tasks(args.data, tmp, not args.no_replay)
+        measured = measure_tasks(args.data, tmp, not args.no_replay, not args.no_report)
         rows = measured["track"]
         combine_s = measure_combine(rows)
-        report = None
-        if not args.no_report:
-            _cli.progress("the report over the train split")
-            report = measure_report(args.data, tmp)
+        if "report" in measured:
+            counts = sorted(int(c) for c in args.reduce_counts.split(","))
+            reduce = measure_reduce(args.data, tmp, Path(measured.pop("partials")),
+                                    [r["name"] for r in measured["report"]], counts)
     ray_startup, ray_task_s = (0.0, 0.0)
     if not args.no_ray:
         _cli.progress("Ray start-up and per-task cost")
@@ -257,29 +299,41 @@ def measure(args) -> dict:
     real = [r for r in rows if not r["empty"]]
     mean_frames = statistics.mean(r["frames"] for r in real)
     track = {"task_s": statistics.mean(r["seconds"] for r in real),
-             "bytes": statistics.mean(r["read"] + r["written"] + r["to_driver"] for r in real)}
+             "bytes": statistics.mean(r["read"] + r["written"] + r["to_driver"] for r in real),
+             "report": False}
     workloads = {"track + evaluate": track}
+    base = track
+    if "report" in measured:
+        reports = measured["report"]
+        base = workloads["+ report (map-reduce)"] = {
+            "task_s": track["task_s"] + statistics.mean(r["seconds"] for r in reports),
+            "bytes": track["bytes"] + statistics.mean(r["written"] + r["to_driver"]
+                                                      for r in reports),
+            "report": True}
     if "replay" in measured:
         replays = measured["replay"]
         workloads["+ replay (detections only)"] = {
-            "task_s": track["task_s"] + statistics.mean(r["seconds"] for r in replays),
-            "bytes": track["bytes"] + statistics.mean(r["written"] + r["to_driver"]
-                                                      for r in replays)}
+            "task_s": base["task_s"] + statistics.mean(r["seconds"] for r in replays),
+            "bytes": base["bytes"] + statistics.mean(r["written"] + r["to_driver"]
+                                                     for r in replays),
+            "report": base["report"]}
     if "sensor_replay" in measured:
         s = measured["sensor_replay"]
         scale = mean_frames / s["frames"]
         workloads["+ replay with sensors"] = {
-            "task_s": track["task_s"] + s["seconds"] * scale,
-            "bytes": track["bytes"] + (s["read"] + s["written"]) * scale + s["to_driver"]}
+            "task_s": base["task_s"] + s["seconds"] * scale,
+            "bytes": base["bytes"] + (s["read"] + s["written"]) * scale + s["to_driver"],
+            "report": base["report"]}
     for w in workloads.values():
         w["mb"] = w["bytes"] / 1e6
     serial = {"combine_s_per_sequence": combine_s}
-    report_s = 0.0
-    if report is not None:
-        wall, rss, frames = report
-        report_s = wall / frames * mean_frames
-        serial.update(report_wall_s=wall, report_frames=frames, report_peak_rss_mb=rss,
-                      report_s_per_sequence=report_s, report_mb_per_sequence=rss / 10)
+    if reduce is not None:
+        serial.update(report_map_s_per_sequence=statistics.mean(
+                          r["seconds"] for r in measured["report"]),
+                      reduce_s_per_sequence=reduce["s_per_sequence"],
+                      reduce_fixed_s=reduce["fixed_s"],
+                      reduce_mb_per_sequence=reduce["mb_per_sequence"],
+                      reduce_fixed_mb=reduce["fixed_mb"], reduce_rows=reduce["rows"])
     for r in rows:
         r.pop("counts")
     workers = [int(w) for w in args.workers.split(",")]
@@ -288,7 +342,7 @@ def measure(args) -> dict:
             "ray": None if args.no_ray else {"startup_s": ray_startup,
                                              "task_ms": 1000 * ray_task_s},
             "driver_peak_rss_mb": peak_rss_mb(),
-            "extrapolated": extrapolate(workloads, combine_s, report_s, ray_startup, ray_task_s,
+            "extrapolated": extrapolate(workloads, combine_s, reduce, ray_startup, ray_task_s,
                                         workers, args.price)}
 
 
@@ -315,38 +369,41 @@ def table(f: dict) -> list[str]:
         lines.append(f"per task: replay with LIDAR + image (sample 0002, {s['frames']} frames): "
                      f"{s['seconds']:.1f} s, reads {human_bytes(s['read'])}, writes "
                      f"{human_bytes(s['written'])}")
+    if "report" in f["tasks"]:
+        lines.append("per task: report map step (the sequence's partial)")
+        lines += [f"  {r['name']:<5} {r['frames']:6d} {r['seconds']:6.2f} s "
+                  f"{human_bytes(r['written']):>9} partial" for r in f["tasks"]["report"]]
     sr = f["serial"]
-    text = f"serial part: combined evaluation {1e6 * sr['combine_s_per_sequence']:.1f} us per " \
-           "sequence"
-    if "report_wall_s" in sr:
-        text += (f"; report {sr['report_wall_s']:.1f} s over {sr['report_frames']} frames = "
-                 f"{sr['report_s_per_sequence']:.2f} s per mean sequence, peak RSS "
-                 f"{sr['report_peak_rss_mb']:.0f} MB (about {sr['report_mb_per_sequence']:.0f} MB "
-                 f"per sequence)")
-    lines.append(text)
+    lines.append(f"serial part: combined evaluation {1e6 * sr['combine_s_per_sequence']:.1f} us "
+                 f"per sequence")
+    if "reduce_rows" in sr:
+        lines.append("  the report's reduce step (fresh process): " + ", ".join(
+            f"{m} sequences {r['wall_s']:.1f} s / {r['peak_rss_mb']:.0f} MB"
+            for m, r in sr["reduce_rows"].items())
+            + f"; {1000 * sr['reduce_s_per_sequence']:.1f} ms and "
+              f"{sr['reduce_mb_per_sequence']:.2f} MB per sequence beyond "
+              f"{sr['reduce_fixed_s']:.1f} s / {sr['reduce_fixed_mb']:.0f} MB")
     if f["ray"]:
         lines.append(f"Ray (local): start-up {f['ray']['startup_s']:.1f} s, "
                      f"{f['ray']['task_ms']:.2f} ms per task at the driver")
     for label, rows in f["extrapolated"].items():
         w = f["workloads"][label]
-        lines += ["", f"extrapolated: {label}; {w['task_s']:.2f} s per task of "
-                      f"{f['mean_frames']:.0f} frames, {human_bytes(w['bytes'])} moved per task",
+        lines += ["", f"extrapolated: {label}; {w['task_s']:.2f} s of tasks per sequence of "
+                      f"{f['mean_frames']:.0f} frames, {human_bytes(w['bytes'])} moved",
                   f"  {'sequences':>9} {'N':>5} {'wall':>9} {'parallel':>9} {'serial':>9} "
-                  f"{'speed-up':>8} {'effic.':>6} {'CPU-h held':>10} {'cost $':>9} "
-                  f"{'moved':>9} {'I/O':>10} | {'wall*':>9} {'speed-up*':>9}"]
+                  f"{'reduce':>9} {'reduce MB':>9} {'speed-up':>8} {'effic.':>6} "
+                  f"{'CPU-h held':>10} {'cost $':>9} {'moved':>9} {'I/O':>10}"]
         for r in rows.values():
             lines.append(f"  {r['sequences']:9d} {r['workers']:5d} {hours(r['wall_s']):>9} "
                          f"{hours(r['parallel_s']):>9} {hours(r['serial_s']):>9} "
+                         f"{hours(r['reduce_s']):>9} {r['reduce_peak_rss_mb']:9,.0f} "
                          f"{r['speed_up']:7.1f}x {r['efficiency']:6.2f} {r['cpu_hours']:10.1f} "
                          f"{r['cost_usd']:9.2f} {human_bytes(r['moved_bytes']):>9} "
-                         f"{human_bytes(r['io_bytes_per_s']) + '/s':>10} | "
-                         f"{hours(r['distributed_wall_s']):>9} "
-                         f"{r['distributed_speed_up']:8.1f}x")
-    lines.append("wall = Ray start-up + parallel (M x task / N) + serial (M x (combined "
-                 "evaluation + report + Ray's driver cost per task)); CPU-h held = N x wall; "
-                 "I/O = the storage throughput the parallel part needs; * = the same with the "
-                 "report's per-sequence analysis run inside the tasks (only its combination "
-                 "serial).")
+                         f"{human_bytes(r['io_bytes_per_s']) + '/s':>10}")
+    lines.append("wall = Ray start-up + parallel (M x tasks / N) + serial (M x (combined "
+                 "evaluation + Ray's driver cost per task) + the report's reduce step, which "
+                 "starts when the last task is done); CPU-h held = N x wall; I/O = the storage "
+                 "throughput the parallel part needs.")
     return lines
 
 
@@ -358,6 +415,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-replay", action="store_true")
     p.add_argument("--no-report", action="store_true")
     p.add_argument("--no-ray", action="store_true")
+    p.add_argument("--reduce-counts", default="100,400", metavar="M1,M2",
+                   help="sequences the reduce step is measured over (the line through the "
+                        "last two)")
     args = p.parse_args(argv)
     return _cli.run(NAME, argv, args, measure, table)
 

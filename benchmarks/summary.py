@@ -48,6 +48,8 @@ def format_value(value: Any, fmt: str) -> str:
         return human_bytes(value)
     if fmt == "bytes/s":
         return f"{human_bytes(value)}/s"
+    if fmt == "hours":                 # a duration in seconds, as hours
+        return f"{value / 3600:.2f} h"
     return fmt.format(value)
 
 
