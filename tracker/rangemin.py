@@ -97,12 +97,17 @@ def _table_query(padded: np.ndarray, table: list[np.ndarray], lo: np.ndarray, hi
 
 
 def _scan(padded: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Leftmost argmin of queries inside one block, by a masked gather of BLOCK values."""
+    """Leftmost argmin of queries inside one block, by a masked gather: queries of lengths
+    up to 2, 4, .., BLOCK together, so a short range reads about twice its length."""
     out = np.empty(len(a), np.int64)
-    offsets = np.arange(BLOCK)
-    for start in range(0, len(a), _SCAN_CHUNK):
-        qa, qb = a[start:start + _SCAN_CHUNK], b[start:start + _SCAN_CHUNK]
-        idx = np.minimum(qa[:, None] + offsets, len(padded) - 1)
-        window = np.where(offsets <= (qb - qa)[:, None], padded[idx], np.inf)
-        out[start:start + _SCAN_CHUNK] = qa + window.argmin(axis=1)
+    length = b - a + 1
+    width_class = np.ceil(np.log2(length)).astype(np.int64)
+    for k in np.unique(width_class).tolist():
+        rows = np.flatnonzero(width_class == k)
+        offsets = np.arange(1 << k)
+        for start in range(0, len(rows), _SCAN_CHUNK):
+            r = rows[start:start + _SCAN_CHUNK]
+            idx = np.minimum(a[r][:, None] + offsets, len(padded) - 1)
+            window = np.where(offsets < length[r][:, None], padded[idx], np.inf)
+            out[r] = a[r] + window.argmin(axis=1)
     return out

@@ -260,29 +260,42 @@ def leave_one_out_thresholds(scores: dict[str, np.ndarray], positive: dict[str, 
     # E(j), j = 0 .. U: positives below the split plus negatives at or above it.
     errors = np.concatenate([[0.0], np.cumsum(pos)]) + \
         (neg.sum() - np.concatenate([[0.0], np.cumsum(neg)]))
-    own, offsets, start = [], [0], 0
-    for name in names:               # each sequence's distinct scores and its counts at each
-        rows = inverse[start:start + len(scores[name])]
-        start += len(scores[name])
-        at, where = np.unique(rows, return_inverse=True)
-        truth = positive[name].astype(bool)
-        own.append((at, np.bincount(where.reshape(-1), weights=truth, minlength=len(at)),
-                    np.bincount(where.reshape(-1), weights=~truth, minlength=len(at))))
-        offsets.append(offsets[-1] + len(at) + 1)
-    # Ranges of splits between a sequence's own scores: [0, u1], [u1 + 1, u2], ..., [um + 1, U].
-    lo = np.concatenate([np.concatenate([[0], at + 1]) for at, _, _ in own])
-    hi = np.concatenate([np.concatenate([at, [len(values)]]) for at, _, _ in own])
+    # Each sequence's distinct scores (sorted by sequence, then score) and its counts at each.
+    sizes = np.array([len(scores[n]) for n in names])
+    u = len(values)
+    keys, where = np.unique(np.repeat(np.arange(len(names)), sizes) * (u + 1) + inverse,
+                            return_inverse=True)
+    where = where.reshape(-1)
+    own_pos = np.bincount(where, weights=truth_all, minlength=len(keys))
+    own_neg = np.bincount(where, weights=~truth_all, minlength=len(keys))
+    own_seq, at = np.divmod(keys, u + 1)
+    first = np.searchsorted(own_seq, np.arange(len(names) + 1))     # rows of each sequence
+    # Sequence s's ranges of splits between its own scores u_1 < .. < u_m: [0, u_1],
+    # [u_1 + 1, u_2], .., [u_m + 1, U], laid out from row first[s] + s.
+    n_ranges = len(keys) + len(names)
+    range_seq = np.repeat(np.arange(len(names)), np.diff(first) + 1)
+    lo, hi = np.zeros(n_ranges, np.int64), np.full(n_ranges, u, np.int64)
+    row = np.arange(len(keys)) + own_seq
+    hi[row], lo[row + 1] = at, at + 1
     best = range_argmin(errors, lo, hi)
-    out = {}
-    for i, (name, (at, own_pos, own_neg)) in enumerate(zip(names, own, strict=True)):
-        split = best[offsets[i]:offsets[i + 1]]
-        # e on each range: own positives below it plus own negatives from it on.
-        e = np.concatenate([[0.0], np.cumsum(own_pos)]) + \
-            (own_neg.sum() - np.concatenate([[0.0], np.cumsum(own_neg)]))
-        j = int(split[int(np.argmin(errors[split] - e))])      # leftmost of the leftmost
-        only_own = at[(pos[at] + neg[at]) == (own_pos + own_neg)]   # no other pair there
-        out[name] = _threshold_at_split(values, j, only_own)
-    return out
+    # e on each range: the sequence's positives below it plus its negatives from it on.
+    cum_pos = np.concatenate([[0.0], np.cumsum(own_pos)])
+    cum_neg = np.concatenate([[0.0], np.cumsum(own_neg)])
+    below = np.arange(n_ranges) - range_seq                 # own rows below the range, + first
+    e = cum_pos[below] - cum_pos[first[range_seq]] + cum_neg[first[range_seq + 1]] - \
+        cum_neg[below]
+    others = errors[best] - e
+    # The leftmost range reaching the sequence's minimum, and its leftmost split.
+    starts = first[:-1] + np.arange(len(names))
+    reached = np.flatnonzero(others == np.minimum.reduceat(others, starts)[range_seq])
+    _, leftmost = np.unique(range_seq[reached], return_index=True)
+    split = best[reached[leftmost]]
+    # Scores no other sequence has are left out where the threshold is placed.
+    alone = (pos[at] + neg[at]) == (own_pos + own_neg)
+    ends = np.searchsorted(own_seq[alone], np.arange(len(names) + 1))
+    left_out = at[alone]
+    return {name: _threshold_at_split(values, int(split[i]), left_out[ends[i]:ends[i + 1]])
+            for i, name in enumerate(names)}
 
 
 def _threshold_at_split(values: np.ndarray, j: int, left_out: np.ndarray) -> float:
