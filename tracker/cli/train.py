@@ -3,7 +3,7 @@
     python -m tracker.train --data ROOT --dets DIR --out runs/NAME [--mode end2end|piecewise]
         [--seqs 0000,0002] [--val-seqs 0020] [--epochs N] [--window F]
         [--resume | --overwrite] [--rrd runs/NAME/train.rrd] [--cv K] [--crop-px 32]
-        [--grid-pair concat|difference]
+        [--grid-pair concat|difference] [--det-context]
 
 Writes into ``--out``: ``config.json`` (the effective training configuration, data and command),
 ``checkpoint.pt`` after every epoch (``--resume`` continues from it), ``steps.jsonl`` (one record
@@ -102,6 +102,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="how the match net's BEV / frontal branches combine a link's two "
                              "grids (tracker.nets.config.GRID_PAIRS; default concat, the "
                              "paper's)")
+    parser.add_argument("--det-context", action="store_true",
+                        help="the detection net also reads each detection's support in the "
+                             "frames around it (tracker.nets.inputs.NET_DET_CONTEXT_NAMES)")
     parser.add_argument("--seed", type=int, default=None)
     parser.add_argument("--base-model", default=None,
                         help="model file whose tracker settings the learned model uses "
@@ -198,6 +201,8 @@ def training_config(args: argparse.Namespace, cls: str):
             net = replace(net, crop_px=args.crop_px)
         if args.grid_pair is not None:
             net = replace(net, grid_pair=args.grid_pair)
+        if args.det_context:
+            net = replace(net, det_context=True)
         return TrainConfig(net=net, **changes), str(base)
     except ValueError as exc:
         raise DataError(str(exc)) from None

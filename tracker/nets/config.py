@@ -56,6 +56,9 @@ class NetConfig:
                     generated sequences: part means within 0.4 of each other, spread 2-6,
                     against a geometry part 8 apart), which swamps the affinity a threshold
                     reads; ``difference`` can only tell how the two boxes' cells differ.
+    det_context:    the detection net's geometry branch also reads the detection's support in
+                    the frames around it (:data:`~tracker.nets.inputs.NET_DET_CONTEXT_NAMES`);
+                    False in model files written before it existed.
 
     The ranges (checked when made: a ConfigError names the setting) keep a model file from
     declaring an architecture whose weights would not fit in memory.
@@ -68,6 +71,7 @@ class NetConfig:
     crop_px: int = DEFAULT_CROP_PX
     skip_pool_px: int = 4
     grid_pair: str = "concat"
+    det_context: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.branches, tuple) or not all(isinstance(b, str)
@@ -89,6 +93,16 @@ class NetConfig:
         check_int("grid_hidden", self.grid_hidden, 1, MAX_WIDTH)
         check_int("crop_px", self.crop_px, MIN_CROP_PX, MAX_CROP_PX)
         check_int("skip_pool_px", self.skip_pool_px, 1, MAX_SKIP_POOL_PX)
+        if not isinstance(self.det_context, bool):
+            raise ConfigError(f"det_context must be true or false, got {self.det_context!r}")
+
+    @property
+    def n_det_features(self) -> int:
+        """Columns of the detection features the detection net's geometry branch reads."""
+        from tracker.nets.inputs import NET_DET_CONTEXT_NAMES, NET_DET_FEATURE_NAMES
+
+        return len(NET_DET_FEATURE_NAMES) + (len(NET_DET_CONTEXT_NAMES) if self.det_context
+                                             else 0)
 
     @property
     def torch_free(self) -> bool:

@@ -48,6 +48,16 @@ from tracker.graph import DetectionGraph
 
 NET_DET_FEATURE_NAMES = (*DET_FEATURE_NAMES, "log_height_m", "log_width_m", "log_length_m",
                          "bottom_y_m", "overlap_higher_score")
+#: Frame offsets of the context features (:func:`neighbour_context`).
+CONTEXT_OFFSETS = (-2, -1, 1, 2)
+#: A neighbour farther than this (ground-plane centre distance, metres) is no neighbour.
+CONTEXT_MAX_M = 5.0
+#: The detection net's context features (a model with ``NetConfig.det_context``): per frame
+#: offset, the distance to the nearest detection there (a fraction of CONTEXT_MAX_M, 1 when
+#: none is nearer) and its score less the detection's own (0 when none).
+NET_DET_CONTEXT_NAMES = tuple(f"{kind}_{'m' if d < 0 else 'p'}{abs(d)}"
+                              for d in CONTEXT_OFFSETS for kind in ("neighbour_dist",
+                                                                    "neighbour_score"))
 BEV_GRID = BevGrid()
 BEV_CELLS = BEV_GRID.rows * BEV_GRID.cols
 FRONTAL_CELLS = FRONTAL_WH[0] * FRONTAL_WH[1]
@@ -218,12 +228,51 @@ def overlap_with_higher_score(boxes: BoxesCam) -> np.ndarray:
     return out
 
 
+def neighbour_context(boxes: BoxesCam) -> np.ndarray:
+    """(N, 2 x len(CONTEXT_OFFSETS)) the support of each detection in the frames around it
+    (named by :data:`NET_DET_CONTEXT_NAMES`): for each offset d, the ground-plane distance to
+    the nearest detection of frame t + d over :data:`CONTEXT_MAX_M` (1 where none is within
+    it) and that detection's score less this one's (clipped to +-10; 0 where none). A true
+    object is seen again in the next frames, an isolated false positive is not. Camera
+    frames, no ego-motion compensation (the nearest neighbour of a car seen from a moving car
+    is still the same car within a few metres at 10 Hz). ``boxes`` frame-sorted."""
+    n = len(boxes)
+    out = np.zeros((n, 2 * len(CONTEXT_OFFSETS)))
+    out[:, 0::2] = 1.0
+    if n < 2:
+        return out
+    frame, xz = boxes.frame, boxes.xyz_cam_m[:, [0, 2]]
+    for k, offset in enumerate(CONTEXT_OFFSETS):
+        start = np.searchsorted(frame, frame + offset, side="left")
+        count = np.searchsorted(frame, frame + offset, side="right") - start
+        has = np.flatnonzero(count)
+        if not len(has):
+            continue
+        c = count[has]
+        a = np.repeat(has, c)                                   # pairs grouped by detection
+        b = np.repeat(start[has], c) + np.arange(int(c.sum())) - np.repeat(np.cumsum(c) - c, c)
+        dist = np.hypot(*(xz[a] - xz[b]).T)
+        first = np.cumsum(c) - c
+        nearest = np.minimum.reduceat(dist, first)
+        # the nearest one's row: the first pair of each group at its minimum
+        at = np.flatnonzero(dist == np.repeat(nearest, c))
+        _, pick = np.unique(a[at], return_index=True)
+        near = nearest < CONTEXT_MAX_M
+        rows = has[near]
+        out[rows, 2 * k] = nearest[near] / CONTEXT_MAX_M
+        out[rows, 2 * k + 1] = np.clip(boxes.score[b[at[pick]][near]] - boxes.score[rows],
+                                       -10.0, 10.0)
+    return out
+
+
 def net_detection_features(boxes: BoxesCam) -> np.ndarray:
-    """(N, F_det) float32 detection features named by :data:`NET_DET_FEATURE_NAMES`."""
+    """(N, F_det + F_context) float32 detection features named by :data:`NET_DET_FEATURE_NAMES`
+    then :data:`NET_DET_CONTEXT_NAMES` (a model without ``det_context`` reads the first
+    F_det columns only)."""
     base = detection_features(boxes)
     extra = np.column_stack([np.log(boxes.hwl_m), boxes.xyz_cam_m[:, 1],
                              overlap_with_higher_score(boxes)])
-    return np.concatenate([base, extra], axis=1).astype(np.float32)
+    return np.concatenate([base, extra, neighbour_context(boxes)], axis=1).astype(np.float32)
 
 
 def detection_inputs(boxes: BoxesCam, sensors: SequenceSensors | None, crop_px: int | None,

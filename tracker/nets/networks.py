@@ -53,7 +53,6 @@ from tracker.nets.init import init_weights
 from tracker.nets.inputs import (
     BEV_CELLS,
     FRONTAL_CELLS,
-    NET_DET_FEATURE_NAMES,
     DetectionInputs,
     LinkInputs,
     Ragged,
@@ -181,7 +180,7 @@ class DetectionNet(nn.Module):
         super().__init__()
         self.config = config
         has = set(config.branches)
-        self.geometry = _Geometry(len(NET_DET_FEATURE_NAMES), config.hidden) \
+        self.geometry = _Geometry(config.n_det_features, config.hidden) \
             if "geometry" in has else None
         self.bev_table = _grid_table(BEV_CELLS, config.grid_hidden) if "bev" in has else None
         self.bev_head = _GridHead(config.grid_hidden) if "bev" in has else None
@@ -201,7 +200,7 @@ class DetectionNet(nn.Module):
         """((N,) theta_det, {branch: (N,) part}); theta_det = sum of the parts."""
         parts: dict[str, torch.Tensor] = {}
         if self.geometry is not None:
-            parts["geometry"] = self.geometry(dets.features)
+            parts["geometry"] = self.geometry(dets.features[:, :self.config.n_det_features])
         if self.bev_table is not None and dets.bev is not None:
             parts["bev"] = self.bev_head(_bag(self.bev_table, dets.bev))
         if self.frontal_table is not None and dets.frontal is not None:
@@ -368,7 +367,7 @@ class TrackingNet(nn.Module):
     def fit_normalisation(self, det_features: np.ndarray, link_features: np.ndarray) -> None:
         """Set the geometry branches' standardisation from training features."""
         if self.detection.geometry is not None:
-            self.detection.geometry.norm.fit(det_features)
+            self.detection.geometry.norm.fit(det_features[:, :self.config.n_det_features])
         if self.match.geometry is not None:
             self.match.geometry.norm.fit(link_features)
 

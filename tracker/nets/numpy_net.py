@@ -41,7 +41,6 @@ from tracker.nets.config import TORCH_FREE_BRANCHES, NetConfig
 from tracker.nets.inputs import (
     BEV_CELLS,
     FRONTAL_CELLS,
-    NET_DET_FEATURE_NAMES,
     DetectionInputs,
     LinkInputs,
     Ragged,
@@ -64,7 +63,7 @@ def state_shapes(config: NetConfig) -> dict[str, tuple[int, ...]]:
     shapes: dict[str, tuple[int, ...]] = {"theta_new": (), "theta_end": ()}
     has = set(config.branches)
     width = config.grid_hidden
-    for net, n_features in (("detection", len(NET_DET_FEATURE_NAMES)),
+    for net, n_features in (("detection", config.n_det_features),
                             ("match", len(LINK_FEATURE_NAMES))):
         shapes[f"{net}.bias"] = ()
         if "geometry" in has:
@@ -230,7 +229,8 @@ class NumpyTrackingNet:
         has = set(self.config.branches)
         parts: dict[str, np.ndarray] = {}
         if "geometry" in has:
-            parts["geometry"] = self._geometry("detection.geometry", dets.features)
+            parts["geometry"] = self._geometry("detection.geometry",
+                                               dets.features[:, :self.config.n_det_features])
         for branch, _, table, _ in _GRIDS:
             cells = getattr(dets, branch)
             if branch in has and cells is not None:
