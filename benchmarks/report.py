@@ -81,10 +81,14 @@ SUMMARY = [
      "{:,.0f} s"),
 ]
 
-# Runs the command in-process and prints its peak RSS (kB on Linux) as the last line.
+# Runs the command in-process and prints its own peak RSS (kB) as the last line: VmHWM of
+# /proc/self/status, not ru_maxrss, which a child started by a large process inherits (a child
+# of the 600 MB scale benchmark reported 600 MB whatever it did); ru_maxrss without /proc.
 _CHILD = ("import resource, sys; from workbench.report.cli import main; code = main(sys.argv[1:]);"
-          " print('maxrss_kb', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); "
-          "sys.exit(code)")
+          " hwm = [line.split()[1] for line in open('/proc/self/status') if "
+          "line.startswith('VmHWM')] if sys.platform == 'linux' else []; "
+          "print('maxrss_kb', hwm[0] if hwm else "
+          "resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); sys.exit(code)")
 
 
 def run_report(args: list[str], out: Path) -> tuple[float, float, dict]:

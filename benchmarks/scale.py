@@ -31,7 +31,7 @@ imports are counted once, apart):
 
 Model, per workload (``--do track``; ``track,report``; and with the replay, detections only or
 with sensors, all three steps): ``wall(M, N) = Ray start-up + M * t_tasks / N + serial(M)``,
-``serial(M) = M * (t_combine + t_ray) + reduce_fixed + M * reduce_per_sequence`` (the reduce
+``serial(M) = M * (t_combine + tasks * t_ray) + reduce_fixed + M * reduce_per_sequence`` (the reduce
 only with the report; it starts when the last task is done, as in ``workbench.batch``);
 speed-up against N = 1; bytes moved = M * (bytes read + bytes written + bytes to the driver);
 cost = N workers held for the whole wall time (they idle through the serial tail unless
@@ -74,15 +74,18 @@ SUMMARY = [
     ("100,000 sequences tracked + evaluated: CPU-hours", (
         "extrapolated", "track + evaluate", "100000 sequences, 1 workers", "cpu_hours"),
      "{:,.1f}"),
-    ("100,000 full-sensor replays: CPU-hours", (
+    ("100,000 sequences tracked, reported and replayed with sensors: CPU-hours", (
         "extrapolated", "+ replay with sensors", "100000 sequences, 1 workers", "cpu_hours"),
      "{:,.0f}"),
-    ("100,000 full-sensor replays: bytes moved", (
+    ("the same: bytes moved", (
         "extrapolated", "+ replay with sensors", "100000 sequences, 1 workers", "moved_bytes"),
      "bytes"),
-    ("100,000 full-sensor replays on 1,024 workers: storage throughput", (
+    ("the same on 1,024 workers: storage throughput", (
         "extrapolated", "+ replay with sensors", "100000 sequences, 1024 workers",
         "io_bytes_per_s"), "bytes/s"),
+    ("the same: speed-up", (
+        "extrapolated", "+ replay with sensors", "100000 sequences, 1024 workers", "speed_up"),
+     "{:.0f}x"),
     ("100,000 sequences tracked and reported (map-reduce) on 64 workers: wall", (
         "extrapolated", "+ report (map-reduce)", "100000 sequences, 64 workers", "wall_s"),
      "hours"),
@@ -92,9 +95,6 @@ SUMMARY = [
     ("the same: the reduce step's peak memory", (
         "extrapolated", "+ report (map-reduce)", "100000 sequences, 64 workers",
         "reduce_peak_rss_mb"), "{:,.0f} MB"),
-    ("100,000 full-sensor replays and reports on 1,024 workers: speed-up", (
-        "extrapolated", "+ replay with sensors", "100000 sequences, 1024 workers", "speed_up"),
-     "{:.0f}x"),
 ]
 
 
@@ -262,7 +262,7 @@ def extrapolate(workloads: dict, combine_s: float, reduce: dict | None, ray_star
             base = None
             for n in workers:
                 parallel = m * w["task_s"] / n
-                serial = m * (combine_s + ray_task_s)
+                serial = m * (combine_s + w["tasks"] * ray_task_s)
                 reduce_s = reduce_mb = 0.0
                 if w["report"] and reduce is not None:
                     reduce_s = reduce["fixed_s"] + m * reduce["s_per_sequence"]
@@ -300,7 +300,7 @@ def measure(args) -> dict:
     mean_frames = statistics.mean(r["frames"] for r in real)
     track = {"task_s": statistics.mean(r["seconds"] for r in real),
              "bytes": statistics.mean(r["read"] + r["written"] + r["to_driver"] for r in real),
-             "report": False}
+             "report": False, "tasks": 1}
     workloads = {"track + evaluate": track}
     base = track
     if "report" in measured:
@@ -309,21 +309,21 @@ def measure(args) -> dict:
             "task_s": track["task_s"] + statistics.mean(r["seconds"] for r in reports),
             "bytes": track["bytes"] + statistics.mean(r["written"] + r["to_driver"]
                                                       for r in reports),
-            "report": True}
+            "report": True, "tasks": 2}
     if "replay" in measured:
         replays = measured["replay"]
         workloads["+ replay (detections only)"] = {
             "task_s": base["task_s"] + statistics.mean(r["seconds"] for r in replays),
             "bytes": base["bytes"] + statistics.mean(r["written"] + r["to_driver"]
                                                      for r in replays),
-            "report": base["report"]}
+            "report": base["report"], "tasks": base["tasks"] + 1}
     if "sensor_replay" in measured:
         s = measured["sensor_replay"]
         scale = mean_frames / s["frames"]
         workloads["+ replay with sensors"] = {
             "task_s": base["task_s"] + s["seconds"] * scale,
             "bytes": base["bytes"] + (s["read"] + s["written"]) * scale + s["to_driver"],
-            "report": base["report"]}
+            "report": base["report"], "tasks": base["tasks"] + 1}
     for w in workloads.values():
         w["mb"] = w["bytes"] / 1e6
     serial = {"combine_s_per_sequence": combine_s}
@@ -401,7 +401,8 @@ def table(f: dict) -> list[str]:
                          f"{r['cost_usd']:9.2f} {human_bytes(r['moved_bytes']):>9} "
                          f"{human_bytes(r['io_bytes_per_s']) + '/s':>10}")
     lines.append("wall = Ray start-up + parallel (M x tasks / N) + serial (M x (combined "
-                 "evaluation + Ray's driver cost per task) + the report's reduce step, which "
+                 "evaluation + Ray's driver cost per task x tasks per sequence) + the report's "
+                 "reduce step, which "
                  "starts when the last task is done); CPU-h held = N x wall; I/O = the storage "
                  "throughput the parallel part needs.")
     return lines
