@@ -142,3 +142,32 @@ def test_errors_csv_from_the_map_steps_rows_is_the_csv_of_the_merged_rows(world_
                  "--no-images", "--gallery", "0"]) == 0
     a, b = ((tmp_path / d / "errors.csv").read_bytes() for d in ("a", "b"))
     assert a == b and a.count(b"\n") > 10
+
+
+@pytest.mark.slow
+def test_a_capped_page_counts_the_tags_of_every_event(world_root, tmp_path, monkeypatch):
+    """Every error event tagged automatically: the page that lists 1 row per code counts the
+    tags of all of them, as the whole page does (their event ids read back from the
+    partials)."""
+    from tracker.cli import track
+    from workbench.annotate.cli import main as annotate
+
+    dets = world_root / "detections" / "sim" / "Car"
+    results, db = tmp_path / "results", tmp_path / "tags.sqlite"
+    assert track.main(["--data", str(world_root), "--dets", str(dets), "--out",
+                       str(results)]) == 0
+    assert annotate(["auto", "--db", str(db), "--data", str(world_root), "--results",
+                     str(results)]) == 0
+    args = ["--data", str(world_root), "--results", str(results), "--db", str(db),
+            "--gallery", "0", "--no-images", "--no-blame"]
+    assert main([*args, "--out", str(tmp_path / "whole")]) == 0
+    monkeypatch.setattr(listing, "LISTED_PER_CODE", 1)
+    assert main([*args, "--out", str(tmp_path / "capped")]) == 0
+    tags = [json.loads((tmp_path / d / "metrics.json").read_text())["annotations"]
+            for d in ("whole", "capped")]
+    assert tags[0] == tags[1] and tags[0]["split"]["events"] > 10
+    assert tags[0]["split"]["untagged"] < tags[0]["split"]["events"]
+    pages = [_sections((tmp_path / d / "index.html").read_text()) for d in ("whole", "capped")]
+    assert pages[0]["tags"] == pages[1]["tags"]
+    assert len(_rows((tmp_path / "capped" / "index.html").read_text())) < \
+        tags[0]["split"]["events"]

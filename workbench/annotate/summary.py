@@ -5,8 +5,10 @@
 event itself (the review page, ``annotate add --event``, ``annotate auto``), and the tags made
 on what the event is about: its GT object or its track at that frame (``--gt``, ``--track``,
 frame ranges included) and frame ranges covering it (``--frames``). :func:`group_by_tag` and
-:func:`source_split` turn that into the report's table. Reading never writes the database (it
-opens read-only; a missing file means no tags).
+:func:`source_split` turn that into the report's table; :class:`TagTable` is that table as
+counts, which add up over disjoint sets of events (a report whose page lists some of its
+events counts the tags of all of them, a sequence at a time). Reading never writes the
+database (it opens read-only; a missing file means no tags).
 """
 
 from __future__ import annotations
@@ -112,3 +114,31 @@ def source_split(tags: dict[str, list[EventTag]]) -> dict[str, int]:
     tagged = sum(bool(items) for items in tags.values())
     return {"events": len(tags), "human": human, "auto_only": tagged - human,
             "untagged": len(tags) - tagged}
+
+
+@dataclass(frozen=True)
+class TagTable:
+    """The report's tag table as counts: ``split`` (:func:`source_split`) and ``rows``, per
+    tag (built-in vocabulary order first, then added tags by name) its (events, human, auto,
+    both) counts. Tables of disjoint events add up (:meth:`combine`)."""
+
+    split: dict[str, int]
+    rows: dict[str, tuple[int, int, int, int]]
+
+    @classmethod
+    def of(cls, tags: dict[str, list[EventTag]]) -> TagTable:
+        return cls(source_split(tags), {g.tag: (len(g.event_ids), g.human, g.auto, g.both)
+                                        for g in group_by_tag(tags)})
+
+    @classmethod
+    def combine(cls, tables: Iterable[TagTable]) -> TagTable:
+        split = dict.fromkeys(("events", "human", "auto_only", "untagged"), 0)
+        rows: dict[str, list[int]] = {}
+        for t in tables:
+            for k, v in t.split.items():
+                split[k] += v
+            for tag, counts in t.rows.items():
+                rows[tag] = [a + b for a, b in zip(rows.get(tag, [0, 0, 0, 0]), counts,
+                                                   strict=True)]
+        order = [t for t in BUILTIN_TAGS if t in rows] + sorted(set(rows) - set(BUILTIN_TAGS))
+        return cls(split, {tag: tuple(rows[tag]) for tag in order})

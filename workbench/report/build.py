@@ -12,6 +12,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -45,6 +46,9 @@ from workbench.report.partial_files import all_error_tables, read_partial, write
 
 #: Metrics compared between two runs (ClearMot / HOTA field names).
 COMPARED_CLEAR = ("mota", "motp", "precision", "recall", "fp", "fn", "ids", "frag", "tp")
+
+if TYPE_CHECKING:
+    from workbench.annotate.summary import TagTable
 
 
 @dataclass(frozen=True)
@@ -142,6 +146,17 @@ class ReportData:
     error_rows: np.ndarray | None = None
     error_boxes: np.ndarray | None = None
     error_counts: ErrorCounts = field(default_factory=ErrorCounts)
+    tag_table: TagTable | None = None
+
+    @property
+    def tag_counts(self) -> TagTable:
+        """The tag table of every error event (:class:`~workbench.annotate.summary.TagTable`):
+        counted over all rows even when the page lists some (``tags`` has the listed ones)."""
+        if self.tag_table is not None:
+            return self.tag_table
+        from workbench.annotate.summary import TagTable
+
+        return TagTable.of(self.tags)
 
     @property
     def listed_boxes(self) -> np.ndarray:
@@ -246,11 +261,31 @@ def merge_partials(options: ReportOptions, folder: Path) -> ReportData:
                       matching, sources, merge.oracle_notes(), models_record(options, merge),
                       partials=Path(folder), error_rows=error_rows, error_boxes=error_boxes,
                       error_counts=merge.listing.counts)
+    if options.db is not None and data.errors_capped:
+        data = replace(data, tag_table=_all_tags(data))
     if options.compare is not None:
         start = time.perf_counter()
         data = _with_comparison(data, compare_runs(data, options.compare))
         timings["compare"] = time.perf_counter() - start
     return data
+
+
+def _all_tags(data: ReportData):
+    """The tag table of every error row of a capped report, one sequence's rows at a time
+    (their event ids read back from the partials), the database opened once."""
+    from workbench.annotate.store import AnnotationStore
+    from workbench.annotate.summary import TagTable, tags_by_event
+    from workbench.report.partial_files import all_error_tables
+
+    o = data.options
+    store = AnnotationStore(o.db, readonly=True)
+    try:
+        return TagTable.combine(
+            TagTable.of(tags_by_event(store, table.event_id.tolist(), data_root=o.root,
+                                      results=o.results))
+            for table in all_error_tables(data))
+    finally:
+        store.close()
 
 
 def matching_report(options: ReportOptions, merge: PartialMerge) -> MatchingReport:

@@ -79,11 +79,10 @@ def _annotations_payload(data: ReportData) -> dict | None:
     """Tags per failure, grouped by tag with the human / auto split (None without a db)."""
     if data.options.db is None:
         return None
-    from workbench.annotate.summary import group_by_tag, source_split
-
-    return {"db": str(data.options.db), "split": source_split(data.tags),
-            "by_tag": {g.tag: {"events": len(g.event_ids), "human": g.human, "auto": g.auto,
-                               "both": g.both} for g in group_by_tag(data.tags)}}
+    table = data.tag_counts
+    return {"db": str(data.options.db), "split": table.split,
+            "by_tag": {tag: {"events": events, "human": human, "auto": auto, "both": both}
+                       for tag, (events, human, auto, both) in table.rows.items()}}
 
 
 def write_data(data: ReportData, out: Path) -> None:

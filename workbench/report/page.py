@@ -272,13 +272,12 @@ def _tags(data: ReportData) -> str:
                 "<code>python -m workbench.annotate</code> (<code>auto --results DIR</code> tags "
                 "every error from its conditions) or on the review page (<code>python -m "
                 "workbench.review --report DIR</code>); they are grouped here.</p>")
-    from workbench.annotate.summary import group_by_tag, source_split
-
-    split = source_split(data.tags)
+    table = data.tag_counts
+    split = table.split
     rows = "".join(
-        f'<tr><td class="l">{filter_link(g.tag, _tag_attr(g.tag), "1", "tag " + g.tag)}</td>'
-        f"<td>{len(g.event_ids)}</td><td>{g.human}</td><td>{g.auto}</td><td>{g.both}</td></tr>"
-        for g in group_by_tag(data.tags))
+        f'<tr><td class="l">{filter_link(tag, _tag_attr(tag), "1", "tag " + tag)}</td>'
+        f"<td>{events}</td><td>{human}</td><td>{auto}</td><td>{both}</td></tr>"
+        for tag, (events, human, auto, both) in table.rows.items())
     return (f"<p>{split['events']} error events: {split['human']} tagged by a reviewer, "
             f"{split['auto_only']} only automatically, {split['untagged']} untagged "
             f"(database <code>{e(data.options.db)}</code>).</p>"
