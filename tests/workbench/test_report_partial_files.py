@@ -1,8 +1,9 @@
-"""A partial's arrays packed into one npz member per dtype come back exactly as written."""
+"""A partial's arrays packed into one npz buffer come back exactly as written."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from workbench.report.partial_files import pack_arrays, unpack_arrays
 
@@ -32,16 +33,17 @@ def _check(got, want):
 
 
 def test_packed_arrays_round_trip_with_their_dtypes_and_shapes(tmp_path):
-    members = pack_arrays(ARRAYS)
-    # one member per dtype (float64, int64, bool, two string widths, int32) and the index
-    assert len(members) == 7
+    members = pack_arrays(ARRAYS | {"d.empty_last": np.zeros((0, 3))})
+    assert len(members) == 2                      # the bytes and the index
     with _npz(tmp_path, members) as z:
-        _check(unpack_arrays(z), ARRAYS)
+        _check(unpack_arrays(z), ARRAYS | {"d.empty_last": np.zeros((0, 3))})
         some = unpack_arrays(z, lambda k: k.startswith("c."))
     _check(some, {k: v for k, v in ARRAYS.items() if k.startswith("c.")})
     some["c.short"][0] = "zz"                        # a copy: the member is not shared
     with _npz(tmp_path, members) as z:
         assert unpack_arrays(z)["c.short"][0] == "ab"
+    with pytest.raises(TypeError, match="pickle"):
+        pack_arrays({"x": np.array([None])})
 
 
 def test_a_partial_of_one_member_per_array_still_reads(tmp_path):

@@ -2,12 +2,13 @@
 pickle-free, and what the gallery reads back of them.
 
 ``NAME.npz`` holds the arrays (the error rows' columns, the tracks' and detections' boxes, the
-CLEAR MOT term arrays), packed: one flat member per dtype and an index (``__index__``, JSON
-text: each array's member, offset and shape), because a member costs about 0.15 ms to read
-whatever its size and a partial has some 200 arrays (:func:`pack_arrays`, :func:`unpack_arrays`;
-a partial written before the packing, one member per array, reads as well). ``NAME.json``
-holds everything else, written last, so a partial with its JSON is whole (:func:`write_partial`,
-:func:`read_partial`); a partials folder holds partials only (:func:`check_partials_folder`).
+CLEAR MOT term arrays), packed into two members: their bytes one after the other and an index
+(``__index__``, JSON: each array's dtype, byte offset and shape), because a member costs 0.1-0.4
+ms to read whatever its size and a partial has some 200 arrays (:func:`pack_arrays`,
+:func:`unpack_arrays`; a partial written before the packing, one member per array, reads as
+well). ``NAME.json`` holds everything else, written last, so a partial with its JSON is whole
+(:func:`write_partial`, :func:`read_partial`); a partials folder holds partials only
+(:func:`check_partials_folder`).
 :func:`gallery_sources` reads back only the boxes of the sequences whose errors the gallery
 shows. The partial itself and its merge: :mod:`workbench.report.partial`.
 """
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import re
 from collections.abc import Iterator
@@ -41,43 +43,42 @@ from workbench.report.partial import (
 )
 
 # ------------------------------------------------------------------------------ files
-_INDEX = "__index__"
+_INDEX, _BYTES = "__index__", "__bytes__"
 
 
 def pack_arrays(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """npz members of ``arrays``: their values concatenated flat, one member per dtype, and the
-    index that takes them apart again (module docstring)."""
-    groups: dict[str, list[np.ndarray]] = {}       # dtype -> its arrays, flat
-    sizes: dict[str, int] = {}
+    """Two npz members for ``arrays``: their bytes one after the other (each at a multiple of
+    8) and the index that takes them apart again, UTF-8 JSON of key -> [dtype, byte offset,
+    shape] (module docstring)."""
     index: dict[str, list] = {}
+    parts, offset = [], 0
     for key, value in arrays.items():
-        value = np.asarray(value)
-        kind = value.dtype.str
-        member = f"dtype{list(groups).index(kind) if kind in groups else len(groups)}"
-        index[key] = [member, sizes.get(kind, 0), list(value.shape)]
-        groups.setdefault(kind, []).append(value.reshape(-1))
-        sizes[kind] = sizes.get(kind, 0) + value.size
-    members = {f"dtype{i}": np.concatenate(parts) for i, parts in enumerate(groups.values())}
-    members[_INDEX] = np.array(json.dumps(index))
-    return members
+        value = np.asarray(value)            # (ascontiguousarray would make a 0-d array 1-d)
+        if value.dtype.hasobject:
+            raise TypeError(f"{key}: object arrays cannot be written without pickle")
+        index[key] = [value.dtype.str, offset, list(value.shape)]
+        raw = np.ascontiguousarray(value.reshape(-1)).view(np.uint8)
+        pad = -len(raw) % 8
+        parts += [raw, np.zeros(pad, np.uint8)]
+        offset += len(raw) + pad
+    return {_BYTES: np.concatenate(parts) if parts else np.zeros(0, np.uint8),
+            _INDEX: np.frombuffer(json.dumps(index).encode(), np.uint8)}
 
 
 def unpack_arrays(z, wanted=lambda key: True) -> dict[str, np.ndarray]:
     """The arrays of an open npz ``z`` whose key ``wanted`` accepts: each a copy (so a kept
-    array does not hold the whole member), as written; a partial of one member per array
+    array does not hold the whole buffer), as written; a partial of one member per array
     (written before the packing) the same."""
     if _INDEX not in z.files:
         return {k: z[k] for k in z.files if wanted(k)}
-    index = json.loads(str(z[_INDEX]))
-    members: dict[str, np.ndarray] = {}
+    index = json.loads(z[_INDEX].tobytes().decode())
+    buffer = z[_BYTES]
     out = {}
-    for key, (member, offset, shape) in index.items():
-        if not wanted(key):
-            continue
-        if member not in members:
-            members[member] = z[member]
-        size = int(np.prod(shape, dtype=np.int64))
-        out[key] = members[member][offset:offset + size].reshape(shape).copy()
+    for key, (dtype, offset, shape) in index.items():
+        if wanted(key):
+            count = math.prod(shape)
+            out[key] = np.frombuffer(buffer, np.dtype(dtype), count, offset
+                                     ).reshape(shape).copy()
     return out
 
 
