@@ -10,8 +10,11 @@ import pytest
 import torch
 
 from tests.tracker.test_learn_hinge import tiny_graph
+from tests.tracker.test_learn_nets import P2
 from tests.tracker.test_learn_numpy import TOLERANCE, assert_close, window
 from tracker.boxes import BoxesCam
+from tracker.costs import CostContext, SequenceSensors
+from tracker.costs.learned import LearnedCostModel
 from tracker.errors import ConfigError
 from tracker.features import link_features
 from tracker.learn.hinge import structured_hinge
@@ -81,6 +84,10 @@ def test_a_model_with_context_runs_the_same_in_numpy_and_torch():
                            )(dets, links)
     scale = max(1.0, float(expected.det.abs().max()))
     assert_close(got.det, expected.det, scale)
+    # The cost model computes the context columns for such a model (and only for it).
+    costs = LearnedCostModel.from_net(net).costs(graph, CostContext(
+        sensors=SequenceSensors(P2=P2)))
+    assert np.max(np.abs(costs.theta_det - got.det)) <= TOLERANCE * scale
     # The context columns count: zeroing them changes theta_det.
     blank = type(dets)(dets.features.copy(), dets.bev, dets.frontal, dets.crops)
     blank.features[:, len(NET_DET_FEATURE_NAMES):] = 0

@@ -156,7 +156,7 @@ class LearnedCostModel(CostModel):
             dets = self._cached[1]
         else:
             dets = detection_inputs(graph.detections, sensors, crop_px, "bev" in branches,
-                                    "frontal" in branches)
+                                    "frontal" in branches, self.config.det_context)
             self._cached = (key, dets)
         features = context.link_features
         if features is None:

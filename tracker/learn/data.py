@@ -69,14 +69,15 @@ class LabelledSequence:
 
 def load_sequences(root: str | Path, dets_dir: str | Path, names: Iterable[str] | None = None,
                    cls: str = "Car", crop_px: int | None = None, use_ego_motion: bool = True,
-                   estimate_ego_motion: bool = False, bev: bool = True, frontal: bool = True
-                   ) -> list[LabelledSequence]:
+                   estimate_ego_motion: bool = False, bev: bool = True, frontal: bool = True,
+                   context: bool = True) -> list[LabelledSequence]:
     """The labelled sequences that fitting, training and the matching evaluation learn from.
 
     ``names`` default to every sequence with both labels and detections; crops of ``crop_px``
     where images exist; ``estimate_ego_motion``: poses estimated from the detections where a
-    sequence has no oxts (:class:`tracker.config.TrackerConfig`); ``bev`` / ``frontal`` False:
-    no BEV / frontal-view grids (for a model without those branches). DataError (one line naming
+    sequence has no oxts (:class:`tracker.config.TrackerConfig`); ``bev`` / ``frontal`` /
+    ``context`` False: no BEV / frontal-view grids or context columns (for a model without
+    them). DataError (one line naming
     the file) for: a missing detection folder or file, and no supervision
     (:func:`require_supervision`), before any detections are read.
     """
@@ -102,10 +103,9 @@ def load_sequences(root: str | Path, dets_dir: str | Path, names: Iterable[str] 
         ignored = devkit_ignored(dets, seq.gt, gt_id, neutral, seq.num_frames)
         sensors = SequenceSensors.from_sequence(seq, use_ego_motion,
                                                 cls if estimate_ego_motion else None)
+        inputs = detection_inputs(dets, sensors, crop_px, bev, frontal, context)
         out.append(LabelledSequence(seq.name, dets, seq.gt, seq.num_frames, gt_id, neutral,
-                                    ignored, detection_inputs(dets, sensors, crop_px, bev, frontal),
-                                    sensors,
-                                    root, dets_dir))
+                                    ignored, inputs, sensors, root, dets_dir))
     return out
 
 

@@ -265,20 +265,23 @@ def neighbour_context(boxes: BoxesCam) -> np.ndarray:
     return out
 
 
-def net_detection_features(boxes: BoxesCam) -> np.ndarray:
+def net_detection_features(boxes: BoxesCam, context: bool = True) -> np.ndarray:
     """(N, F_det + F_context) float32 detection features named by :data:`NET_DET_FEATURE_NAMES`
-    then :data:`NET_DET_CONTEXT_NAMES` (a model without ``det_context`` reads the first
-    F_det columns only)."""
+    then, with ``context``, :data:`NET_DET_CONTEXT_NAMES` (a model without ``det_context``
+    reads the first F_det columns only; leaving the context out saves ~25 us a detection)."""
     base = detection_features(boxes)
     extra = np.column_stack([np.log(boxes.hwl_m), boxes.xyz_cam_m[:, 1],
                              overlap_with_higher_score(boxes)])
-    return np.concatenate([base, extra, neighbour_context(boxes)], axis=1).astype(np.float32)
+    parts = [base, extra, neighbour_context(boxes)] if context else [base, extra]
+    return np.concatenate(parts, axis=1).astype(np.float32)
 
 
 def detection_inputs(boxes: BoxesCam, sensors: SequenceSensors | None, crop_px: int | None,
-                     bev: bool = True, frontal: bool = True) -> DetectionInputs:
+                     bev: bool = True, frontal: bool = True, context: bool = True
+                     ) -> DetectionInputs:
     """Inputs of frame-sorted detections. ``crop_px`` None: no crops even with images;
-    ``bev`` / ``frontal`` False: skip those grids (a model without those branches)."""
+    ``bev`` / ``frontal`` / ``context`` False: skip those grids or the context columns (a
+    model without those branches, or without ``det_context``)."""
     P2 = sensors.P2 if sensors is not None else None
     front = frontal_cells(boxes, P2) if P2 is not None and frontal else None
     crops = None
@@ -290,7 +293,7 @@ def detection_inputs(boxes: BoxesCam, sensors: SequenceSensors | None, crop_px: 
             if image is not None:
                 crops[rows] = appearance_crops(image, boxes[rows], P2, size=crop_px
                                                ).transpose(0, 3, 1, 2)
-    return DetectionInputs(net_detection_features(boxes),
+    return DetectionInputs(net_detection_features(boxes, context),
                            footprint_cells(boxes) if bev else None, front, crops)
 
 

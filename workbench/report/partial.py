@@ -285,7 +285,8 @@ def _matching_part(analysis: SequenceAnalysis, dets: Path, crop_px: int | None
     # classic affinities need boxes and crops): the grids cost ~0.1 s a sequence.
     branches = set(model.config.branches) if learned else set()
     [seq] = load_sequences(run.sequence.root, dets, [run.sequence.name], run.cls, crop_px,
-                           bev="bev" in branches, frontal="frontal" in branches)
+                           bev="bev" in branches, frontal="frontal" in branches,
+                           context=learned and model.config.det_context)
     gate = run.config.graph if run.config is not None else GraphConfig()
 
     def net_scores(s, pairs) -> np.ndarray:
