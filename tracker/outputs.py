@@ -47,7 +47,7 @@ import shutil
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from tracker.errors import DataError
 from tracker.textfile import parse_json
@@ -241,16 +241,25 @@ def check_output_file(path: str | Path, option: str = "--out", *, overwrite: boo
     return path
 
 
-def write_file_atomically(path: str | Path, text: str) -> None:
-    """Write ``text`` (UTF-8, whatever the locale) to a temporary sibling and rename it onto
-    ``path`` (whole or absent)."""
+@contextlib.contextmanager
+def atomic_file(path: str | Path, mode: str = "w", **kwargs) -> Iterator[IO]:
+    """A temporary sibling of ``path`` open for writing (``open``'s ``mode`` and arguments),
+    renamed onto ``path`` when the body completes: ``path`` is whole or as it was."""
     path = Path(path)
     tmp = temporary_path(path)
     try:
-        tmp.write_text(text, encoding="utf-8")
+        with open(tmp, mode, **kwargs) as f:
+            yield f
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def write_file_atomically(path: str | Path, text: str) -> None:
+    """Write ``text`` (UTF-8, whatever the locale) to a temporary sibling and rename it onto
+    ``path`` (whole or absent)."""
+    with atomic_file(path, "w", encoding="utf-8") as f:
+        f.write(text)
 
 
 @contextlib.contextmanager

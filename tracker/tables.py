@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from tracker.errors import DataError
-from tracker.textfile import iter_line_chunks, open_checked
+from tracker.textfile import UTF8_BOM, UTF16_BOMS, iter_line_chunks, open_checked
 
 #: Files up to this size may be read whole by the fast reader (larger: in chunks, bounded memory).
 FAST_MAX_BYTES = 16 << 20
@@ -122,7 +122,7 @@ def _read_fast(path: Path, names: tuple[str, ...], counts: tuple[int, ...], sep:
         if os.fstat(handle.fileno()).st_size > FAST_MAX_BYTES:
             return None
         data = handle.read()
-    if not data or b"\0" in data or data.startswith((b"\xef\xbb\xbf", b"\xff\xfe", b"\xfe\xff")):
+    if not data or b"\0" in data or data.startswith((UTF8_BOM, *UTF16_BOMS)):
         return None
     try:
         text = data.decode("utf-8")
@@ -157,8 +157,7 @@ def _read_fast(path: Path, names: tuple[str, ...], counts: tuple[int, ...], sep:
             except DataError:
                 return None
         elif name in int_ranges:
-            lo, hi = int_ranges[name]
-            hi = min(hi, bounds[name][0]) if name in bounds else hi
+            lo, hi, _ = _int_limits(int_ranges[name], bounds.get(name))
             if ((values < lo) | (values > hi)).any():
                 return None
         elif not np.isfinite(values).all():
@@ -190,14 +189,21 @@ def parse_floats(path: Path, line: np.ndarray, texts: list[str], name: str) -> n
     return values
 
 
+def _int_limits(limits: tuple[int, int], bound: tuple[int, str] | None
+                ) -> tuple[int, int, str]:
+    """(lo, hi, the words of the rule a value outside breaks) of an integer field: its inclusive
+    ``limits``, ``bound`` a tighter upper bound with its own words."""
+    lo, hi = limits
+    if bound is not None and bound[0] < hi:
+        return lo, bound[0], bound[1]
+    return lo, hi, f"is out of range [{lo}, {hi}]"
+
+
 def parse_ints(path: Path, line: np.ndarray, texts: list[str], name: str,
                limits: tuple[int, int], bound: tuple[int, str] | None = None) -> np.ndarray:
     """(N,) int64 of strict integers (or integral decimals like ``3.0``) within the inclusive
     ``limits`` (``bound``: a tighter upper bound and the words that explain it)."""
-    lo, hi = limits
-    rule = f"is out of range [{lo}, {hi}]"
-    if bound is not None and bound[0] < hi:
-        hi, rule = bound
+    lo, hi, rule = _int_limits(limits, bound)
     try:
         values = np.array(texts, dtype=np.int64)
     except (ValueError, OverflowError):

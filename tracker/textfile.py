@@ -27,8 +27,8 @@ from tracker.errors import DataError
 
 #: Lines per chunk of :func:`iter_line_chunks` (a few MB of text).
 CHUNK_LINES = 1 << 16
-_UTF8_BOM = b"\xef\xbb\xbf"
-_UTF16_BOMS = (b"\xff\xfe", b"\xfe\xff")
+UTF8_BOM = b"\xef\xbb\xbf"
+UTF16_BOMS = (b"\xff\xfe", b"\xfe\xff")
 #: Deepest nesting of arrays and objects :func:`parse_json` accepts (the project's own files
 #: nest 4 levels; notes written by hand may add a few).
 MAX_JSON_DEPTH = 64
@@ -61,11 +61,11 @@ def iter_line_chunks(path: str | Path, what: str = "file",
         try:
             for line_no, raw in enumerate(handle, start=1):
                 if line_no == 1:
-                    if raw.startswith(_UTF16_BOMS):
+                    if raw.startswith(UTF16_BOMS):
                         raise DataError(f"{path}: UTF-16 text (byte-order mark); save it as "
                                         f"UTF-8 / ASCII")
-                    if raw.startswith(_UTF8_BOM):
-                        raw = raw[len(_UTF8_BOM):]
+                    if raw.startswith(UTF8_BOM):
+                        raw = raw[len(UTF8_BOM):]
                 chunk.append((line_no, _decode(path, line_no, raw)))
                 if len(chunk) >= chunk_lines:
                     yield chunk

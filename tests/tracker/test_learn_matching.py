@@ -43,15 +43,34 @@ def test_the_best_threshold_lies_between_the_classes():
     assert best_threshold(np.array([5.0, 6.0]), np.array([True, True])) == 4.0
 
 
+def _others_best(scores: dict[str, np.ndarray], positive: dict[str, np.ndarray], name: str
+                 ) -> float:
+    """The definition: best_threshold of the pairs of every sequence but ``name``."""
+    others = [n for n in scores if n != name and len(scores[n])]
+    return best_threshold(np.concatenate([scores[n] for n in others]),
+                          np.concatenate([positive[n] for n in others]))
+
+
+def _coarse_sequences(rng, n_seq: int, max_pairs: int, spread: float, slope: float,
+                      shifted: bool = False) -> tuple[dict, dict]:
+    """Random sequences of coarse scores (rounded to 0-2 decimals: many ties, and values only
+    one sequence has), positives likelier at higher scores; ``shifted``: each sequence's
+    scores offset by its own random amount."""
+    scores, positive = {}, {}
+    for i in range(n_seq):
+        n = int(rng.integers(0, max_pairs))
+        values = np.round(rng.normal(size=n) * spread, int(rng.integers(0, 3)))
+        scores[f"{i:04d}"] = values + (rng.normal() if shifted else 0.0)
+        positive[f"{i:04d}"] = rng.random(n) < 1 / (1 + np.exp(-slope * values))
+    return scores, positive
+
+
 def _direct(scores: dict[str, np.ndarray], positive: dict[str, np.ndarray]) -> tuple:
     """The definition: per sequence, best_threshold of the others' pairs, then its errors."""
     names = [n for n in scores if len(scores[n])]
     pos_errors = neg_errors = 0
     for name in names:
-        others = [n for n in names if n != name]
-        t = best_threshold(np.concatenate([scores[n] for n in others]),
-                           np.concatenate([positive[n] for n in others]))
-        same = scores[name] > t
+        same = scores[name] > _others_best(scores, positive, name)
         pos_errors += int((~same & positive[name]).sum())
         neg_errors += int((same & ~positive[name]).sum())
     return pos_errors, neg_errors
@@ -60,14 +79,7 @@ def _direct(scores: dict[str, np.ndarray], positive: dict[str, np.ndarray]) -> t
 def test_pooled_leave_one_out_equals_the_direct_one():
     rng = np.random.default_rng(11)
     for trial in range(30):
-        n_seq = int(rng.integers(2, 9))
-        scores, positive = {}, {}
-        for i in range(n_seq):
-            n = int(rng.integers(0, 40))
-            # Coarse scores: many ties, and values only one sequence has.
-            values = np.round(rng.normal(size=n), int(rng.integers(0, 3)))
-            scores[f"{i:04d}"] = values
-            positive[f"{i:04d}"] = rng.random(n) < 1 / (1 + np.exp(-3 * values))
+        scores, positive = _coarse_sequences(rng, int(rng.integers(2, 9)), 40, 1.0, 3.0)
         if sum(len(v) > 0 for v in scores.values()) < 2:
             continue
         result = leave_one_out_errors(scores, positive)
@@ -82,23 +94,15 @@ def test_left_out_thresholds_are_the_others_best_to_the_bit():
     of the other sequences' pairs."""
     rng = np.random.default_rng(5)
     for trial in range(12):
-        n_seq = int(rng.integers(2, 30))
-        scores, positive = {}, {}
-        for i in range(n_seq):
-            n = int(rng.integers(0, 300))
-            values = np.round(rng.normal(size=n) * 3, int(rng.integers(0, 3)))
-            scores[f"{i:04d}"] = values + (rng.normal() if trial % 2 else 0.0)
-            positive[f"{i:04d}"] = rng.random(n) < 1 / (1 + np.exp(-values))
+        scores, positive = _coarse_sequences(rng, int(rng.integers(2, 30)), 300, 3.0, 1.0,
+                                             shifted=trial % 2 == 1)
         names = [n for n in scores if len(scores[n])]
         if len(names) < 2:
             continue
         got = leave_one_out_thresholds(scores, positive)
         assert list(got) == names
         for name in names:
-            others = [n for n in names if n != name]
-            want = best_threshold(np.concatenate([scores[n] for n in others]),
-                                  np.concatenate([positive[n] for n in others]))
-            assert got[name] == want, (trial, name)
+            assert got[name] == _others_best(scores, positive, name), (trial, name)
 
 
 def test_one_sequence_with_pairs_cannot_be_left_out():

@@ -46,6 +46,7 @@ from tracker.geometry import pairwise_iou_2d
 from tracker.graph import DetectionGraph, GraphConfig, build_graph
 from tracker.learn.data import LabelledSequence
 from tracker.nets.inputs import DetectionInputs, LinkInputs, link_inputs
+from tracker.rangemin import range_argmin
 
 APPEARANCE = ("appearance_cosine", "histogram_correlation", "bhattacharyya", "chi_square")
 
@@ -244,8 +245,6 @@ def leave_one_out_thresholds(scores: dict[str, np.ndarray], positive: dict[str, 
     is left out when the threshold is placed midway between the others' neighbouring scores:
     the same thresholds, to the bit. Time about O(P log P) for P pairs in all (a scan per
     sequence: O(S x P) for S sequences)."""
-    from tracker.rangemin import range_argmin
-
     names = [n for n in scores if len(scores[n])]
     if len(names) == 1:
         raise ValueError("the matching evaluation needs pairs in at least two sequences "

@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 from tracker.errors import ConfigError, check_int, check_keys
-from tracker.nets.inputs import DEFAULT_CROP_PX
+from tracker.nets.inputs import DEFAULT_CROP_PX, NET_DET_CONTEXT_NAMES, NET_DET_FEATURE_NAMES
 
 BRANCHES = ("geometry", "bev", "frontal", "appearance")
 #: How the match net's BEV and frontal-view branches combine a link's two grids
@@ -99,8 +99,6 @@ class NetConfig:
     @property
     def n_det_features(self) -> int:
         """Columns of the detection features the detection net's geometry branch reads."""
-        from tracker.nets.inputs import NET_DET_CONTEXT_NAMES, NET_DET_FEATURE_NAMES
-
         return len(NET_DET_FEATURE_NAMES) + (len(NET_DET_CONTEXT_NAMES) if self.det_context
                                              else 0)
 

@@ -205,6 +205,17 @@ def frontal_cells(boxes: BoxesCam, P2: np.ndarray, chunk: int = 512) -> Ragged:
 
 
 # ---------------------------------------------------------------------------- detections
+def frame_pairs(frame: np.ndarray, offset: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Every pair (a, b) of rows with ``frame[b] == frame[a] + offset`` (a itself included
+    when ``offset`` is 0), grouped by a in order; ``frame`` sorted."""
+    start = np.searchsorted(frame, frame + offset, side="left")
+    count = np.searchsorted(frame, frame + offset, side="right") - start
+    a = np.repeat(np.arange(len(frame)), count)
+    b = np.repeat(start, count) + np.arange(int(count.sum())) - np.repeat(np.cumsum(count)
+                                                                          - count, count)
+    return a, b
+
+
 def overlap_with_higher_score(boxes: BoxesCam) -> np.ndarray:
     """(N,) largest 2D IoU of each box with a higher-scoring box of the same frame (0 if none).
 
@@ -214,13 +225,7 @@ def overlap_with_higher_score(boxes: BoxesCam) -> np.ndarray:
     out = np.zeros(n)
     if n < 2:
         return out
-    frame = boxes.frame
-    start = np.searchsorted(frame, frame, side="left")
-    stop = np.searchsorted(frame, frame, side="right")
-    count = stop - start
-    a = np.repeat(np.arange(n), count)
-    b = np.repeat(start, count) + np.arange(int(count.sum())) - np.repeat(np.cumsum(count)
-                                                                          - count, count)
+    a, b = frame_pairs(boxes.frame)
     higher = boxes.score[b] > boxes.score[a]
     a, b = a[higher], b[higher]
     iou = pairwise_iou_2d(boxes.box2d_px[a], boxes.box2d_px[b])
@@ -243,16 +248,12 @@ def neighbour_context(boxes: BoxesCam) -> np.ndarray:
         return out
     frame, xz = boxes.frame, boxes.xyz_cam_m[:, [0, 2]]
     for k, offset in enumerate(CONTEXT_OFFSETS):
-        start = np.searchsorted(frame, frame + offset, side="left")
-        count = np.searchsorted(frame, frame + offset, side="right") - start
-        has = np.flatnonzero(count)
-        if not len(has):
+        a, b = frame_pairs(frame, offset)                       # grouped by detection
+        if not len(a):
             continue
-        c = count[has]
-        a = np.repeat(has, c)                                   # pairs grouped by detection
-        b = np.repeat(start[has], c) + np.arange(int(c.sum())) - np.repeat(np.cumsum(c) - c, c)
+        first = np.flatnonzero(np.r_[True, a[1:] != a[:-1]])
+        has, c = a[first], np.diff(np.r_[first, len(a)])
         dist = np.hypot(*(xz[a] - xz[b]).T)
-        first = np.cumsum(c) - c
         nearest = np.minimum.reduceat(dist, first)
         # the nearest one's row: the first pair of each group at its minimum
         at = np.flatnonzero(dist == np.repeat(nearest, c))

@@ -119,7 +119,8 @@ class ReportData:
     (:func:`workbench.analysis.blame.error_sources`), ``oracle_notes`` the combinations that
     score below a single oracle and why; ``timings_s``: wall time per stage, with the blame
     re-solves (``blame``) apart; ``tags``: per event id, the reviewers' and automatic tags that
-    apply (:func:`workbench.annotate.summary.tags_by_event`); ``partials``: the folder of the
+    apply (:func:`workbench.annotate.summary.tags_by_event`), of the listed rows; ``tag_table``:
+    the tag table of every error event (None without a database); ``partials``: the folder of the
     sequences' partials (the gallery draws from them)."""
 
     options: ReportOptions
@@ -147,16 +148,6 @@ class ReportData:
     error_boxes: np.ndarray | None = None
     error_counts: ErrorCounts = field(default_factory=ErrorCounts)
     tag_table: TagTable | None = None
-
-    @property
-    def tag_counts(self) -> TagTable:
-        """The tag table of every error event (:class:`~workbench.annotate.summary.TagTable`):
-        counted over all rows even when the page lists some (``tags`` has the listed ones)."""
-        if self.tag_table is not None:
-            return self.tag_table
-        from workbench.annotate.summary import TagTable
-
-        return TagTable.of(self.tags)
 
     @property
     def listed_boxes(self) -> np.ndarray:
@@ -261,7 +252,7 @@ def merge_partials(options: ReportOptions, folder: Path) -> ReportData:
                       matching, sources, merge.oracle_notes(), models_record(options, merge),
                       partials=Path(folder), error_rows=error_rows, error_boxes=error_boxes,
                       error_counts=merge.listing.counts)
-    if options.db is not None and data.errors_capped:
+    if options.db is not None:
         data = replace(data, tag_table=_all_tags(data))
     if options.compare is not None:
         start = time.perf_counter()
@@ -270,13 +261,15 @@ def merge_partials(options: ReportOptions, folder: Path) -> ReportData:
     return data
 
 
-def _all_tags(data: ReportData):
-    """The tag table of every error row of a capped report, one sequence's rows at a time
-    (their event ids read back from the partials), the database opened once."""
+def _all_tags(data: ReportData) -> TagTable:
+    """The tag table of every error row: the listed rows' tags, or when the page lists fewer,
+    one sequence's rows at a time (their event ids read back from the partials), the database
+    opened once."""
     from workbench.annotate.store import AnnotationStore
     from workbench.annotate.summary import TagTable, tags_by_event
-    from workbench.report.partial_files import all_error_tables
 
+    if not data.errors_capped:
+        return TagTable.of(data.tags)
     o = data.options
     store = AnnotationStore(o.db, readonly=True)
     try:

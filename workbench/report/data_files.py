@@ -79,7 +79,7 @@ def _annotations_payload(data: ReportData) -> dict | None:
     """Tags per failure, grouped by tag with the human / auto split (None without a db)."""
     if data.options.db is None:
         return None
-    table = data.tag_counts
+    table = data.tag_table
     return {"db": str(data.options.db), "split": table.split,
             "by_tag": {tag: {"events": events, "human": human, "auto": auto, "both": both}
                        for tag, (events, human, auto, both) in table.rows.items()}}

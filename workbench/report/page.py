@@ -272,7 +272,7 @@ def _tags(data: ReportData) -> str:
                 "<code>python -m workbench.annotate</code> (<code>auto --results DIR</code> tags "
                 "every error from its conditions) or on the review page (<code>python -m "
                 "workbench.review --report DIR</code>); they are grouped here.</p>")
-    table = data.tag_counts
+    table = data.tag_table
     split = table.split
     rows = "".join(
         f'<tr><td class="l">{filter_link(tag, _tag_attr(tag), "1", "tag " + tag)}</td>'

@@ -18,7 +18,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass, fields, replace
@@ -32,7 +31,7 @@ from tracker.metrics import MotCounts
 from tracker.metrics.hota import HotaCounts
 from tracker.metrics.identity import IdentityCounts
 from tracker.metrics.records import ErrorRecords
-from tracker.outputs import temporary_path, write_file_atomically
+from tracker.outputs import atomic_file, write_file_atomically
 from workbench.analysis.errors import CSV_COLUMNS, ErrorTable, csv_rows, per_event_columns
 from workbench.analysis.histograms import BY_NAME, ConditionHistogram, ConditionValues
 from workbench.report.partial import (
@@ -173,22 +172,10 @@ def write_partial(folder: Path, partial: SequencePartial) -> None:
                               "trained_on": m.trained_on}
         arrays.update({f"matching.{k}": v for k, v in m.scores.items()})
         arrays["matching_positive"] = m.positive
-    target = folder / f"{p.name}.csv"
-    tmp = temporary_path(target)
-    try:
-        with open(tmp, "w", newline="") as f:
-            write_csv_rows(f, p.errors)
-        os.replace(tmp, target)
-    finally:
-        tmp.unlink(missing_ok=True)
-    target = folder / f"{p.name}.npz"
-    tmp = temporary_path(target)
-    try:
-        with open(tmp, "wb") as f:
-            np.savez(f, **pack_arrays(arrays))
-        os.replace(tmp, target)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with atomic_file(folder / f"{p.name}.csv", "w", newline="") as f:
+        write_csv_rows(f, p.errors)
+    with atomic_file(folder / f"{p.name}.npz", "wb") as f:
+        np.savez(f, **pack_arrays(arrays))
     write_file_atomically(folder / f"{p.name}.json", json.dumps(record, allow_nan=True) + "\n")
 
 
