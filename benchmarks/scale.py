@@ -2,7 +2,7 @@
 
     python -m benchmarks.scale [--data ../shared/kitti] [--price 0.05]
         [--workers 1,2,16,64,256,1024] [--no-replay] [--no-report] [--no-ray]
-        [--reduce-counts 100,400]
+        [--reduce-counts 1000,3000]
         [--json | --out FILE]
 
 Measured on this machine (each figure from the function the batch's executors run,
@@ -23,7 +23,8 @@ imports are counted once, apart):
 - the serial part (Amdahl), which stays on the driver however many workers there are:
   combining the per-sequence counts into the combined metrics, and the report's reduce step
   (``python -m workbench.report --partials``: merge, figures, gallery, page, in a fresh
-  process) over the 10 partials renamed to ``--reduce-counts`` sequences (default 100 and 400):
+  process) over the 10 partials renamed to ``--reduce-counts`` sequences (default 1,000 and 3,000, beyond the
+  matching table's sample of 500, :data:`workbench.report.partial.MATCHING_SEQUENCES`):
   its fixed part and its growth per sequence (the line through the two), wall time and peak
   memory;
 - Ray's start-up and its per-task cost at the driver (a local instance; no-op tasks submitted
@@ -416,7 +417,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-replay", action="store_true")
     p.add_argument("--no-report", action="store_true")
     p.add_argument("--no-ray", action="store_true")
-    p.add_argument("--reduce-counts", default="100,400", metavar="M1,M2",
+    p.add_argument("--reduce-counts", default="1000,3000", metavar="M1,M2",
                    help="sequences the reduce step is measured over (the line through the "
                         "last two)")
     args = p.parse_args(argv)

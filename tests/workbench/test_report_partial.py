@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -27,10 +28,13 @@ from workbench.analysis.histograms import ConditionValues, condition_histograms
 from workbench.analysis.pipeline import analyse_sequence
 from workbench.analysis.run import prepare_run
 from workbench.report.cli import main
+from workbench.report.build import ReportOptions, matching_report
 from workbench.report.partial import (
     FRAGILE_KEPT,
     CountsFold,
+    PartialMerge,
     margin_counts,
+    matching_key,
     reduce_sequence,
 )
 from workbench.report.partial_files import read_partial, write_partial
@@ -123,7 +127,8 @@ def _check_against_reference(root: Path, dets: Path, seqs: list[str], tmp_path: 
     assert metrics["oracle_mota"] == pytest.approx(ref["oracle_mota"], abs=0, rel=0)
     assert {m: v["errors"] for m, v in metrics["matching"]["methods"].items()} == \
         ref["matching"]
-    assert metrics["matching"]["counts"] == ref["matching_counts"]
+    assert metrics["matching"]["counts"] == {**ref["matching_counts"],
+                                             "labelled_sequences": len(seqs)}
     # The page's numbers: the decisions' count and the fragile decisions as one sorted list.
     page = (out / "index.html").read_text()
     assert f"<p>{ref['decisions']} detection and link decisions;" in page
@@ -209,6 +214,48 @@ def test_partial_files_round_trip(world_root, tmp_path):
     write_partial(tmp_path / "again", back)          # a partial read back writes as it was
     again = read_partial(tmp_path / "again", "0000")
     assert np.array_equal(again.errors.text, partial.errors.text)
+
+
+def test_the_matching_table_of_many_sequences_is_a_sample_that_ignores_their_order(
+        world_root, tmp_path, capsys):
+    """Six labelled sequences (the world's two partials under new names), a sample of three:
+    the three whose names hash lowest, whatever the order they are merged in, and the table is
+    theirs alone; the note says how many it covers."""
+    dets = world_root / "detections" / "sim" / "Car"
+    folder = tmp_path / "partials"
+    assert main(["--data", str(world_root), "--dets", str(dets), "--no-blame",
+                 "--write-partials", str(folder)]) == 0
+    base = [read_partial(folder, n, boxes=False) for n in ("0000", "0001")]
+    names = [f"{i:04d}" for i in range(6)]
+    parts = {n: replace(base[i % 2], name=n) for i, n in enumerate(names)}
+    config = EvalConfig(cls="Car", mode="2d")
+
+    def merged(order: list[str], limit: int) -> PartialMerge:
+        merge = PartialMerge(config, limit)
+        for n in order:
+            merge.add(parts[n])
+        return merge
+
+    sample = sorted(names, key=matching_key)[:3]
+    assert sample != names[:3] and sample != names[-3:]      # not the first or last merged
+    forward, backward = merged(names, 3), merged(names[::-1], 3)
+    assert list(forward.matching) == [n for n in names if n in sample]
+    assert sorted(backward.matching) == sorted(sample)
+    options = ReportOptions(root=world_root, seqs=tuple(names), dets=dets, cls="Car",
+                            matching_sequences=3)
+    report = matching_report(options, forward)
+    assert report.counts["sequences"] == 3 and report.counts["labelled_sequences"] == 6
+    assert any("covers 3 of the 6 labelled sequences" in n for n in report.notes)
+    alone = matching_report(replace(options, seqs=tuple(sample)),
+                            merged([n for n in names if n in sample], 0))
+    assert {m: r.errors for m, r in report.table.items()} == \
+        {m: r.errors for m, r in alone.table.items()}
+    assert not any("covers" in n for n in alone.notes)
+    everything = matching_report(replace(options, matching_sequences=0), merged(names, 0))
+    assert everything.counts["sequences"] == 6
+    assert main(["--data", str(world_root), "--matching-sequences", "1", "--out",
+                 str(tmp_path / "r")]) == 2
+    assert "--matching-sequences 1" in capsys.readouterr().err
 
 
 def test_a_partials_folder_holds_partials_only(world_root, tmp_path, capsys):

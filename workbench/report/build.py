@@ -37,6 +37,7 @@ from workbench.analysis.pipeline import analyse_sequence
 from workbench.analysis.run import eval_config_for, prepare_run
 from workbench.report.listing import ErrorCounts
 from workbench.report.partial import (
+    MATCHING_SEQUENCES,
     DecisionSummary,
     PartialMerge,
     empty_histograms,
@@ -60,7 +61,8 @@ class ReportOptions:
     the class's shipped model); mode: CLEAR MOT / error mode (``2d`` or ``3d``); compare: a
     second run (report folder or result folder), or None; blame: compute the blame (the
     margins are always computed); images: read images for lighting and crops; db: the
-    annotation database whose tags the report shows (None: no tags).
+    annotation database whose tags the report shows (None: no tags); matching_sequences: the
+    most sequences the matching table covers (:mod:`.partial`'s sample; 0: all).
     """
 
     root: Path
@@ -75,6 +77,7 @@ class ReportOptions:
     images: bool = True
     root_is_default: bool = False
     db: Path | None = None
+    matching_sequences: int = MATCHING_SEQUENCES
 
 
 @dataclass(frozen=True, eq=False)
@@ -222,7 +225,7 @@ def merge_partials(options: ReportOptions, folder: Path) -> ReportData:
     timings = {"tracking": 0.0, "conditions": 0.0, "candidates": 0.0, "blame": 0.0,
                "margins": 0.0}
     config = report_config(options)
-    merge = PartialMerge(config)
+    merge = PartialMerge(config, options.matching_sequences)
     start = time.perf_counter()
     for name in options.seqs:
         merge.add(read_partial(folder, name, boxes=False))
@@ -315,6 +318,13 @@ def matching_report(options: ReportOptions, merge: PartialMerge) -> MatchingRepo
               for n, p in parts.items()}
     table, counts = table_from_scores(scores, {n: p.positive for n, p in parts.items()},
                                       with_images, sum(p.true_detections for p in parts.values()))
+    counts["labelled_sequences"] = merge.matching_offered
+    if len(parts) < merge.matching_offered:
+        notes.append(f"the table covers {len(parts):,} of the {merge.matching_offered:,} "
+                     f"labelled sequences: those whose names hash lowest, a sample that does "
+                     f"not depend on their order (--matching-sequences N to change the "
+                     f"{options.matching_sequences:,}; 0 for all, about 64 KB of memory a "
+                     f"sequence)")
     return MatchingReport(table, counts, notes)
 
 

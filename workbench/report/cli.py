@@ -37,6 +37,8 @@ DEFAULT_OUT = Path("report")
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from workbench.report.partial import MATCHING_SEQUENCES
+
     parser = argparse.ArgumentParser(prog="python -m workbench.report", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", type=Path, default=None,
@@ -70,6 +72,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--partials", type=Path, default=None, metavar="DIR",
                         help="the reduce step: merge the sequences' partials from DIR "
                              "(written by --write-partials) instead of analysing them here")
+    parser.add_argument("--matching-sequences", type=int, default=None, metavar="N",
+                        help=f"the matching table covers at most N labelled sequences, those "
+                             f"whose names hash lowest (default {MATCHING_SEQUENCES}; 0: all; "
+                             f"about 64 KB of memory each)")
     parser.add_argument("--db", type=Path, default=None,
                         help="annotation database whose tags to show (default: the data "
                              "root's, when it exists)")
@@ -150,6 +156,12 @@ def _resolve(args: argparse.Namespace):
                             cls, dets)
     if args.gallery < 0:
         raise DataError("--gallery must be >= 0")
+    from workbench.report.partial import MATCHING_SEQUENCES
+
+    matching = MATCHING_SEQUENCES if args.matching_sequences is None else args.matching_sequences
+    if matching < 0 or matching == 1:
+        raise DataError(f"--matching-sequences {matching}: give 0 (all) or at least 2 (each "
+                        f"sequence's thresholds are chosen on the others)")
     from workbench.annotate.store import default_db_path
 
     db = args.db if args.db is not None else default_db_path(root)
@@ -159,7 +171,7 @@ def _resolve(args: argparse.Namespace):
                          results=args.results, model=args.model, mode=args.mode,
                          compare=args.compare, blame=not args.no_blame,
                          images=not args.no_images, root_is_default=default_root,
-                         db=db if db.is_file() else None)
+                         db=db if db.is_file() else None, matching_sequences=matching)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -88,8 +88,11 @@ def _annotations_payload(data: ReportData) -> dict | None:
 def write_data(data: ReportData, out: Path) -> None:
     """metrics.json and errors.csv into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
-    (out / "metrics.json").write_text(json.dumps(metrics_payload(data), indent=1,
-                                                 allow_nan=False) + "\n")
+    # Streamed into the file (json.dump writes the encoder's pieces as they come): the text of
+    # a fleet's per-sequence metrics, ~9 kB a sequence, is never one string in memory.
+    with open(out / "metrics.json", "w") as f:
+        json.dump(metrics_payload(data), f, indent=1, allow_nan=False)
+        f.write("\n")
     parts = error_csv_parts(data)
     if parts is None:
         write_errors_csv(out / "errors.csv", all_error_tables(data))

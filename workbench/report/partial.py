@@ -30,11 +30,18 @@ error table, so which rows it shows is known only after the merge: the pictures 
 from the partials of the chosen rows' sequences (their boxes; the images are read from the data
 root), at most ``5 x per_group`` of them whatever the number of sequences.
 
-Memory of the reduce: one partial at a time plus what is kept, which grows with the error rows
-(the page lists every one; about 1.5 MB per KITTI train sequence of about 200 events, against
-20-60 MB per sequence for whole analyses: ``python -m benchmarks.report --fleet``). The
+Memory of the reduce: one partial at a time plus what is kept: the bounded error listing
+(:mod:`.listing`), the matching parts of at most :data:`MATCHING_SEQUENCES` sequences (below),
+and a few hundred bytes of metrics per sequence (``python -m benchmarks.report --fleet``). The
 matching table's pairs are scored in the map step under each run's own graph gate (the serial
 report took the first run's for all: the same whenever one model tracked them all).
+
+**The matching table's sample**: its thresholds are chosen leave-one-sequence-out over the
+pooled scores, which needs every kept sequence's scores (about 64 KB a KITTI sequence). Of more
+labelled sequences than ``matching_limit`` the merge keeps those whose names hash lowest
+(:func:`matching_key`, a bottom-k sample: the same sequences whatever the order of the partials
+or how a batch split them, and no more similar to each other than any others); the table says
+how many it covers. At or below the limit it covers every sequence, as before.
 
 **Files**: one pair per sequence, pickle-free, under a partials folder
 (:mod:`workbench.report.partial_files`).
@@ -42,6 +49,8 @@ report took the first run's for all: the same whenever one model tracked them al
 
 from __future__ import annotations
 
+import hashlib
+import heapq
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -72,6 +81,13 @@ FRAGILE_KEPT = 25
 #: Bin edges of the margin figure: 20 bins below the search bound.
 MARGIN_EDGES = np.linspace(0, DECISION_LIMIT, 21)
 HOTA_MODES = ("2d", "3d")
+#: Sequences the report's matching table covers at most (module docstring: the sample).
+MATCHING_SEQUENCES = 500
+
+
+def matching_key(name: str) -> bytes:
+    """The order of the matching table's sample: a sequence's name hashed (blake2b)."""
+    return hashlib.blake2b(name.encode(), digest_size=8).digest()
 
 
 def margin_counts(margins: np.ndarray) -> np.ndarray:
@@ -305,6 +321,7 @@ class PartialMerge:
     """Running totals of the partials added so far (in the report's sequence order)."""
 
     config: EvalConfig | None
+    matching_limit: int = MATCHING_SEQUENCES
     num_frames: dict[str, int] = field(default_factory=dict)
     missing: set[str] = field(default_factory=set)
     clear: CountsFold = field(default_factory=CountsFold)
@@ -319,7 +336,10 @@ class PartialMerge:
     n_blames: int = 0
     reproduced: list[bool] = field(default_factory=list)
     decisions: DecisionSummary | None = None
-    matching: dict[str, MatchingPart] = field(default_factory=dict)
+    #: The matching parts kept (the sample): a heap of (-key, order, name, part).
+    _matching: list = field(default_factory=list)
+    #: Labelled sequences with a matching part, kept or not.
+    matching_offered: int = 0
     models: dict[str | None, dict] = field(default_factory=dict)
     timings_s: dict[str, float] = field(default_factory=dict)
     listing: ErrorListing = field(default_factory=ErrorListing)
@@ -353,7 +373,7 @@ class PartialMerge:
             self.decisions = p.decisions if self.decisions is None else self.decisions + \
                 p.decisions
         if p.matching is not None:
-            self.matching[p.name] = p.matching
+            self._keep_matching(p.name, p.matching)
         group = self.models.setdefault(p.model["model_path"], {"record": p.model,
                                                                "sequences": []})
         group["sequences"].append(p.name)
@@ -361,7 +381,23 @@ class PartialMerge:
             self.timings_s[key] = self.timings_s.get(key, 0.0) + value
         self.listing.add(p.errors)
 
+    def _keep_matching(self, name: str, part: MatchingPart) -> None:
+        """Keep ``part`` if its name is among the ``matching_limit`` lowest keys so far (0 or
+        less: no limit)."""
+        item = (_negated(matching_key(name)), self.matching_offered, name, part)
+        self.matching_offered += 1
+        if self.matching_limit <= 0 or len(self._matching) < self.matching_limit:
+            heapq.heappush(self._matching, item)
+        elif self._matching and item[0] > self._matching[0][0]:
+            heapq.heapreplace(self._matching, item)
+
     # --- what the report reads
+    @property
+    def matching(self) -> dict[str, MatchingPart]:
+        """The kept matching parts, name -> part, in the report's sequence order."""
+        return {name: part for _, _, name, part in sorted(self._matching,
+                                                           key=lambda item: item[1])}
+
     @property
     def n_evaluated(self) -> int:
         return len(self.per_sequence)
@@ -395,6 +431,12 @@ class PartialMerge:
         """The listed error rows, their row numbers in errors.csv and their error boxes
         (:mod:`.listing`; below its bound, every sequence's rows)."""
         return self.listing.table()
+
+
+def _negated(key: bytes) -> bytes:
+    """A key that sorts in the opposite order (heapq keeps the smallest: the sample's largest
+    key at the top, the one to drop)."""
+    return bytes(255 - b for b in key)
 
 
 def _sum_histograms(a: ConditionHistogram, b: ConditionHistogram) -> ConditionHistogram:
