@@ -23,10 +23,10 @@ imports are counted once, apart):
 - the serial part (Amdahl), which stays on the driver however many workers there are:
   combining the per-sequence counts into the combined metrics, and the report's reduce step
   (``python -m workbench.report --partials``: merge, figures, gallery, page, in a fresh
-  process) over the 10 partials renamed to ``--reduce-counts`` sequences (default 1,000 and 3,000, beyond the
-  matching table's sample of 500, :data:`workbench.report.partial.MATCHING_SEQUENCES`):
-  its fixed part and its growth per sequence (the line through the two), wall time and peak
-  memory;
+  process) over the 10 partials renamed to ``--reduce-counts`` sequences (default 1,000 and
+  3,000, beyond the matching table's sample of 500,
+  :data:`workbench.report.partial.MATCHING_SEQUENCES`): its fixed part and its growth per
+  sequence (the line through the two), wall time and peak memory;
 - Ray's start-up and its per-task cost at the driver (a local instance; no-op tasks submitted
   and collected as the batch does, at most N in flight).
 

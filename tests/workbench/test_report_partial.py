@@ -27,8 +27,8 @@ from workbench.analysis.errors import ErrorTable, write_csv
 from workbench.analysis.histograms import ConditionValues, condition_histograms
 from workbench.analysis.pipeline import analyse_sequence
 from workbench.analysis.run import prepare_run
-from workbench.report.cli import main
 from workbench.report.build import ReportOptions, matching_report
+from workbench.report.cli import main
 from workbench.report.partial import (
     FRAGILE_KEPT,
     CountsFold,
