@@ -26,8 +26,6 @@ import argparse
 import sys
 from typing import Any
 
-import numpy as np
-
 from tracker.cli.common import class_option, run_command, sequence_names
 from tracker.errors import DataError
 from tracker.outputs import MANIFEST, WRITER
@@ -125,7 +123,8 @@ def _run(args: argparse.Namespace) -> int:
             classes[seq.name] = seq.detections.class_counts()
             result = tracker.track_sequence(seq, progress=bar.update)
             write_results(tmp / f"{seq.name}.txt", result.tracks)
-            n_tracks += len(np.unique(result.tracks.track_id))
+            # A set, not np.unique: numpy 2's unique imports numpy.ma (10 ms of every run).
+            n_tracks += len(set(result.tracks.track_id.tolist()))
             frames[seq.name] = frame_entry(seq, config)
         presence = class_presence(classes, cls, dets_dir)     # DataError: none of cls
         write_manifest(tmp, MANIFEST, build_manifest(
