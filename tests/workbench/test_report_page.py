@@ -190,3 +190,26 @@ def test_a_count_link_filters_the_page_in_a_browser(report, browser):
         assert len(shown) == int(link.text)
         assert all(r.get_attribute("data-error") == link.get_attribute("data-value2")
                    for r in shown)
+
+
+def test_a_fleet_page_lists_the_sequences_of_lowest_mota(world_root, tmp_path, monkeypatch):
+    """Beyond PAGE_SEQUENCES sequences (here 1 of the world's 2) the per-sequence tables show
+    those of lowest MOTA and say so; metrics.json still lists every sequence."""
+    import workbench.report.page as page
+
+    monkeypatch.setattr(page, "PAGE_SEQUENCES", 1)
+    out = tmp_path / "r"
+    assert main(["--data", str(world_root), "--dets",
+                 str(world_root / "detections" / "sim" / "Car"), "--out", str(out),
+                 "--gallery", "0", "--no-blame"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    mota = {n: m["mota"] for n, m in metrics["per_sequence"].items()}
+    assert sorted(mota) == ["0000", "0001"] and mota["0000"] != mota["0001"]
+    low, high = sorted(mota, key=mota.get)
+    html = (out / "index.html").read_text()
+    clear = html[html.index('id="clear"'):html.index('id="hota"')]
+    assert f'<td class="l">{low}</td>' in clear and f'<td class="l">{high}</td>' not in clear
+    assert "The 1 sequences of lowest MOTA of 2, lowest first" in clear
+    hota = html[html.index('id="hota"'):]
+    hota = hota[:hota.index("</section>")] if "</section>" in hota else hota
+    assert f'<td class="l">{low}</td>' in hota and f'<td class="l">{high}</td>' not in hota

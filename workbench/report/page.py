@@ -119,11 +119,30 @@ def _summary(data: ReportData) -> str:
     return "\n".join(lines)
 
 
+#: Sequences the page's per-sequence tables list at most (metrics.json lists every one).
+PAGE_SEQUENCES = 100
+
+
+def listed_sequences(data: ReportData) -> tuple[list[str], str]:
+    """The sequences the per-sequence tables show, and a note: every one in the report's order,
+    or of more than :data:`PAGE_SEQUENCES`, those with the lowest MOTA (a fleet's page lists
+    where to look first; ties and undefined MOTA in the report's order, undefined last)."""
+    names = list(data.per_sequence)
+    if len(names) <= PAGE_SEQUENCES:
+        return names, ""
+    mota = np.array([data.per_sequence[n].mota for n in names], np.float64)
+    order = np.argsort(np.where(np.isnan(mota), np.inf, mota), kind="stable")
+    return [names[i] for i in order[:PAGE_SEQUENCES]], (
+        f'<p class="note">The {PAGE_SEQUENCES} sequences of lowest MOTA of '
+        f"{len(names):,}, lowest first; metrics.json lists every one.</p>")
+
+
 def _clear_table(data: ReportData) -> str:
     head = "".join(f"<th>{name}{' %' if fmt == 'pct' else ''}</th>"
                    for name, _, fmt in CLEAR_COLUMNS)
     rows = []
-    items = list(data.per_sequence.items())
+    names, note = listed_sequences(data)
+    items = [(n, data.per_sequence[n]) for n in names]
     if data.total is not None:
         items.append(("TOTAL", data.total))
     identity = data.identity
@@ -136,7 +155,7 @@ def _clear_table(data: ReportData) -> str:
             cells += "".join(f"<td>{cell(v, 'pct')}</td>" for v in (i.idf1, i.idp, i.idr))
         rows.append(f'<tr{" class=total" if name == "TOTAL" else ""}><td class="l">{e(name)}'
                     f"</td>{cells}</tr>")
-    return (f'<table><tr><th class="l">sequence</th>{head}</tr>{"".join(rows)}</table>'
+    return (f'{note}<table><tr><th class="l">sequence</th>{head}</tr>{"".join(rows)}</table>'
             '<p class="note">Devkit semantics (shared/notes/kitti-eval.md); MT/PT/ML are '
             "trajectory counts; totals are sums of counts, not averages. IDF1, IDP, IDR: "
             "identity precision and recall of the best one-to-one track matching, as "
@@ -149,9 +168,13 @@ def _hota_tables(data: ReportData, figures: dict[str, str]) -> str:
         return '<p class="note">No HOTA without labels.</p>'
     out = []
     head = "".join(f"<th>{HOTA_NAMES[c]} %</th>" for c in HOTA_COLUMNS)
+    names, note = listed_sequences(data)
+    if note:
+        out.append(note.replace("lowest first", "as in the CLEAR MOT table"))
     for mode, h in data.hota.items():
         rows = []
-        for name, m in [*h.per_sequence.items(), ("TOTAL", h.total)]:
+        for name, m in [*((n, h.per_sequence[n]) for n in names if n in h.per_sequence),
+                        ("TOTAL", h.total)]:
             d = m.as_dict()
             cells = "".join(f"<td>{cell(d[c], 'pct')}</td>" for c in HOTA_COLUMNS)
             rows.append(f'<tr{" class=total" if name == "TOTAL" else ""}><td class="l">'
