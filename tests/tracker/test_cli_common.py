@@ -4,12 +4,16 @@
 from __future__ import annotations
 
 import argparse
+import os
+from pathlib import Path
 
 import pytest
 
 from tests.commands import assert_user_error, listing
 from tests.synthetic import write_root
 from tracker.cli.common import run_command
+
+REPO = Path(__file__).resolve().parents[2]
 
 
 def test_exit_codes_internal_error_one_line_traceback_only_with_debug(capsys):
@@ -58,3 +62,28 @@ def test_a_command_runs_with_one_blas_thread_and_train_keeps_the_default():
     assert blas_threads(None) == default
     assert run_command(argparse.ArgumentParser(), blas_threads, [],
                        blas_threads=None) == min(default, 255)
+
+
+def test_the_blas_limit_holds_for_a_command_that_imports_numpy_late():
+    """A fresh process whose command module has not imported numpy yet: the limit still
+    applies (threadpoolctl limits only the libraries already loaded; a spinning second
+    OpenBLAS thread cost half again the CPU time of ``python -m tracker.track``)."""
+    import subprocess
+    import sys
+
+    code = ("import argparse, sys\n"
+            "from tracker.cli.common import run_command\n"
+            "assert 'numpy' not in sys.modules\n"
+            "def command(_args):\n"
+            "    import numpy\n"
+            "    from threadpoolctl import threadpool_info\n"
+            "    print(max(p['num_threads'] for p in threadpool_info()\n"
+            "              if p['user_api'] == 'blas'))\n"
+            "    return 0\n"
+            "sys.exit(run_command(argparse.ArgumentParser(), command, []))\n")
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+    env["PYTHONPATH"] = str(REPO)
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=env, cwd=REPO, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["1"]

@@ -37,6 +37,9 @@ def run_command(parser: argparse.ArgumentParser, command: Callable[[argparse.Nam
     try:
         if blas_threads is None:
             return command(args)
+        # threadpoolctl limits the libraries loaded when the limit is set: numpy (its
+        # OpenBLAS) first, whether or not the command module imported it yet.
+        import numpy  # noqa: F401
         from threadpoolctl import threadpool_limits
 
         with threadpool_limits(limits=blas_threads, user_api="blas"):
