@@ -127,8 +127,8 @@ def _check_against_reference(root: Path, dets: Path, seqs: list[str], tmp_path: 
     assert metrics["oracle_mota"] == pytest.approx(ref["oracle_mota"], abs=0, rel=0)
     assert {m: v["errors"] for m, v in metrics["matching"]["methods"].items()} == \
         ref["matching"]
-    assert metrics["matching"]["counts"] == {**ref["matching_counts"],
-                                             "labelled_sequences": len(seqs)}
+    assert metrics["matching"]["counts"] == ref["matching_counts"]
+    assert metrics["matching"]["labelled_sequences"] == len(seqs)
     # The page's numbers: the decisions' count and the fragile decisions as one sorted list.
     page = (out / "index.html").read_text()
     assert f"<p>{ref['decisions']} detection and link decisions;" in page
@@ -244,7 +244,7 @@ def test_the_matching_table_of_many_sequences_is_a_sample_that_ignores_their_ord
     options = ReportOptions(root=world_root, seqs=tuple(names), dets=dets, cls="Car",
                             matching_sequences=3)
     report = matching_report(options, forward)
-    assert report.counts["sequences"] == 3 and report.counts["labelled_sequences"] == 6
+    assert report.counts["sequences"] == 3 and report.labelled_sequences == 6
     assert any("covers 3 of the 6 labelled sequences" in n for n in report.notes)
     alone = matching_report(replace(options, seqs=tuple(sample)),
                             merged([n for n in names if n in sample], 0))

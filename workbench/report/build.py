@@ -105,11 +105,13 @@ class MatchingReport:
     """The paper's matching table on the report's sequences (:mod:`tracker.learn.matching`):
     ``table`` method -> :class:`~tracker.learn.matching.MatchingResult` (empty when it could
     not be made), ``counts`` of the candidate pairs, ``notes`` (why not, which methods are
-    missing, a training error)."""
+    missing, a training error, the sample); ``labelled_sequences``: those with pairs, covered or
+    not (:mod:`.partial`'s sample)."""
 
     table: dict
     counts: dict[str, int]
     notes: list[str]
+    labelled_sequences: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -318,14 +320,13 @@ def matching_report(options: ReportOptions, merge: PartialMerge) -> MatchingRepo
               for n, p in parts.items()}
     table, counts = table_from_scores(scores, {n: p.positive for n, p in parts.items()},
                                       with_images, sum(p.true_detections for p in parts.values()))
-    counts["labelled_sequences"] = merge.matching_offered
     if len(parts) < merge.matching_offered:
         notes.append(f"the table covers {len(parts):,} of the {merge.matching_offered:,} "
                      f"labelled sequences: those whose names hash lowest, a sample that does "
                      f"not depend on their order (--matching-sequences N to change the "
                      f"{options.matching_sequences:,}; 0 for all, about 64 KB of memory a "
                      f"sequence)")
-    return MatchingReport(table, counts, notes)
+    return MatchingReport(table, counts, notes, merge.matching_offered)
 
 
 def _with_comparison(data: ReportData, comparison: Comparison) -> ReportData:

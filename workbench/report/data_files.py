@@ -72,7 +72,8 @@ def _matching_payload(matching: MatchingReport | None) -> dict | None:
                             "pooled_error_rate": finite_or_none(r.pooled_error_rate),
                             "thresholds": {s: finite_or_none(v) for s, v in r.thresholds.items()}}
                 for m, r in matching.table.items()},
-            "counts": matching.counts, "notes": matching.notes}
+            "counts": matching.counts, "notes": matching.notes,
+            "labelled_sequences": matching.labelled_sequences}
 
 
 def _annotations_payload(data: ReportData) -> dict | None:
