@@ -184,7 +184,6 @@ class Tracker:
 
     # ------------------------------------------------------------------------- pieces
     def _select(self, detections: BoxesCam, num_frames: int) -> BoxesCam:
-        cfg = self.config
         bad = ~np.isfinite(detections.score)
         if bad.any():
             raise DataError(f"detection row {int(np.argmax(bad))}: score is NaN or infinite")
@@ -195,19 +194,63 @@ class Tracker:
         if len(detections) and (detections.frame.min() < 0 or detections.frame.max() >= num_frames):
             raise DataError(f"detections span frames {int(detections.frame.min())}.."
                             f"{int(detections.frame.max())}, outside [0, {num_frames})")
+        rows = self._selected_rows(detections)
+        # Copy only when something changes: on a long sequence each copy of the input is
+        # a few hundred MB (0.2 kB per detection).
+        return detections if rows is None else detections[rows]
+
+    def _selected_rows(self, detections: BoxesCam) -> np.ndarray | None:
+        """The rows of ``detections`` the tracker keeps (its class, ``min_score``), in frame
+        order (stable); None when that is every row as it is."""
+        cfg = self.config
         keep = detections.is_class(cfg.cls)
         if cfg.min_score is not None:
             keep &= detections.score >= cfg.min_score
-        # Copy only when something changes: on a long sequence each copy of the input is
-        # a few hundred MB (0.2 kB per detection).
-        dets = detections if keep.all() else detections[keep]
-        if np.any(dets.frame[1:] < dets.frame[:-1]):
-            dets = dets[np.argsort(dets.frame, kind="stable")]
-        return dets
+        rows = None if keep.all() else np.flatnonzero(keep)
+        frame = detections.frame if rows is None else detections.frame[rows]
+        if np.any(frame[1:] < frame[:-1]):
+            order = np.argsort(frame, kind="stable")
+            rows = order if rows is None else rows[order]
+        return rows
 
-    def _solve_window(self, dets: BoxesCam, rows: np.ndarray, frames: tuple[int, int],
-                      output_frames: tuple[int, int], T_world_from_cam: np.ndarray | None,
-                      sensors: SequenceSensors | None = None) -> WindowRecord:
+    def first_pass_velocities(self, detections: BoxesCam, num_frames: int,
+                              T_world_from_cam: np.ndarray | None = None,
+                              sensors: SequenceSensors | None = None) -> np.ndarray:
+        """(N, 3) the velocity of each row of ``detections`` that the final pass of
+        :meth:`track_detections` gives the cost model (from the first pass's tracks, metres per
+        frame), in the world frame of ``T_world_from_cam`` (the camera's when None); NaN where
+        there is none (a detection alone, of another class, below ``min_score``, or without
+        ``two_pass``). A detection in two windows takes the velocity of the window that
+        outputs its frame. Only the first passes are solved."""
+        out = np.full((len(detections), 3), np.nan)
+        if not self.config.two_pass:
+            return out
+        plan = self.plan(detections, num_frames)
+        rows_in = self._selected_rows(detections)
+        if rows_in is None:
+            rows_in = np.arange(len(detections))
+        for w in range(len(plan.windows)):
+            rows = plan.rows(w)
+            _, graph, velocity = self._first_pass(plan.detections[rows], T_world_from_cam,
+                                                  sensors)
+            if velocity is None:
+                continue
+            if graph.reference_frame >= 0:      # the graph's frame -> the world's
+                rotation = np.asarray(T_world_from_cam, np.float64)[graph.reference_frame, :3, :3]
+                velocity = velocity @ rotation.T
+            first, stop = plan.output_frames[w]
+            frame = plan.detections.frame[rows]
+            mine = (frame >= first) & (frame < stop)
+            out[rows_in[rows[mine]]] = velocity[mine]
+        return out
+
+    def _first_pass(self, dets: BoxesCam, T_world_from_cam: np.ndarray | None,
+                    sensors: SequenceSensors | None
+                    ) -> tuple[tuple[DetectionGraph, Costs, LinkFeatures, Solution],
+                               DetectionGraph, np.ndarray | None]:
+        """The first pass of a window of frame-sorted ``dets``: ((graph, costs, features,
+        solution), its graph, the velocities it gives in the graph's frame, None without
+        ``two_pass``, when the pass is the only one)."""
         cfg = self.config
         first_config = cfg.graph
         if cfg.two_pass:
@@ -218,11 +261,21 @@ class Tracker:
         # The first pass only feeds velocities: its reduced costs are not needed.
         solution = solve(graph, costs, cfg.solver,
                          reduced_costs=self.reduced_costs and not cfg.two_pass)
-        first_pass, first_graph, velocity = None, None, None
+        velocity = None
         if cfg.two_pass and graph.n_det:
-            first_pass, first_graph = solution, graph
-            labels = tracks_from_solution(graph, first_pass.y)
+            labels = tracks_from_solution(graph, solution.y)
             velocity = estimate_velocities(graph.boxes_ref, labels, cfg.velocity_span)
+        return (graph, costs, features, solution), graph, velocity
+
+    def _solve_window(self, dets: BoxesCam, rows: np.ndarray, frames: tuple[int, int],
+                      output_frames: tuple[int, int], T_world_from_cam: np.ndarray | None,
+                      sensors: SequenceSensors | None = None) -> WindowRecord:
+        cfg = self.config
+        (graph, costs, features, solution), _, velocity = self._first_pass(
+            dets, T_world_from_cam, sensors)
+        first_pass, first_graph = None, None
+        if velocity is not None:
+            first_pass, first_graph = solution, graph
             graph, costs, features = self._graph_and_costs(
                 build_graph(dets, cfg.graph, T_world_from_cam, velocity), velocity, sensors)
             solution = solve(graph, costs, cfg.solver, reduced_costs=self.reduced_costs)

@@ -109,3 +109,39 @@ def test_one_sequence_with_pairs_cannot_be_left_out():
     with pytest.raises(ValueError, match="at least two sequences"):
         leave_one_out_thresholds({"A": np.array([1.0]), "B": np.zeros(0)},
                                  {"A": np.array([True]), "B": np.zeros(0, bool)})
+
+
+def test_candidate_pairs_take_world_velocities_into_their_graph_frame(kitti_root):
+    """The match net's inputs with a velocity: the same pairs; every link then has a
+    prediction, and with one world velocity u for every detection under turning poses its rate
+    is |world displacement - u| on the ground plane (rotated the wrong way it is not)."""
+    from dataclasses import replace
+
+    from tests.tracker.test_track import _turning_poses
+    from tracker.config import TrackerConfig
+    from tracker.features import LINK_FEATURE_NAMES, MAX_RATE_MPF
+    from tracker.learn.data import load_sequences
+    from tracker.learn.matching import candidate_pairs
+
+    [seq] = load_sequences(kitti_root, kitti_root / "detections" / "pointrcnn" / "Car",
+                           ["0003"], "Car", None, bev=False, frontal=False)
+    poses = _turning_poses(seq.num_frames)
+    seq = replace(seq, sensors=replace(seq.sensors, T_world_from_cam=poses))
+    gate = TrackerConfig().graph
+    u = np.array([0.7, 0.0, -0.4])
+    plain = candidate_pairs(seq, gate, bev=False)
+    moving = candidate_pairs(seq, gate, bev=False,
+                             velocity=np.tile(u, (len(seq.detections), 1)))
+    assert len(plain) > 100
+    for name in ("src", "dst", "positive"):
+        assert np.array_equal(getattr(plain, name), getattr(moving, name))
+    column = {n: i for i, n in enumerate(LINK_FEATURE_NAMES)}
+    assert (plain.links.features[:, column["no_prediction"]] == 1).all()
+    assert (moving.links.features[:, column["no_prediction"]] == 0).all()
+    d = seq.detections
+    world = np.einsum("nij,nj->ni", poses[d.frame][:, :3, :3], d.xyz_cam_m) + \
+        poses[d.frame][:, :3, 3]
+    step = world[moving.dst] - world[moving.src]
+    expected = np.minimum(np.hypot(step[:, 0] - u[0], step[:, 2] - u[2]), MAX_RATE_MPF)
+    np.testing.assert_allclose(moving.links.features[:, column["residual_mpf"]], expected,
+                               rtol=1e-5, atol=1e-5)

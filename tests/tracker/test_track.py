@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import shutil
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -432,3 +433,52 @@ def test_min_score_none_keeps_every_detection_and_a_threshold_drops_the_weak():
     dets = dets.replace(track_id=np.full(len(dets), -1))
     assert len(tracker(min_score=None).plan(dets, 10).detections) == len(dets)
     assert len(tracker(min_score=-49.0).plan(dets, 10).detections) == 0
+
+
+def _turning_poses(num_frames: int) -> np.ndarray:
+    """(F, 4, 4) a camera that drives forward and turns about its y axis, from a heading of
+    0.4 rad (no frame is the world's; test poses)."""
+    poses = np.tile(np.eye(4), (num_frames, 1, 1))
+    for t in range(num_frames):
+        a = 0.4 + 0.01 * t
+        poses[t, :3, :3] = [[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]]
+        poses[t, :3, 3] = [0.3 * t, 0.0, 1.2 * t]
+    return poses
+
+
+def test_first_pass_velocities_are_those_the_final_pass_used(kitti_root):
+    """Per input row (shuffled, with rows of another class), the velocity of the window that
+    outputs its frame, in the world frame: rotated into that window's graph frame it is the
+    final pass's ``velocity_mpf`` to the last bits; other classes get NaN."""
+    from tracker.sequence import Sequence
+
+    seq = Sequence(kitti_root, "0003", kitti_root / "detections" / "pointrcnn" / "Car")
+    n = 60
+    dets = seq.detections[seq.detections.frame < n]
+    rng = np.random.default_rng(0)
+    cls = dets.cls.copy()
+    cls[rng.random(len(dets)) < 0.1] = "Pedestrian"
+    dets = dets.replace(cls=cls)[rng.permutation(len(dets))]
+    model, config = load_model(Path(__file__).resolve().parents[2] / "tracker" / "models"
+                               / "learned_car.npz")
+    config = replace(config, window=20, overlap=5)
+    poses = _turning_poses(n)
+    tracker = Tracker(model, config)
+    out = tracker.track_detections(dets, n, poses)
+    velocity = tracker.first_pass_velocities(dets, n, poses)
+    assert velocity.shape == (len(dets), 3)
+    assert np.isnan(velocity[dets.cls == "Pedestrian"]).all()
+    cars = np.flatnonzero(dets.cls == "Car")
+    selected = cars[np.argsort(dets.frame[cars], kind="stable")]   # TrackingOutput.detections
+    assert len(out.windows) > 2
+    checked = 0
+    for record in out.windows:
+        first, stop = record.output_frames
+        frame = record.graph.detections.frame
+        mine = (frame >= first) & (frame < stop)
+        rotation = poses[record.graph.reference_frame, :3, :3]
+        in_graph = velocity[selected[record.detection_index[mine]]] @ rotation
+        np.testing.assert_allclose(in_graph, record.velocity_mpf[mine], rtol=0, atol=1e-12)
+        checked += int(np.isfinite(in_graph[:, 0]).sum())
+    assert checked > 100
+    assert np.isfinite(velocity[dets.cls == "Car", 0]).sum() == checked

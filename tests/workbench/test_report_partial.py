@@ -45,7 +45,7 @@ def _serial_reference(root: Path, dets: Path, seqs: list[str], out: Path) -> dic
     """metrics.json's numbers and errors.csv computed over all analyses at once."""
     from tracker.costs.learned import LearnedCostModel
     from tracker.learn.data import load_sequences
-    from tracker.learn.matching import matching_table
+    from tracker.learn.matching import first_pass_velocity, matching_table
     from tracker.nets.inputs import DEFAULT_CROP_PX
 
     config = EvalConfig(cls="Car", mode="2d")
@@ -90,8 +90,10 @@ def _serial_reference(root: Path, dets: Path, seqs: list[str], out: Path) -> dic
             return np.zeros(0)
         return models[seq.name].link_theta(pairs.detections, pairs.links).astype(np.float64)
 
-    table, counts = matching_table(sequences, analyses[0].run.config.graph,
-                                   net_scores if learned else None)
+    configs = {a.run.sequence.name: a.run.config for a in analyses}
+    table, counts = matching_table(
+        sequences, analyses[0].run.config.graph, net_scores if learned else None,
+        lambda seq: first_pass_velocity(seq, models[seq.name], configs[seq.name]))
     return {
         "total": finite_values(total.as_dict()),
         "per_sequence": {a.run.sequence.name: finite_values(a.evaluation.total.as_dict())

@@ -1,7 +1,7 @@
 """The paper's matching table: learned match net vs classic affinities on the same pairs.
 
     python -m tracker.evaluate_matching --data ROOT --dets DIR [--seqs 0000,0002] [--cls Car]
-        [--model PATH] [--json]
+        [--model PATH] [--velocity first-pass|none] [--json]
 
 Candidate pairs, methods and the error are defined in :mod:`tracker.learn.matching`: pairs of
 true detections in consecutive frames admitted by the tracker's gate, positive when both show
@@ -9,7 +9,10 @@ the same labelled object; every method's threshold is the one best on the *other
 
 ``--model`` is a learned model file (default: the class's shipped learned model), or a
 cross-validation folder of ``python -m tracker.train --cv K`` (``fold_K/model.npz``): then
-every sequence is scored by the fold model that was not trained on it. A single model trained on the
+every sequence is scored by the fold model that was not trained on it. The match net sees
+the velocities the tracker's first pass gives each detection with that model and its settings
+(what the final pass's links see; ``--velocity none``: no prediction, the first pass's own
+inputs). A single model trained on the
 scored sequences gives a training error, and the command says so. Without a learned model the
 classic affinities are still scored. Prints a table with the counts; ``--json`` prints one
 object: method -> error rate (0..1), plus ``positive_error`` / ``negative_error`` per method and
@@ -39,6 +42,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--model", default=None,
                         help="learned model file or cross-validation folder (default: the "
                              "shipped learned model)")
+    parser.add_argument("--velocity", choices=("first-pass", "none"), default="first-pass",
+                        help="the match net's velocity inputs: the tracker's first pass's "
+                             "(what its final pass gives the net) or none (the first pass's "
+                             "own inputs; the table's protocol before 2026-12-22)")
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
     parser.add_argument("--threads", type=int, default=1,
                         help="torch CPU threads (a model with appearance branches)")
@@ -51,7 +58,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _models(path: Path | None, cls: str) -> tuple[list, str | None]:
-    """[(net, trained_on set, gate)], and a note (None, or why no / which model)."""
+    """[(net, trained_on set, its TrackerConfig or None)], and a note (None, or why no / which
+    model)."""
     from tracker.costs.learned import LearnedCostModel
     from tracker.model_io import default_model_path, load_model
 
@@ -73,17 +81,17 @@ def _models(path: Path | None, cls: str) -> tuple[list, str | None]:
         model, config = load_model(p)
         if not isinstance(model, LearnedCostModel):
             return [], f"{p} is not a learned model: classic affinities only"
-        out.append((model, set(model.notes.get("trained_on", [])),
-                    config.graph if config is not None else None))
+        out.append((model, set(model.notes.get("trained_on", [])), config))
     return out, None
 
 
 def _run(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from tracker.config import TrackerConfig
     from tracker.graph import GraphConfig
     from tracker.learn.data import load_sequences
-    from tracker.learn.matching import matching_table
+    from tracker.learn.matching import first_pass_velocity, matching_table
     from tracker.nets.inputs import DEFAULT_CROP_PX
     from tracker.sequence import check_labelled_inputs
 
@@ -103,24 +111,33 @@ def _run(args: argparse.Namespace) -> int:
     crop_px = next((m.config.crop_px for m, _, _ in models
                     if "appearance" in m.config.branches), DEFAULT_CROP_PX)
     sequences = load_sequences(args.data, args.dets, names, cls, crop_px)
-    gate = next((g for _, _, g in models if g is not None), GraphConfig())
+    gate = next((c.graph for _, _, c in models if c is not None), GraphConfig())
     names = {s.name for s in sequences}
     trained_on_scored = sorted(set().union(*(t for _, t, _ in models)) & names) \
         if len(models) == 1 else []
 
-    def scores(seq, pairs):
+    def model_for(seq):
+        """The model (and its settings) that scores ``seq``: the one model, or the first fold
+        model not trained on it."""
         if len(models) == 1:
-            model = models[0][0]
-        else:
-            fitting = [m for m, trained, _ in models if seq.name not in trained]
-            if not fitting:
-                raise DataError(f"every fold model was trained on sequence {seq.name}")
-            model = fitting[0]
+            return models[0][0], models[0][2]
+        fitting = [(m, c) for m, trained, c in models if seq.name not in trained]
+        if not fitting:
+            raise DataError(f"every fold model was trained on sequence {seq.name}")
+        return fitting[0]
+
+    def scores(seq, pairs):
         if len(pairs) == 0:
             return np.zeros(0)
-        return model.link_theta(pairs.detections, pairs.links).astype(np.float64)
+        return model_for(seq)[0].link_theta(pairs.detections, pairs.links).astype(np.float64)
 
-    table, counts = matching_table(sequences, gate, scores if models else None)
+    def velocity(seq):
+        model, config = model_for(seq)
+        return first_pass_velocity(seq, model, config if config is not None
+                                   else TrackerConfig(cls=cls))
+
+    table, counts = matching_table(sequences, gate, scores if models else None,
+                                   velocity if args.velocity == "first-pass" else None)
     if args.json:
         out = {method: r.error_rate for method, r in table.items()}
         out["positive_error"] = {m: r.positive_error_rate for m, r in table.items()}

@@ -9,8 +9,14 @@ detections are matched to the same label id.
 
 **Methods**: each gives a score per pair, higher meaning "same object":
 
-- ``match_net``: theta_link of the learned match net (link features without a velocity
-  prediction, as in the tracker's first pass);
+- ``match_net``: theta_link of the learned match net on the inputs the tracker's final pass
+  gives it: the link features with each detection's velocity from the first pass's tracks
+  (:meth:`tracker.tracking.Tracker.first_pass_velocities`, the run's model and settings;
+  :func:`first_pass_velocity`). Without them (``velocity`` None: ``python -m
+  tracker.evaluate_matching --velocity none``) the net sees what it sees in the first pass
+  only, no prediction and the raw displacement per frame, and its best threshold then moves
+  with each sequence's relative speeds (docs/experiments.md#calibration-of-the-match-net-
+  across-sequences: on held-out train-split sequences 2.67 % errors against 1.12 %);
 - ``iou_2d``: 2D image-box IoU;
 - ``box_size``: minus the relative size difference of the two image boxes,
   -(|w_a - w_b| / (w_a + w_b) + |h_a - h_b| / (h_a + h_b));
@@ -72,18 +78,37 @@ class CandidatePairs:
         return len(self.src)
 
 
-def candidate_pairs(seq: LabelledSequence, gate: GraphConfig, bev: bool = True
-                    ) -> CandidatePairs:
+def candidate_pairs(seq: LabelledSequence, gate: GraphConfig, bev: bool = True,
+                    velocity: np.ndarray | None = None) -> CandidatePairs:
     """The candidate pairs of ``seq`` under ``gate`` (its max_gap is set to 1); ``bev`` False:
-    no BEV pair cells in the links' inputs (a match net without the BEV branch)."""
+    no BEV pair cells in the links' inputs (a match net without the BEV branch); ``velocity``:
+    (N, 3) per detection of ``seq``, in the world frame of its poses (the camera's without),
+    NaN where unknown (:func:`first_pass_velocity`), for the links' inputs; None: no
+    prediction. The pairs are the same either way."""
     rows = np.flatnonzero((seq.gt_id >= 0) & ~seq.neutral)
     poses = seq.sensors.T_world_from_cam
     graph = build_graph(seq.detections[rows], replace(gate, max_gap=1), poses)
     src, dst = rows[graph.link_src], rows[graph.link_dst]
+    v = None
+    if velocity is not None:
+        v = np.asarray(velocity, np.float64)[rows]         # rows are frame-sorted: graph order
+        if graph.reference_frame >= 0:                      # the world's frame -> the graph's
+            v = v @ np.asarray(poses, np.float64)[graph.reference_frame, :3, :3]
     return CandidatePairs(
         sequence=seq.name, src=src, dst=dst, positive=seq.gt_id[src] == seq.gt_id[dst],
         graph=graph, detections=seq.inputs.take(rows),
-        links=link_inputs(graph, link_features(graph), poses, bev))
+        links=link_inputs(graph, link_features(graph, v), poses, bev))
+
+
+def first_pass_velocity(seq: LabelledSequence, model, config) -> np.ndarray:
+    """(N, 3) the velocity the tracker's final pass gives each detection of ``seq`` with
+    ``model`` and ``config`` (a :class:`~tracker.config.TrackerConfig`): its first pass's,
+    :meth:`tracker.tracking.Tracker.first_pass_velocities`."""
+    from tracker.tracking import Tracker
+
+    tracker = Tracker(model, config, reduced_costs=False, keep_records=False)
+    return tracker.first_pass_velocities(seq.detections, seq.num_frames,
+                                         seq.sensors.T_world_from_cam, seq.sensors)
 
 
 def classic_scores(seq: LabelledSequence, pairs: CandidatePairs) -> dict[str, np.ndarray]:
@@ -321,11 +346,12 @@ def _threshold_at_split(values: np.ndarray, j: int, left_out: np.ndarray) -> flo
 
 def sequence_scores(seq: LabelledSequence, gate: GraphConfig,
                     net_scores: Callable[[LabelledSequence, CandidatePairs], np.ndarray] | None
-                    = None, bev: bool = True) -> tuple[dict[str, np.ndarray], np.ndarray]:
+                    = None, bev: bool = True, velocity: np.ndarray | None = None
+                    ) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """One sequence's part of the table: (method -> (P,) scores, (P,) positive) of its
-    candidate pairs under ``gate`` (``net_scores`` as :func:`matching_table`; ``bev`` as
-    :func:`candidate_pairs`)."""
-    pairs = candidate_pairs(seq, gate, bev)
+    candidate pairs under ``gate`` (``net_scores`` as :func:`matching_table`; ``bev`` and
+    ``velocity``, the match net's, as :func:`candidate_pairs`)."""
+    pairs = candidate_pairs(seq, gate, bev, velocity)
     scores = classic_scores(seq, pairs)
     if net_scores is not None:
         scores = {"match_net": net_scores(seq, pairs), **scores}
@@ -358,17 +384,22 @@ def table_from_scores(scores: dict[str, dict[str, np.ndarray]], positive: dict[s
 
 def matching_table(sequences: list[LabelledSequence], gate: GraphConfig,
                    net_scores: Callable[[LabelledSequence, CandidatePairs], np.ndarray] | None
-                   = None) -> tuple[dict[str, MatchingResult], dict[str, int]]:
+                   = None, velocity: Callable[[LabelledSequence], np.ndarray] | None = None
+                   ) -> tuple[dict[str, MatchingResult], dict[str, int]]:
     """({method: result}, counts) over ``sequences`` (module docstring).
 
     ``net_scores(seq, pairs)``: the match net's scores of a sequence's pairs (None: classic
-    methods only). Appearance methods are included when every sequence has images. The same
-    as :func:`table_from_scores` of every sequence's :func:`sequence_scores` (the report
-    merges those one sequence at a time).
+    methods only); ``velocity(seq)``: the (N, 3) velocities of its inputs
+    (:func:`first_pass_velocity` with the model that scores it; None: no prediction).
+    Appearance methods are included when every sequence has images. The same as
+    :func:`table_from_scores` of every sequence's :func:`sequence_scores` (the report merges
+    those one sequence at a time).
     """
     scores, positive = {}, {}
     for seq in sequences:
-        scores[seq.name], positive[seq.name] = sequence_scores(seq, gate, net_scores)
+        v = velocity(seq) if velocity is not None and net_scores is not None else None
+        scores[seq.name], positive[seq.name] = sequence_scores(seq, gate, net_scores,
+                                                               velocity=v)
     return table_from_scores(scores, positive,
                              all(s.inputs.crops is not None for s in sequences),
                              sum(true_detections(s) for s in sequences))

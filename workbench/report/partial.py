@@ -282,10 +282,10 @@ def reduce_sequence(analysis: SequenceAnalysis, config: EvalConfig | None,
 def _matching_part(analysis: SequenceAnalysis, dets: Path, crop_px: int | None
                    ) -> MatchingPart:
     from tracker.classes import tracked_class
+    from tracker.config import TrackerConfig
     from tracker.costs.learned import LearnedCostModel
-    from tracker.graph import GraphConfig
     from tracker.learn.data import load_sequences
-    from tracker.learn.matching import sequence_scores, true_detections
+    from tracker.learn.matching import first_pass_velocity, sequence_scores, true_detections
 
     run = analysis.run
     model = run.model
@@ -303,15 +303,19 @@ def _matching_part(analysis: SequenceAnalysis, dets: Path, crop_px: int | None
     [seq] = load_sequences(run.sequence.root, dets, [run.sequence.name], run.cls, crop_px,
                            bev="bev" in branches, frontal="frontal" in branches,
                            context=learned and model.config.det_context)
-    gate = run.config.graph if run.config is not None else GraphConfig()
+    # Saved results carry no settings: the defaults then, for the gate and the first pass.
+    config = run.config if run.config is not None else TrackerConfig(cls=run.cls)
+    gate = config.graph
 
     def net_scores(s, pairs) -> np.ndarray:
         if len(pairs) == 0:
             return np.zeros(0)
         return model.link_theta(pairs.detections, pairs.links).astype(np.float64)
 
+    # The match net on the velocities the run's final pass gave it (its first pass's).
+    velocity = first_pass_velocity(seq, model, config) if learned else None
     scores, positive = sequence_scores(seq, gate, net_scores if learned else None,
-                                       bev="bev" in branches)
+                                       bev="bev" in branches, velocity=velocity)
     return MatchingPart(scores, positive, true_detections(seq), seq.has_images, learned,
                         trained_on)
 
