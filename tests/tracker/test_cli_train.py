@@ -157,3 +157,33 @@ def test_a_run_is_stamped_resumed_and_overwritten_whole(world, tmp_path):
     assert len((tmp_path / "cv" / "steps.jsonl").read_text().splitlines()) == len(steps)
     assert json.loads((tmp_path / "cv" / "config.json").read_text())["sequences"] == \
         ["0000", "0001"]
+
+
+@pytest.mark.slow
+def test_the_cross_validations_matching_table_is_evaluate_matchings_on_its_folds(kitti_root,
+                                                                                   tmp_path):
+    """On two KITTI sequences, cv.json's matching table is what ``tracker.evaluate_matching
+    --model CV_DIR`` gives: both score the net on the velocities of each fold model's first
+    pass; without them (``--velocity none``) the net's table differs."""
+    dets = kitti_root / "detections" / "pointrcnn" / "Car"
+    out = tmp_path / "cv"
+    proc = run_cli("tracker.train", "--data", kitti_root, "--dets", dets, "--seqs",
+                   "0000,0003", "--out", out, "--cv", "2", "--epochs", "2",
+                   "--pretrain-epochs", "1", "--branches", "geometry", timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    matching = json.loads((out / "cv.json").read_text())["matching"]
+
+    def table(*extra):
+        proc = run_cli("tracker.evaluate_matching", "--data", kitti_root, "--dets", dets,
+                       "--seqs", "0000,0003", "--model", out, "--json", *extra)
+        assert proc.returncode == 0, proc.stderr
+        return json.loads(proc.stdout)
+
+    first_pass, without = table(), table("--velocity", "none")
+    assert first_pass["counts"]["pairs"] == matching["match_net"]["pairs"] > 100
+    for method in ("match_net", "iou_2d", "centre_distance"):
+        assert first_pass[method] == pytest.approx(matching[method]["error"], abs=1e-12), method
+        assert first_pass["thresholds"][method] == pytest.approx(
+            matching[method]["thresholds"], abs=1e-9), method
+    assert first_pass["thresholds"]["match_net"] != without["thresholds"]["match_net"]
+    assert first_pass["iou_2d"] == without["iou_2d"]

@@ -3,7 +3,8 @@
 The sequences are split into folds (:func:`tracker.learn.data.default_folds`). For every fold a
 model is trained on the other folds' sequences only and, after every epoch, it tracks the fold's
 held-out sequences (the devkit MOTA of exactly what ``python -m tracker.track`` would write)
-and scores their candidate pairs (:mod:`tracker.learn.matching`). Nothing about a held-out
+and scores their candidate pairs (:mod:`tracker.learn.matching`; the match net on the velocities
+of that epoch's first pass, as the table scores it). Nothing about a held-out
 sequence is seen by its fold's training.
 
 The number of epochs is itself chosen without looking at the sequence it is scored on: for
@@ -32,6 +33,7 @@ from tracker.learn.matching import (
     MatchingResult,
     candidate_pairs,
     classic_scores,
+    first_pass_velocity,
     leave_one_out_errors,
     net_pair_scores,
 )
@@ -134,11 +136,15 @@ def cross_validate(sequences: list[LabelledSequence], config: TrainConfig,
         def score_epoch(record: EpochRecord, epoch_model: Callable[[], TrainedModel],
                         fold=fold, held=held, label=label) -> None:
             model = epoch_model()
-            tracks = track_sequences(LearnedCostModel.from_net(model.net), held, model.tracker)
+            cost_model = LearnedCostModel.from_net(model.net)
+            tracks = track_sequences(cost_model, held, model.tracker)
             counts = sequence_counts(held, tracks, config.tracker.cls)
             fold.counts.append(counts)
-            fold.match_scores.append({s.name: net_pair_scores(model.net, pairs[s.name])
-                                      for s in held})
+            # The match net on the inputs the tracker's final pass gives it: the velocities of
+            # this epoch's first pass (the same pairs as ``pairs``).
+            fold.match_scores.append({s.name: net_pair_scores(model.net, candidate_pairs(
+                s, gate, velocity=first_pass_velocity(s, cost_model, model.tracker)))
+                for s in held})
             fold.trackers.append(model.tracker)
             if keep_models:
                 fold.models.append(copy.deepcopy(model.net))
