@@ -187,3 +187,20 @@ def test_the_cross_validations_matching_table_is_evaluate_matchings_on_its_folds
             matching[method]["thresholds"], abs=1e-9), method
     assert first_pass["thresholds"]["match_net"] != without["thresholds"]["match_net"]
     assert first_pass["iou_2d"] == without["iou_2d"]
+
+
+@pytest.mark.slow
+def test_a_cross_validation_with_one_sequence_of_pairs_still_writes_its_report(kitti_root,
+                                                                                tmp_path):
+    """KITTI 0017 has no candidate pair of the class: the folds train and track, cv.json is
+    written with an empty matching table, and the command says why (it used to end in an
+    internal error after all the training)."""
+    dets = kitti_root / "detections" / "pointrcnn" / "Car"
+    out = tmp_path / "cv"
+    proc = run_cli("tracker.train", "--data", kitti_root, "--dets", dets, "--seqs",
+                   "0003,0017", "--out", out, "--cv", "2", "--epochs", "1",
+                   "--pretrain-epochs", "1", "--branches", "geometry", timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads((out / "cv.json").read_text())
+    assert report["matching"] == {} and report["nested"]["mota"] is not None
+    assert "no matching table: fewer than two sequences have candidate pairs" in proc.stdout

@@ -449,6 +449,9 @@ def _cross_validate(sequences, config, out: Path, k: int, effective: dict, obser
           f"{nested['fn']}; best common epoch {report['best_epoch']}")
     for method, row in report["matching"].items():
         print(f"  matching {method:22s} {100 * row['error']:6.2f} %")
+    if not report["matching"]:
+        print("  no matching table: fewer than two sequences have candidate pairs (each one's "
+              "thresholds are chosen on the others)")
     print(f"wrote {out / 'cv.json'} and {len(folds)} fold models")
     print(f"errors on unseen sequences, e.g. fold 1: python -m workbench.report --data "
           f"{effective['data']} --dets {effective['dets']} --model {out / 'fold_1' / 'model.npz'} "

@@ -95,8 +95,12 @@ class CVResult:
 
     def matching(self) -> dict[str, MatchingResult]:
         """The matching table over all sequences: the match net scored by its fold's model at
-        the nested epoch, thresholds leave-one-sequence-out (:mod:`tracker.learn.matching`)."""
+        the nested epoch, thresholds leave-one-sequence-out (:mod:`tracker.learn.matching`);
+        empty when fewer than two sequences have candidate pairs (no threshold to choose on
+        the others)."""
         positive = {n: p.positive for n, p in self.pairs.items()}
+        if sum(len(p) > 0 for p in positive.values()) < 2:
+            return {}
         net = {}
         for f, e in zip(self.folds, self.nested_epochs(), strict=True):
             net.update(f.match_scores[e])
