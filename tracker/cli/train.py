@@ -92,6 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="end2end: piecewise (BCE) epochs before the hinge takes over")
     parser.add_argument("--task-weights", default=None,
                         help="det,link,new_end weights of the Hamming task loss")
+    parser.add_argument("--velocity-modes", default=None, metavar="MODES",
+                        help="link-feature settings of the training windows, comma-separated "
+                             "(none, gt, tracker: tracker.learn.data; default none,gt)")
     parser.add_argument("--branches", default=None,
                         help="network branches (geometry,bev,frontal,appearance); those whose "
                              "inputs the data lack are dropped")
@@ -192,6 +195,15 @@ def training_config(args: argparse.Namespace, cls: str):
             raise DataError(f"--task-weights {args.task_weights!r}: three numbers "
                             f"(det,link,new_end)") from None
         changes["task_weights"] = weights
+    if args.velocity_modes:
+        from tracker.learn.data import ALL_VELOCITY_MODES
+
+        modes = tuple(split_names(args.velocity_modes) or ())
+        unknown = [m for m in modes if m not in ALL_VELOCITY_MODES]
+        if not modes or unknown or len(set(modes)) != len(modes):
+            raise DataError(f"--velocity-modes {args.velocity_modes!r}: distinct modes of "
+                            f"{', '.join(ALL_VELOCITY_MODES)}")
+        changes["velocity_modes"] = modes
     try:
         net = NetConfig()
         if args.branches:

@@ -14,7 +14,11 @@ y_hat, in one of two link-feature settings, as the tracker's two passes see them
 - ``"gt"``: velocities estimated (:func:`tracker.track.estimate_velocities`) on the
   ground-truth tracks, links up to ``graph.max_gap`` gated on the prediction (the second pass;
   for correctly tracked objects the tracker's first pass gives the same velocities, false
-  detections get none).
+  detections get none);
+- ``"tracker"``: the second pass with the velocities a tracker's first pass gives, no labels:
+  those of the class's shipped spatial model (:func:`reference_velocities`, once per sequence),
+  with the noise, the fragments and the false detections' velocities that a first pass has and
+  ground-truth tracks do not.
 """
 
 from __future__ import annotations
@@ -39,6 +43,8 @@ from tracker.sequence import Sequence
 from tracker.tracking import estimate_velocities
 
 VELOCITY_MODES = ("none", "gt")
+#: Every link-feature setting a training window can have (module docstring).
+ALL_VELOCITY_MODES = ("none", "gt", "tracker")
 
 
 @dataclass(frozen=True, eq=False)
@@ -165,9 +171,26 @@ def window_starts(num_frames: int, frames: int, stride: int) -> list[int]:
     return starts
 
 
+def reference_velocities(seq: LabelledSequence, config: TrackerConfig) -> np.ndarray:
+    """(N, 3) per detection of ``seq``, world frame (camera without poses): the velocities of
+    the first pass of the class's shipped spatial model under ``config``'s settings
+    (:meth:`tracker.tracking.Tracker.first_pass_velocities`; NaN where it gives none)."""
+    from tracker.learn.matching import first_pass_velocity
+    from tracker.model_io import default_model_path, load_model
+
+    path = default_model_path(config.cls, learned=False)
+    if path is None:
+        raise ValueError(f"velocity mode 'tracker': no shipped spatial model for {config.cls}")
+    model, _ = load_model(path)
+    return first_pass_velocity(seq, model, config)
+
+
 def make_window(seq: LabelledSequence, first: int, stop: int, velocity: str,
-                config: TrackerConfig) -> TrainingWindow | None:
-    """The window of frames [first, stop) (None with fewer than two detections)."""
+                config: TrackerConfig, tracker_velocity: np.ndarray | None = None
+                ) -> TrainingWindow | None:
+    """The window of frames [first, stop) (None with fewer than two detections);
+    ``tracker_velocity``: mode ``"tracker"``'s velocities of the sequence
+    (:func:`reference_velocities`)."""
     frame = seq.detections.frame
     rows = np.flatnonzero((frame >= first) & (frame < stop) & ~seq.ignored)
     if len(rows) < 2:
@@ -185,8 +208,13 @@ def make_window(seq: LabelledSequence, first: int, stop: int, velocity: str,
         v = estimate_velocities(base.boxes_ref, np.where(gt_id >= 0, gt_id, -1),
                                 config.velocity_span)
         graph = build_graph(dets, config.graph, poses, v)
+    elif velocity == "tracker":
+        v = np.asarray(tracker_velocity, np.float64)[rows]        # world frame, frame order
+        if poses is not None:                                     # -> the window graph's
+            v = v @ np.asarray(poses, np.float64)[int(dets.frame[0]), :3, :3]
+        graph = build_graph(dets, config.graph, poses, v)
     else:
-        raise ValueError(f"unknown velocity mode {velocity!r} (one of {VELOCITY_MODES})")
+        raise ValueError(f"unknown velocity mode {velocity!r} (one of {ALL_VELOCITY_MODES})")
     features = link_features(graph, v)
     return TrainingWindow(
         sequence=seq.name, frames=(first, stop), velocity=velocity, rows=rows, graph=graph,
@@ -201,9 +229,12 @@ def make_windows(sequences: list[LabelledSequence], frames: int, stride: int,
     """Every window of every sequence in every velocity mode (sequence, start, mode order)."""
     out = []
     for seq in sequences:
+        tracker_velocity = reference_velocities(seq, config) if "tracker" in velocity_modes \
+            else None
         for first in window_starts(seq.num_frames, frames, stride):
             for mode in velocity_modes:
-                w = make_window(seq, first, min(first + frames, seq.num_frames), mode, config)
+                w = make_window(seq, first, min(first + frames, seq.num_frames), mode, config,
+                                tracker_velocity)
                 if w is not None:
                     out.append(w)
     return out
