@@ -65,3 +65,50 @@ def test_fit_and_train_refuse_empty_supervision_naming_the_file(kitti_root, tmp_
     assert code == 2 and len(err) == 1, err
     assert err[0].startswith(f"error: {root / 'training' / 'label_02' / f'{name}.txt'}: ")
     assert not out.with_suffix(".json").exists() and not (out / "model.npz").exists()
+
+
+def test_tracker_velocity_windows_use_no_labels_and_take_the_world_frame(kitti_root):
+    """Mode ``tracker``: the second pass's windows with the shipped spatial model's first-pass
+    velocities: the same whatever the labels say (mode ``gt`` changes with them), and under
+    turning poses the window graph's velocities are the world ones rotated into its frame."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from tests.tracker.test_track import _turning_poses
+    from tracker.config import TrackerConfig
+    from tracker.learn.data import make_window, reference_velocities
+
+    [seq] = load_sequences(kitti_root, kitti_root / "detections" / "pointrcnn" / "Car",
+                           ["0003"], "Car", None, bev=False, frontal=False)
+    config = TrackerConfig()
+    # Labels that split every object into two alternating ids: no two frames in a row agree.
+    scrambled = replace(seq, gt_id=np.where(seq.gt_id >= 0,
+                                            seq.gt_id + 1000 * (seq.detections.frame % 2), -1))
+
+    def window(s, mode):
+        velocity = reference_velocities(s, config) if mode == "tracker" else None
+        return make_window(s, 20, 40, mode, config, velocity)
+
+    a, b = window(seq, "tracker"), window(scrambled, "tracker")
+    assert np.isfinite(a.links.features).all() and a.graph.n_link > 50
+    assert np.array_equal(a.links.features, b.links.features)
+    assert np.array_equal(a.graph.link_src, b.graph.link_src)
+    assert not np.array_equal(window(seq, "gt").links.features,
+                              window(scrambled, "gt").links.features)
+
+    posed = replace(seq, sensors=replace(seq.sensors,
+                                         T_world_from_cam=_turning_poses(seq.num_frames)))
+    world = reference_velocities(posed, config)
+    w = make_window(posed, 20, 40, "tracker", config, world)
+    rows = w.rows
+    known = np.isfinite(world[rows, 0])
+    assert known.sum() > 20
+    # The graph's reference is the window's first frame: its rotation takes world -> graph.
+    rotation = posed.sensors.T_world_from_cam[int(w.graph.detections.frame[0]), :3, :3]
+    from tracker.features import link_features
+    expected = link_features(w.graph, world[rows] @ rotation)
+    assert np.allclose(w.links.features[:, 0], np.minimum(
+        expected.residual_m / expected.gap, 100.0).astype(np.float32))
+    wrong = link_features(w.graph, world[rows] @ rotation.T)
+    assert not np.allclose(wrong.residual_m, expected.residual_m)
