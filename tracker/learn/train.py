@@ -201,7 +201,9 @@ def new_net(config: TrainConfig, sequences: list[LabelledSequence],
 class Validation:
     """Validation data: sequences (tracking MOTA per epoch), their candidate pairs and the
     training sequences' (matching error, :mod:`tracker.learn.matching`: the threshold is the
-    best one on the training pairs, as in the matching table), and one fixed window for
+    best one on the training pairs, as in the matching table, but the net scored without
+    velocities, the first pass's inputs: a first pass over every training sequence at every
+    validation would cost more than the training), and one fixed window for
     :class:`ValidationView`."""
 
     sequences: list[LabelledSequence]
