@@ -231,8 +231,8 @@ class Tracker:
             rows_in = np.arange(len(detections))
         for w in range(len(plan.windows)):
             rows = plan.rows(w)
-            _, graph, velocity = self._first_pass(plan.detections[rows], T_world_from_cam,
-                                                  sensors)
+            graph, _, _, _, velocity = self._first_pass(plan.detections[rows],
+                                                        T_world_from_cam, sensors)
             if velocity is None:
                 continue
             if graph.reference_frame >= 0:      # the graph's frame -> the world's
@@ -246,11 +246,10 @@ class Tracker:
 
     def _first_pass(self, dets: BoxesCam, T_world_from_cam: np.ndarray | None,
                     sensors: SequenceSensors | None
-                    ) -> tuple[tuple[DetectionGraph, Costs, LinkFeatures, Solution],
-                               DetectionGraph, np.ndarray | None]:
-        """The first pass of a window of frame-sorted ``dets``: ((graph, costs, features,
-        solution), its graph, the velocities it gives in the graph's frame, None without
-        ``two_pass``, when the pass is the only one)."""
+                    ) -> tuple[DetectionGraph, Costs, LinkFeatures, Solution, np.ndarray | None]:
+        """The first pass of a window of frame-sorted ``dets``: its graph, costs, features and
+        solution, and the velocities it gives in the graph's frame (None without ``two_pass``,
+        when this pass is the only one, or without detections)."""
         cfg = self.config
         first_config = cfg.graph
         if cfg.two_pass:
@@ -265,14 +264,14 @@ class Tracker:
         if cfg.two_pass and graph.n_det:
             labels = tracks_from_solution(graph, solution.y)
             velocity = estimate_velocities(graph.boxes_ref, labels, cfg.velocity_span)
-        return (graph, costs, features, solution), graph, velocity
+        return graph, costs, features, solution, velocity
 
     def _solve_window(self, dets: BoxesCam, rows: np.ndarray, frames: tuple[int, int],
                       output_frames: tuple[int, int], T_world_from_cam: np.ndarray | None,
                       sensors: SequenceSensors | None = None) -> WindowRecord:
         cfg = self.config
-        (graph, costs, features, solution), _, velocity = self._first_pass(
-            dets, T_world_from_cam, sensors)
+        graph, costs, features, solution, velocity = self._first_pass(dets, T_world_from_cam,
+                                                                      sensors)
         first_pass, first_graph = None, None
         if velocity is not None:
             first_pass, first_graph = solution, graph
