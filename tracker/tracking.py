@@ -296,7 +296,8 @@ class Tracker:
         if graph.n_link:
             keep = ~self.model.surely_dominated(graph, CostContext(
                 velocity_mpf=velocity, link_feature_bounds=bounds, sensors=sensors))
-            graph, bounds = graph.with_links(keep), bounds.with_links(keep)
+            if not keep.all():          # (a model without the hook rules out none: no copy)
+                graph, bounds = graph.with_links(keep), bounds.with_links(keep)
         features = with_exact_iou(bounds, graph, velocity)
         costs = self.model.costs(graph, CostContext(velocity_mpf=velocity,
                                                     link_features=features, sensors=sensors))

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import torch
 
+import tracker.nets.numpy_net as numpy_net
 from tests.tracker.test_learn_nets import P2, scene
 from tracker.costs import CostContext, CostModel, SequenceSensors
 from tracker.costs.learned import (
@@ -39,7 +40,7 @@ from tracker.nets import (
     link_inputs,
     state_shapes,
 )
-from tracker.nets.numpy_net import ROW_BLOCK, bag_sum
+from tracker.nets.numpy_net import bag_sum
 
 COMBINATIONS = [c for k in range(len(TORCH_FREE_BRANCHES) + 1)
                 for c in itertools.combinations(TORCH_FREE_BRANCHES, k)]
@@ -58,6 +59,15 @@ def case_id(case) -> str:
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
+#: Rows per MLP block in these tests: small enough that a window spans several.
+TEST_BLOCK = 512
+
+
+@pytest.fixture(autouse=True)
+def small_row_blocks(monkeypatch):
+    monkeypatch.setattr(numpy_net, "ROW_BLOCK", TEST_BLOCK)
+
+
 def window(seed: int, ego_motion: bool):
     """A random window (graph, detection inputs, link inputs) with P2; with ``ego_motion``
     the camera moves, so the links carry the earlier boxes' cells in the later frames, and the
@@ -74,7 +84,7 @@ def window(seed: int, ego_motion: bool):
     dets = detection_inputs(graph.detections, SequenceSensors(P2=P2), None)
     links = link_inputs(graph, link_features(graph), poses)
     assert (links.bev_src is not None) == ego_motion and len(links) > 0
-    assert not ego_motion or len(links) > 2 * ROW_BLOCK
+    assert not ego_motion or len(links) > 2 * TEST_BLOCK
     return graph, dets, links
 
 
@@ -293,3 +303,24 @@ def test_a_difference_grid_pair_is_zero_in_the_first_layer_for_the_same_cells(br
     assert np.abs(src_first + dst_first).max() == 0          # each detection with itself
     assert np.abs(dst_first).max() > 0
     assert f"match.{branch}_dst.weight" not in net.state_dict()
+
+
+def test_the_mlps_run_on_one_blas_thread_whatever_the_process_allows():
+    """The numpy net limits BLAS to one thread around its products (a second OpenBLAS thread
+    made them 5-8x slower on a shared 2-core machine), and lifts the limit afterwards."""
+    from threadpoolctl import threadpool_info
+
+    def blas_threads() -> int:
+        return max(p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas")
+
+    seen = []
+
+    def block(rows: np.ndarray) -> np.ndarray:
+        seen.append(blas_threads())
+        return rows.sum(axis=1)
+
+    before = blas_threads()
+    out = numpy_net._by_row_blocks(block, np.ones((3 * TEST_BLOCK + 1, 4), np.float32))
+    assert out.tolist() == [4.0] * (3 * TEST_BLOCK + 1)
+    assert seen == [1, 1, 1, 1]
+    assert blas_threads() == before

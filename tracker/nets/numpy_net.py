@@ -115,22 +115,39 @@ def bag_sum(table: np.ndarray, ragged: Ragged) -> np.ndarray:
     return out
 
 
-#: Rows per block of the MLPs (:func:`_by_row_blocks`).
-ROW_BLOCK = 512
+#: Rows per block of the MLPs (:func:`_by_row_blocks`): the (4096, 32) float32 hidden layer,
+#: 512 kB, stays in cache.
+ROW_BLOCK = 4096
 
 
 def _by_row_blocks(block: Callable[[np.ndarray], np.ndarray], x: np.ndarray) -> np.ndarray:
     """(M,) float32: ``block`` (rows -> one value per row) applied to ``x`` ROW_BLOCK rows at a
-    time. Why blocks: a window has up to ~2 x 10^5 links, and one (M, 10) @ (10, 32) product
-    over all of them is split by OpenBLAS over its threads; on a 2-core machine shared with
-    other work those threads made it 5-8x slower than one thread (measured: 76 ms against
-    10 ms for 350 000 rows; 2048-row blocks, just above its threading threshold, 1.2 s). Blocks
-    of 512 rows stay below the threshold and in cache (the (512, 32) hidden layer is 64 kB),
-    and cost a Python loop step per 512 rows."""
+    time, on one BLAS thread. Why one thread: a window has up to ~2 x 10^5 links, and a
+    (M, 10) @ (10, 32) product over many of them is split by OpenBLAS over its threads; on a
+    2-core machine shared with other work those threads made it 5-8x slower than one thread
+    (measured: 76 ms against 10 ms for 350 000 rows; 2048-row blocks, 1.2 s). The commands
+    limit BLAS to one thread already (:mod:`tracker.cli.common`); the net does so itself
+    (:func:`_one_blas_thread`, 14 us a call) for any other caller. Why blocks: the hidden layer
+    of a block stays in cache, and the loop costs a Python step per block (512-row blocks
+    cost the tracker ~20 ms more on the train split)."""
     out = np.empty(len(x), np.float32)
-    for start in range(0, len(x), ROW_BLOCK):
-        out[start:start + ROW_BLOCK] = block(x[start:start + ROW_BLOCK])
+    with _one_blas_thread():
+        for start in range(0, len(x), ROW_BLOCK):
+            out[start:start + ROW_BLOCK] = block(x[start:start + ROW_BLOCK])
     return out
+
+
+_CONTROLLER = []
+
+
+def _one_blas_thread():
+    """A context in which BLAS uses one thread: threadpoolctl's controller (made once per
+    process: it lists the loaded libraries, ~1 ms) limiting its BLAS pools."""
+    if not _CONTROLLER:
+        from threadpoolctl import ThreadpoolController
+
+        _CONTROLLER.append(ThreadpoolController())
+    return _CONTROLLER[0].limit(limits=1, user_api="blas")
 
 
 def _fused_out(hidden: np.ndarray, skip: np.ndarray, weight: np.ndarray) -> np.ndarray:
