@@ -44,8 +44,8 @@ from workbench.report.sections import TOP_DECISIONS
 def _serial_reference(root: Path, dets: Path, seqs: list[str], out: Path) -> dict:
     """metrics.json's numbers and errors.csv computed over all analyses at once."""
     from tracker.costs.learned import LearnedCostModel
-    from tracker.learn.data import load_sequences
-    from tracker.learn.matching import first_pass_velocity, matching_table
+    from tracker.learn.data import first_pass_velocity, load_sequences
+    from tracker.learn.matching import matching_table
     from tracker.nets.inputs import DEFAULT_CROP_PX
 
     config = EvalConfig(cls="Car", mode="2d")

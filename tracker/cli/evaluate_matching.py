@@ -90,8 +90,8 @@ def _run(args: argparse.Namespace) -> int:
 
     from tracker.config import TrackerConfig
     from tracker.graph import GraphConfig
-    from tracker.learn.data import load_sequences
-    from tracker.learn.matching import first_pass_velocity, matching_table
+    from tracker.learn.data import first_pass_velocity, load_sequences
+    from tracker.learn.matching import matching_table
     from tracker.nets.inputs import DEFAULT_CROP_PX
     from tracker.sequence import check_labelled_inputs
 

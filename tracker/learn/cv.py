@@ -26,14 +26,13 @@ import numpy as np
 
 from tracker.config import TrackerConfig
 from tracker.costs.learned import LearnedCostModel
-from tracker.learn.data import LabelledSequence
+from tracker.learn.data import LabelledSequence, first_pass_velocity
 from tracker.learn.evaluate import sequence_counts, summarise, track_sequences
 from tracker.learn.matching import (
     CandidatePairs,
     MatchingResult,
     candidate_pairs,
     classic_scores,
-    first_pass_velocity,
     leave_one_out_errors,
     net_pair_scores,
 )

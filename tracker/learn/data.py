@@ -40,7 +40,7 @@ from tracker.graph import DetectionGraph, GraphConfig, build_graph
 from tracker.learn.targets import devkit_ignored, ground_truth_assignment, link_labels
 from tracker.nets.inputs import DetectionInputs, LinkInputs, detection_inputs, link_inputs
 from tracker.sequence import Sequence
-from tracker.tracking import estimate_velocities
+from tracker.tracking import Tracker, estimate_velocities
 
 VELOCITY_MODES = ("none", "gt")
 #: Every link-feature setting a training window can have (module docstring).
@@ -171,11 +171,19 @@ def window_starts(num_frames: int, frames: int, stride: int) -> list[int]:
     return starts
 
 
+def first_pass_velocity(seq: LabelledSequence, model, config) -> np.ndarray:
+    """(N, 3) the velocity the tracker's final pass gives each detection of ``seq`` with
+    ``model`` and ``config`` (a :class:`~tracker.config.TrackerConfig`): its first pass's,
+    :meth:`tracker.tracking.Tracker.first_pass_velocities`."""
+    tracker = Tracker(model, config, reduced_costs=False, keep_records=False)
+    return tracker.first_pass_velocities(seq.detections, seq.num_frames,
+                                         seq.sensors.T_world_from_cam, seq.sensors)
+
+
 def reference_velocities(seq: LabelledSequence, config: TrackerConfig) -> np.ndarray:
     """(N, 3) per detection of ``seq``, world frame (camera without poses): the velocities of
     the first pass of the class's shipped spatial model under ``config``'s settings
     (:meth:`tracker.tracking.Tracker.first_pass_velocities`; NaN where it gives none)."""
-    from tracker.learn.matching import first_pass_velocity
     from tracker.model_io import default_model_path, load_model
 
     path = default_model_path(config.cls, learned=False)

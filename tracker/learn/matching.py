@@ -12,7 +12,7 @@ detections are matched to the same label id.
 - ``match_net``: theta_link of the learned match net on the inputs the tracker's final pass
   gives it: the link features with each detection's velocity from the first pass's tracks
   (:meth:`tracker.tracking.Tracker.first_pass_velocities`, the run's model and settings;
-  :func:`first_pass_velocity`). Without them (``velocity`` None: ``python -m
+  :func:`tracker.learn.data.first_pass_velocity`). Without them (``velocity`` None: ``python -m
   tracker.evaluate_matching --velocity none``) the net sees what it sees in the first pass
   only, no prediction and the raw displacement per frame, and its best threshold then moves
   with each sequence's relative speeds (docs/experiments.md#calibration-of-the-match-net-
@@ -83,8 +83,8 @@ def candidate_pairs(seq: LabelledSequence, gate: GraphConfig, bev: bool = True,
     """The candidate pairs of ``seq`` under ``gate`` (its max_gap is set to 1); ``bev`` False:
     no BEV pair cells in the links' inputs (a match net without the BEV branch); ``velocity``:
     (N, 3) per detection of ``seq``, in the world frame of its poses (the camera's without),
-    NaN where unknown (:func:`first_pass_velocity`), for the links' inputs; None: no
-    prediction. The pairs are the same either way."""
+    NaN where unknown (:func:`tracker.learn.data.first_pass_velocity`), for the links'
+    inputs; None: no prediction. The pairs are the same either way."""
     rows = np.flatnonzero((seq.gt_id >= 0) & ~seq.neutral)
     poses = seq.sensors.T_world_from_cam
     graph = build_graph(seq.detections[rows], replace(gate, max_gap=1), poses)
@@ -98,17 +98,6 @@ def candidate_pairs(seq: LabelledSequence, gate: GraphConfig, bev: bool = True,
         sequence=seq.name, src=src, dst=dst, positive=seq.gt_id[src] == seq.gt_id[dst],
         graph=graph, detections=seq.inputs.take(rows),
         links=link_inputs(graph, link_features(graph, v), poses, bev))
-
-
-def first_pass_velocity(seq: LabelledSequence, model, config) -> np.ndarray:
-    """(N, 3) the velocity the tracker's final pass gives each detection of ``seq`` with
-    ``model`` and ``config`` (a :class:`~tracker.config.TrackerConfig`): its first pass's,
-    :meth:`tracker.tracking.Tracker.first_pass_velocities`."""
-    from tracker.tracking import Tracker
-
-    tracker = Tracker(model, config, reduced_costs=False, keep_records=False)
-    return tracker.first_pass_velocities(seq.detections, seq.num_frames,
-                                         seq.sensors.T_world_from_cam, seq.sensors)
 
 
 def classic_scores(seq: LabelledSequence, pairs: CandidatePairs) -> dict[str, np.ndarray]:
@@ -390,7 +379,8 @@ def matching_table(sequences: list[LabelledSequence], gate: GraphConfig,
 
     ``net_scores(seq, pairs)``: the match net's scores of a sequence's pairs (None: classic
     methods only); ``velocity(seq)``: the (N, 3) velocities of its inputs
-    (:func:`first_pass_velocity` with the model that scores it; None: no prediction).
+    (:func:`tracker.learn.data.first_pass_velocity` with the model that scores it; None: no
+    prediction).
     Appearance methods are included when every sequence has images. The same as
     :func:`table_from_scores` of every sequence's :func:`sequence_scores` (the report merges
     those one sequence at a time).

@@ -284,8 +284,8 @@ def _matching_part(analysis: SequenceAnalysis, dets: Path, crop_px: int | None
     from tracker.classes import tracked_class
     from tracker.config import TrackerConfig
     from tracker.costs.learned import LearnedCostModel
-    from tracker.learn.data import load_sequences
-    from tracker.learn.matching import first_pass_velocity, sequence_scores, true_detections
+    from tracker.learn.data import first_pass_velocity, load_sequences
+    from tracker.learn.matching import sequence_scores, true_detections
 
     run = analysis.run
     model = run.model
