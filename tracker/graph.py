@@ -263,6 +263,25 @@ def _velocity_gate(boxes: BoxesCam, src: np.ndarray, dst: np.ndarray, gap: np.nd
     return ~known | near
 
 
+def velocity_in_world(velocity_mpf: np.ndarray, T_world_from_cam: np.ndarray | None,
+                      reference_frame: int) -> np.ndarray:
+    """(N, 3) velocities of a graph's frame (``reference_frame``'s camera, see
+    :class:`DetectionGraph`) turned into the world frame of the poses (a rotation; unchanged
+    without poses, ``reference_frame`` -1)."""
+    if T_world_from_cam is None or reference_frame < 0:
+        return velocity_mpf
+    return velocity_mpf @ np.asarray(T_world_from_cam, np.float64)[reference_frame, :3, :3].T
+
+
+def velocity_in_graph(velocity_world: np.ndarray, T_world_from_cam: np.ndarray | None,
+                      reference_frame: int) -> np.ndarray:
+    """The inverse of :func:`velocity_in_world`: world-frame velocities in the frame of a graph
+    whose reference is ``reference_frame`` (-1: none)."""
+    if T_world_from_cam is None or reference_frame < 0:
+        return velocity_world
+    return velocity_world @ np.asarray(T_world_from_cam, np.float64)[reference_frame, :3, :3]
+
+
 def mean_end_velocity(velocity_mpf: np.ndarray, src: np.ndarray, dst: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray]:
     """Per link, the mean of the known end velocities (L, 3) (0 where none) and (L,) known."""

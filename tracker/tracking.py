@@ -46,7 +46,7 @@ from tracker.config import TrackerConfig, effective_window
 from tracker.costs import CostContext, CostModel, Costs, SequenceSensors
 from tracker.errors import DataError
 from tracker.features import LinkFeatures, link_features, with_exact_iou
-from tracker.graph import DetectionGraph, build_graph, tracks_from_solution
+from tracker.graph import DetectionGraph, build_graph, tracks_from_solution, velocity_in_world
 from tracker.solve import Solution, solve
 from tracker.windows import Assembly, WindowPlan
 
@@ -235,9 +235,7 @@ class Tracker:
                                                         T_world_from_cam, sensors)
             if velocity is None:
                 continue
-            if graph.reference_frame >= 0:      # the graph's frame -> the world's
-                rotation = np.asarray(T_world_from_cam, np.float64)[graph.reference_frame, :3, :3]
-                velocity = velocity @ rotation.T
+            velocity = velocity_in_world(velocity, T_world_from_cam, graph.reference_frame)
             first, stop = plan.output_frames[w]
             frame = plan.detections.frame[rows]
             mine = (frame >= first) & (frame < stop)

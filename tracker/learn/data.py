@@ -23,6 +23,7 @@ y_hat, in one of two link-feature settings, as the tracker's two passes see them
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -36,7 +37,7 @@ from tracker.config import TrackerConfig
 from tracker.costs import SequenceSensors
 from tracker.errors import DataError
 from tracker.features import link_features
-from tracker.graph import DetectionGraph, GraphConfig, build_graph
+from tracker.graph import DetectionGraph, GraphConfig, build_graph, velocity_in_graph
 from tracker.learn.targets import devkit_ignored, ground_truth_assignment, link_labels
 from tracker.nets.inputs import DetectionInputs, LinkInputs, detection_inputs, link_inputs
 from tracker.sequence import Sequence
@@ -184,13 +185,18 @@ def reference_velocities(seq: LabelledSequence, config: TrackerConfig) -> np.nda
     """(N, 3) per detection of ``seq``, world frame (camera without poses): the velocities of
     the first pass of the class's shipped spatial model under ``config``'s settings
     (:meth:`tracker.tracking.Tracker.first_pass_velocities`; NaN where it gives none)."""
+    return first_pass_velocity(seq, _shipped_spatial_model(config.cls), config)
+
+
+@functools.cache
+def _shipped_spatial_model(cls: str):
+    """The class's shipped spatial cost model, read once per process."""
     from tracker.model_io import default_model_path, load_model
 
-    path = default_model_path(config.cls, learned=False)
+    path = default_model_path(cls, learned=False)
     if path is None:
-        raise ValueError(f"velocity mode 'tracker': no shipped spatial model for {config.cls}")
-    model, _ = load_model(path)
-    return first_pass_velocity(seq, model, config)
+        raise ValueError(f"velocity mode 'tracker': no shipped spatial model for {cls}")
+    return load_model(path)[0]
 
 
 def make_window(seq: LabelledSequence, first: int, stop: int, velocity: str,
@@ -217,9 +223,9 @@ def make_window(seq: LabelledSequence, first: int, stop: int, velocity: str,
                                 config.velocity_span)
         graph = build_graph(dets, config.graph, poses, v)
     elif velocity == "tracker":
-        v = np.asarray(tracker_velocity, np.float64)[rows]        # world frame, frame order
-        if poses is not None:                                     # -> the window graph's
-            v = v @ np.asarray(poses, np.float64)[int(dets.frame[0]), :3, :3]
+        # The window graph's reference is its first frame (rows are frame-sorted).
+        v = velocity_in_graph(np.asarray(tracker_velocity, np.float64)[rows], poses,
+                              int(dets.frame[0]))
         graph = build_graph(dets, config.graph, poses, v)
     else:
         raise ValueError(f"unknown velocity mode {velocity!r} (one of {ALL_VELOCITY_MODES})")

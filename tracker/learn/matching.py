@@ -49,7 +49,7 @@ import numpy as np
 
 from tracker.features import link_features
 from tracker.geometry import pairwise_iou_2d
-from tracker.graph import DetectionGraph, GraphConfig, build_graph
+from tracker.graph import DetectionGraph, GraphConfig, build_graph, velocity_in_graph
 from tracker.learn.data import LabelledSequence
 from tracker.nets.inputs import DetectionInputs, LinkInputs, link_inputs
 from tracker.rangemin import range_argmin
@@ -91,9 +91,9 @@ def candidate_pairs(seq: LabelledSequence, gate: GraphConfig, bev: bool = True,
     src, dst = rows[graph.link_src], rows[graph.link_dst]
     v = None
     if velocity is not None:
-        v = np.asarray(velocity, np.float64)[rows]         # rows are frame-sorted: graph order
-        if graph.reference_frame >= 0:                      # the world's frame -> the graph's
-            v = v @ np.asarray(poses, np.float64)[graph.reference_frame, :3, :3]
+        # rows are frame-sorted: the graph's order
+        v = velocity_in_graph(np.asarray(velocity, np.float64)[rows], poses,
+                              graph.reference_frame)
     return CandidatePairs(
         sequence=seq.name, src=src, dst=dst, positive=seq.gt_id[src] == seq.gt_id[dst],
         graph=graph, detections=seq.inputs.take(rows),
