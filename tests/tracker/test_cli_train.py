@@ -159,6 +159,17 @@ def test_a_run_is_stamped_resumed_and_overwritten_whole(world, tmp_path):
         ["0000", "0001"]
 
 
+def kitti_cv(kitti_root: Path, out: Path, seqs: str, epochs: int):
+    """A quick 2-fold cross-validation of the geometry nets on KITTI ``seqs`` into ``out``
+    (checked to succeed); the finished process."""
+    proc = run_cli("tracker.train", "--data", kitti_root, "--dets",
+                   kitti_root / "detections" / "pointrcnn" / "Car", "--seqs", seqs, "--out",
+                   out, "--cv", "2", "--epochs", str(epochs), "--pretrain-epochs", "1",
+                   "--branches", "geometry", timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    return proc
+
+
 @pytest.mark.slow
 def test_the_cross_validations_matching_table_is_evaluate_matchings_on_its_folds(kitti_root,
                                                                                    tmp_path):
@@ -167,10 +178,7 @@ def test_the_cross_validations_matching_table_is_evaluate_matchings_on_its_folds
     pass; without them (``--velocity none``) the net's table differs."""
     dets = kitti_root / "detections" / "pointrcnn" / "Car"
     out = tmp_path / "cv"
-    proc = run_cli("tracker.train", "--data", kitti_root, "--dets", dets, "--seqs",
-                   "0000,0003", "--out", out, "--cv", "2", "--epochs", "2",
-                   "--pretrain-epochs", "1", "--branches", "geometry", timeout=600)
-    assert proc.returncode == 0, proc.stderr
+    kitti_cv(kitti_root, out, "0000,0003", epochs=2)
     matching = json.loads((out / "cv.json").read_text())["matching"]
 
     def table(*extra):
@@ -195,12 +203,8 @@ def test_a_cross_validation_with_one_sequence_of_pairs_still_writes_its_report(k
     """KITTI 0017 has no candidate pair of the class: the folds train and track, cv.json is
     written with an empty matching table, and the command says why (it used to end in an
     internal error after all the training)."""
-    dets = kitti_root / "detections" / "pointrcnn" / "Car"
     out = tmp_path / "cv"
-    proc = run_cli("tracker.train", "--data", kitti_root, "--dets", dets, "--seqs",
-                   "0003,0017", "--out", out, "--cv", "2", "--epochs", "1",
-                   "--pretrain-epochs", "1", "--branches", "geometry", timeout=600)
-    assert proc.returncode == 0, proc.stderr
+    proc = kitti_cv(kitti_root, out, "0003,0017", epochs=1)
     report = json.loads((out / "cv.json").read_text())
     assert report["matching"] == {} and report["nested"]["mota"] is not None
     assert "no matching table: fewer than two sequences have candidate pairs" in proc.stdout

@@ -31,6 +31,7 @@ LinkInputs` (numpy). Outputs: :class:`ThetaArrays` of float32 arrays.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
@@ -137,17 +138,17 @@ def _by_row_blocks(block: Callable[[np.ndarray], np.ndarray], x: np.ndarray) -> 
     return out
 
 
-_CONTROLLER = []
-
-
 def _one_blas_thread():
-    """A context in which BLAS uses one thread: threadpoolctl's controller (made once per
-    process: it lists the loaded libraries, ~1 ms) limiting its BLAS pools."""
-    if not _CONTROLLER:
-        from threadpoolctl import ThreadpoolController
+    """A context in which BLAS uses one thread (:func:`_threadpools`' BLAS pools limited)."""
+    return _threadpools().limit(limits=1, user_api="blas")
 
-        _CONTROLLER.append(ThreadpoolController())
-    return _CONTROLLER[0].limit(limits=1, user_api="blas")
+
+@functools.cache
+def _threadpools():
+    """threadpoolctl's controller, made once per process (it lists the loaded libraries, ~1 ms)."""
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
 
 
 def _fused_out(hidden: np.ndarray, skip: np.ndarray, weight: np.ndarray) -> np.ndarray:

@@ -72,7 +72,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--partials", type=Path, default=None, metavar="DIR",
                         help="the reduce step: merge the sequences' partials from DIR "
                              "(written by --write-partials) instead of analysing them here")
-    parser.add_argument("--matching-sequences", type=int, default=None, metavar="N",
+    parser.add_argument("--matching-sequences", type=int, default=MATCHING_SEQUENCES,
+                        metavar="N",
                         help=f"the matching table covers at most N labelled sequences, those "
                              f"whose names hash lowest (default {MATCHING_SEQUENCES}; 0: all; "
                              f"about 64 KB of memory each)")
@@ -156,9 +157,7 @@ def _resolve(args: argparse.Namespace):
                             cls, dets)
     if args.gallery < 0:
         raise DataError("--gallery must be >= 0")
-    from workbench.report.partial import MATCHING_SEQUENCES
-
-    matching = MATCHING_SEQUENCES if args.matching_sequences is None else args.matching_sequences
+    matching = args.matching_sequences
     if matching < 0 or matching == 1:
         raise DataError(f"--matching-sequences {matching}: give 0 (all) or at least 2 (each "
                         f"sequence's thresholds are chosen on the others)")

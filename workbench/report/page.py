@@ -123,10 +123,12 @@ def _summary(data: ReportData) -> str:
 PAGE_SEQUENCES = 100
 
 
-def listed_sequences(data: ReportData) -> tuple[list[str], str]:
-    """The sequences the per-sequence tables show, and a note: every one in the report's order,
-    or of more than :data:`PAGE_SEQUENCES`, those with the lowest MOTA (a fleet's page lists
-    where to look first; ties and undefined MOTA in the report's order, undefined last)."""
+def listed_sequences(data: ReportData, order_words: str = "lowest first"
+                     ) -> tuple[list[str], str]:
+    """The sequences the per-sequence tables show, and a note (``order_words`` in it): every
+    one in the report's order, or of more than :data:`PAGE_SEQUENCES`, those with the lowest
+    MOTA (a fleet's page lists where to look first; ties and undefined MOTA in the report's
+    order, undefined last)."""
     names = list(data.per_sequence)
     if len(names) <= PAGE_SEQUENCES:
         return names, ""
@@ -134,7 +136,7 @@ def listed_sequences(data: ReportData) -> tuple[list[str], str]:
     order = np.argsort(np.where(np.isnan(mota), np.inf, mota), kind="stable")
     return [names[i] for i in order[:PAGE_SEQUENCES]], (
         f'<p class="note">The {PAGE_SEQUENCES} sequences of lowest MOTA of '
-        f"{len(names):,}, lowest first; metrics.json lists every one.</p>")
+        f"{len(names):,}, {order_words}; metrics.json lists every one.</p>")
 
 
 def _clear_table(data: ReportData) -> str:
@@ -168,9 +170,9 @@ def _hota_tables(data: ReportData, figures: dict[str, str]) -> str:
         return '<p class="note">No HOTA without labels.</p>'
     out = []
     head = "".join(f"<th>{HOTA_NAMES[c]} %</th>" for c in HOTA_COLUMNS)
-    names, note = listed_sequences(data)
+    names, note = listed_sequences(data, "as in the CLEAR MOT table")
     if note:
-        out.append(note.replace("lowest first", "as in the CLEAR MOT table"))
+        out.append(note)
     for mode, h in data.hota.items():
         rows = []
         for name, m in [*((n, h.per_sequence[n]) for n in names if n in h.per_sequence),

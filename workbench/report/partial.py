@@ -85,9 +85,9 @@ HOTA_MODES = ("2d", "3d")
 MATCHING_SEQUENCES = 500
 
 
-def matching_key(name: str) -> bytes:
-    """The order of the matching table's sample: a sequence's name hashed (blake2b)."""
-    return hashlib.blake2b(name.encode(), digest_size=8).digest()
+def matching_key(name: str) -> int:
+    """The order of the matching table's sample: a sequence's name hashed (blake2b, 64 bits)."""
+    return int.from_bytes(hashlib.blake2b(name.encode(), digest_size=8).digest(), "big")
 
 
 def margin_counts(margins: np.ndarray) -> np.ndarray:
@@ -388,7 +388,8 @@ class PartialMerge:
     def _keep_matching(self, name: str, part: MatchingPart) -> None:
         """Keep ``part`` if its name is among the ``matching_limit`` lowest keys so far (0 or
         less: no limit)."""
-        item = (_negated(matching_key(name)), self.matching_offered, name, part)
+        # heapq keeps the smallest first: the negated key puts the sample's largest on top.
+        item = (-matching_key(name), self.matching_offered, name, part)
         self.matching_offered += 1
         if self.matching_limit <= 0 or len(self._matching) < self.matching_limit:
             heapq.heappush(self._matching, item)
@@ -435,12 +436,6 @@ class PartialMerge:
         """The listed error rows, their row numbers in errors.csv and their error boxes
         (:mod:`.listing`; below its bound, every sequence's rows)."""
         return self.listing.table()
-
-
-def _negated(key: bytes) -> bytes:
-    """A key that sorts in the opposite order (heapq keeps the smallest: the sample's largest
-    key at the top, the one to drop)."""
-    return bytes(255 - b for b in key)
 
 
 def _sum_histograms(a: ConditionHistogram, b: ConditionHistogram) -> ConditionHistogram:
