@@ -195,9 +195,9 @@ def test_a_count_link_filters_the_page_in_a_browser(report, browser):
 def test_a_fleet_page_lists_the_sequences_of_lowest_mota(world_root, tmp_path, monkeypatch):
     """Beyond PAGE_SEQUENCES sequences (here 1 of the world's 2) the per-sequence tables show
     those of lowest MOTA and say so; metrics.json still lists every sequence."""
-    import workbench.report.page as page
+    import workbench.report.sequence_metrics as sequence_metrics
 
-    monkeypatch.setattr(page, "PAGE_SEQUENCES", 1)
+    monkeypatch.setattr(sequence_metrics, "PAGE_SEQUENCES", 1)
     out = tmp_path / "r"
     assert main(["--data", str(world_root), "--dets",
                  str(world_root / "detections" / "sim" / "Car"), "--out", str(out),

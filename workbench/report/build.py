@@ -23,8 +23,8 @@ from tracker.metrics import (
     clear_mot,
     evaluate,
 )
-from tracker.metrics.hota import HotaEvaluation, evaluate_hota
-from tracker.metrics.identity import IdentityEvaluation
+from tracker.metrics.hota import Hota, evaluate_hota
+from tracker.metrics.identity import Identity
 from tracker.sequence import Sequence
 from workbench.analysis.errors import (
     ErrorTable,
@@ -44,6 +44,7 @@ from workbench.report.partial import (
     reduce_sequence,
 )
 from workbench.report.partial_files import all_error_tables, read_partial, write_partial
+from workbench.report.sequence_metrics import SequenceMetrics
 
 #: Metrics compared between two runs (ClearMot / HOTA field names).
 COMPARED_CLEAR = ("mota", "motp", "precision", "recall", "fp", "fn", "ids", "frag", "tp")
@@ -117,7 +118,9 @@ class MatchingReport:
 @dataclass(frozen=True, eq=False)
 class ReportData:
     """Everything the page shows (see the attributes' names); ``num_frames``: per sequence, its
-    number of frames; ``missing_sensors``: the sensors some sequence lacks; ``decisions``: the
+    number of frames; ``sequences``: each sequence's metrics (spooled; the page's rows kept:
+    :class:`~workbench.report.sequence_metrics.SequenceMetrics`), ``hota`` per mode and
+    ``identity`` those of all sequences; ``missing_sensors``: the sensors some sequence lacks; ``decisions``: the
     decisions' summary (:class:`~workbench.report.partial.DecisionSummary`, None without
     margins); ``identity``: IDF1 / IDP / IDR in the report's mode (None without labels);
     ``oracle_sources``: per oracle run, its errors by source
@@ -133,8 +136,8 @@ class ReportData:
     missing_sensors: list[str]
     config: EvalConfig | None
     total: ClearMot | None
-    per_sequence: dict[str, ClearMot]
-    hota: dict[str, HotaEvaluation]
+    sequences: SequenceMetrics
+    hota: dict[str, Hota]
     errors: ErrorTable
     histograms: list[ConditionHistogram]
     oracle_mota: dict[str, float]
@@ -143,7 +146,7 @@ class ReportData:
     comparison: Comparison | None
     timings_s: dict[str, float] = field(default_factory=dict)
     tags: dict[str, list] = field(default_factory=dict)
-    identity: IdentityEvaluation | None = None
+    identity: Identity | None = None
     matching: MatchingReport | None = None
     oracle_sources: dict[str, dict[str, int]] = field(default_factory=dict)
     oracle_notes: list[str] = field(default_factory=list)
@@ -227,14 +230,15 @@ def merge_partials(options: ReportOptions, folder: Path) -> ReportData:
     timings = {"tracking": 0.0, "conditions": 0.0, "candidates": 0.0, "blame": 0.0,
                "margins": 0.0}
     config = report_config(options)
-    merge = PartialMerge(config, options.matching_sequences)
+    merge = PartialMerge(config, options.matching_sequences,
+                         sequences=SequenceMetrics(Path(folder)))
     start = time.perf_counter()
     for name in options.seqs:
         merge.add(read_partial(folder, name, boxes=False))
     for key, value in merge.timings_s.items():
         timings[key] = timings.get(key, 0.0) + value
     total = merge.total()
-    hota, identity = merge.hota_evaluations(), merge.identity_evaluation()
+    hota, identity = merge.hota_totals(), merge.identity_total()
     timings["merge"] = time.perf_counter() - start
     start = time.perf_counter()
     matching = matching_report(options, merge)
@@ -251,7 +255,7 @@ def merge_partials(options: ReportOptions, folder: Path) -> ReportData:
         tags = tags_by_event(options.db, errors.event_id.tolist(), data_root=options.root,
                              results=options.results)
     data = ReportData(options, merge.num_frames, sorted(merge.missing), config, total,
-                      merge.per_sequence, hota, errors,
+                      merge.sequences, hota, errors,
                       merge.histograms if merge.histograms is not None else empty_histograms(),
                       mota_by_oracle, reproduced, merge.decisions, None, timings, tags, identity,
                       matching, sources, merge.oracle_notes(), models_record(options, merge),
@@ -295,7 +299,7 @@ def matching_report(options: ReportOptions, merge: PartialMerge) -> MatchingRepo
 
     parts = merge.matching
     names = list(parts)
-    if len(merge.per_sequence) < 2:
+    if merge.n_evaluated < 2:
         return MatchingReport({}, {}, ["the matching table needs at least two labelled "
                                        "sequences (each one's thresholds are chosen on the "
                                        "others)"])
@@ -382,7 +386,7 @@ def compare_runs(data: ReportData, other: Path) -> Comparison:
                 deltas[key] = (float(this[key]), float(other_total[key]))
     for mode, h in data.hota.items():
         if other_hota.get(mode):
-            deltas[f"hota_{mode}"] = (h.total.hota, float(other_hota[mode]["hota"]))
+            deltas[f"hota_{mode}"] = (h.hota, float(other_hota[mode]["hota"]))
     # Every row of this run, a few columns of each (the page may list fewer: .listing).
     parts = [(t.records.sequence, t.records.frame, t.records.kind, t.records.gt_id,
               t.box2d_px, t.event_id) for t in all_error_tables(data)]

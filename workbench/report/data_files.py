@@ -15,10 +15,22 @@ from workbench.analysis.blame import ORACLE_RUNS
 from workbench.analysis.errors import CSV_COLUMNS, ErrorTable
 from workbench.report.build import MatchingReport, ReportData
 from workbench.report.partial_files import all_error_tables, error_csv_parts, write_csv_rows
+from workbench.report.sequence_metrics import SequenceMetrics
+
+#: The text a spooled section stands as in the payload (no metric's text starts with NUL).
+SPOOLED = "\0spooled:"
+
+
+def spooled(section: str) -> str:
+    """The payload's stand-in for a per-sequence dict held in the report's spool
+    (:class:`~workbench.report.sequence_metrics.SequenceMetrics`, its ``section``):
+    :func:`write_metrics` writes the spool's entries in its place."""
+    return SPOOLED + section
 
 
 def metrics_payload(data: ReportData) -> dict:
-    """The content of metrics.json (strict JSON: undefined ratios are null)."""
+    """The content of metrics.json (strict JSON: undefined ratios are null), its per-sequence
+    dicts as :func:`spooled` stand-ins."""
     o = data.options
     payload = {
         # Absolute paths: the review server resolves the data and the run from them.
@@ -30,16 +42,14 @@ def metrics_payload(data: ReportData) -> dict:
         "config": data.config.as_dict() if data.config else None,
         "models": data.models,
         "total": finite_values(data.total.as_dict()) if data.total else None,
-        "per_sequence": {k: finite_values(v.as_dict()) for k, v in data.per_sequence.items()},
-        "hota": {mode: {"total": finite_values(h.total.as_dict()),
-                        "per_sequence": {k: finite_values(v.as_dict())
-                                         for k, v in h.per_sequence.items()}}
+        "per_sequence": spooled("clear"),
+        "hota": {mode: {"total": finite_values(h.as_dict()),
+                        "per_sequence": spooled(f"hota/{mode}")}
                  for mode, h in data.hota.items()},
         "errors": dict(data.error_counts.kinds),
         "error_codes": dict(data.error_counts.codes),
-        "identity": ({"mode": data.identity.mode, "total": data.identity.total.as_dict(),
-                      "per_sequence": {k: v.as_dict()
-                                       for k, v in data.identity.per_sequence.items()}}
+        "identity": ({"mode": data.config.mode, "total": data.identity.as_dict(),
+                      "per_sequence": spooled("identity")}
                      if data.identity is not None else None),
         "matching": _matching_payload(data.matching),
         "histograms": [h.as_dict() for h in data.histograms],
@@ -89,11 +99,7 @@ def _annotations_payload(data: ReportData) -> dict | None:
 def write_data(data: ReportData, out: Path) -> None:
     """metrics.json and errors.csv into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
-    # Streamed into the file (json.dump writes the encoder's pieces as they come): the text of
-    # a fleet's per-sequence metrics, ~9 kB a sequence, is never one string in memory.
-    with open(out / "metrics.json", "w") as f:
-        json.dump(metrics_payload(data), f, indent=1, allow_nan=False)
-        f.write("\n")
+    write_metrics(data, out / "metrics.json")
     parts = error_csv_parts(data)
     if parts is None:
         write_errors_csv(out / "errors.csv", all_error_tables(data))
@@ -103,6 +109,31 @@ def write_data(data: ReportData, out: Path) -> None:
         for part in parts:
             with open(part, newline="") as rows:
                 shutil.copyfileobj(rows, f)
+
+
+def write_metrics(data: ReportData, path: Path) -> None:
+    """metrics.json: :func:`write_json` of :func:`metrics_payload`."""
+    write_json(metrics_payload(data), data.sequences, path)
+
+
+def write_json(payload: dict, sequences: SequenceMetrics, path: Path) -> None:
+    """The bytes ``json.dump(payload, f, indent=1)`` writes of ``payload`` with its
+    :func:`spooled` stand-ins replaced by the dicts of ``sequences``' sections, streamed: the
+    encoder's pieces are written as they come and each stand-in's section is copied from the
+    spool at the encoder's indentation, so a fleet's per-sequence metrics (~9 kB of JSON a
+    sequence) are never in memory."""
+    stand_in = json.dumps(SPOOLED)[:-1]           # the encoded stand-ins' common start
+    level = 0
+    with open(path, "w") as f:
+        for chunk in json.JSONEncoder(indent=1, allow_nan=False).iterencode(payload):
+            if chunk.startswith(stand_in):
+                sequences.write_section(f, json.loads(chunk)[len(SPOOLED):], level + 1)
+                continue
+            f.write(chunk)
+            if "\n" in chunk:                    # the encoder's indentation: its items' level
+                tail = chunk[chunk.rindex("\n") + 1:]
+                level = len(tail) - len(tail.lstrip(" "))
+        f.write("\n")
 
 
 def write_errors_csv(path: Path, tables: Iterable[ErrorTable]) -> None:

@@ -27,6 +27,7 @@ from workbench.report.html import (
     legend_html,
     margin_text,
 )
+from workbench.report.sequence_metrics import SequenceRow
 
 CLEAR_COLUMNS = (("MOTA", "mota", "pct"), ("MOTP", "motp", "pct"), ("MODA", "moda", "pct"),
                  ("Prec", "precision", "pct"), ("Rec", "recall", "pct"), ("TP", "tp", "int"),
@@ -89,8 +90,8 @@ def _summary(data: ReportData) -> str:
         h3 = data.hota.get("3d")
         lines.append(f"<p><b>MOTA {cell(t.mota, 'pct')} %</b>, MOTP {cell(t.motp, 'pct')} %, "
                      f"FP {t.fp}, FN {t.fn}, IDS {t.ids}, FRAG {t.frag}"
-                     + (f"; HOTA 2D {cell(h2.total.hota, 'pct')} %" if h2 else "")
-                     + (f", HOTA 3D {cell(h3.total.hota, 'pct')} %" if h3 else "") + ".</p>")
+                     + (f"; HOTA 2D {cell(h2.hota, 'pct')} %" if h2 else "")
+                     + (f", HOTA 3D {cell(h3.hota, 'pct')} %" if h3 else "") + ".</p>")
     else:
         lines.append('<p class="note">No labels of the class: no metrics, no errors.</p>')
     for model in data.models:                # which model ran, why, and whether it fits
@@ -119,41 +120,35 @@ def _summary(data: ReportData) -> str:
     return "\n".join(lines)
 
 
-#: Sequences the page's per-sequence tables list at most (metrics.json lists every one).
-PAGE_SEQUENCES = 100
-
-
 def listed_sequences(data: ReportData, order_words: str = "lowest first"
-                     ) -> tuple[list[str], str]:
-    """The sequences the per-sequence tables show, and a note (``order_words`` in it): every
-    one in the report's order, or of more than :data:`PAGE_SEQUENCES`, those with the lowest
-    MOTA (a fleet's page lists where to look first; ties and undefined MOTA in the report's
-    order, undefined last)."""
-    names = list(data.per_sequence)
-    if len(names) <= PAGE_SEQUENCES:
-        return names, ""
-    mota = np.array([data.per_sequence[n].mota for n in names], np.float64)
-    order = np.argsort(np.where(np.isnan(mota), np.inf, mota), kind="stable")
-    return [names[i] for i in order[:PAGE_SEQUENCES]], (
-        f'<p class="note">The {PAGE_SEQUENCES} sequences of lowest MOTA of '
-        f"{len(names):,}, {order_words}; metrics.json lists every one.</p>")
+                     ) -> tuple[list[SequenceRow], str]:
+    """The rows the per-sequence tables show, and a note (``order_words`` in it): every
+    sequence in the report's order, or of more than the page's limit
+    (:data:`~workbench.report.sequence_metrics.PAGE_SEQUENCES`), those with the lowest MOTA (a
+    fleet's page lists where to look first; ties and undefined MOTA in the report's order,
+    undefined last)."""
+    s = data.sequences
+    rows = s.page_rows()
+    if not s.capped:
+        return rows, ""
+    return rows, (f'<p class="note">The {len(rows)} sequences of lowest MOTA of '
+                  f"{len(s):,}, {order_words}; metrics.json lists every one.</p>")
 
 
 def _clear_table(data: ReportData) -> str:
     head = "".join(f"<th>{name}{' %' if fmt == 'pct' else ''}</th>"
                    for name, _, fmt in CLEAR_COLUMNS)
     rows = []
-    names, note = listed_sequences(data)
-    items = [(n, data.per_sequence[n]) for n in names]
+    listed, note = listed_sequences(data)
+    items = [(r.name, r.clear, r.identity) for r in listed]
     if data.total is not None:
-        items.append(("TOTAL", data.total))
-    identity = data.identity
-    if identity is not None:
+        items.append(("TOTAL", data.total, data.identity))
+    with_identity = data.identity is not None
+    if with_identity:
         head += "".join(f"<th>{name} %</th>" for name in ("IDF1", "IDP", "IDR"))
-    for name, m in items:
+    for name, m, i in items:
         cells = "".join(f"<td>{cell(getattr(m, f), fmt)}</td>" for _, f, fmt in CLEAR_COLUMNS)
-        if identity is not None:
-            i = identity.total if name == "TOTAL" else identity.per_sequence[name]
+        if with_identity:
             cells += "".join(f"<td>{cell(v, 'pct')}</td>" for v in (i.idf1, i.idp, i.idr))
         rows.append(f'<tr{" class=total" if name == "TOTAL" else ""}><td class="l">{e(name)}'
                     f"</td>{cells}</tr>")
@@ -170,13 +165,13 @@ def _hota_tables(data: ReportData, figures: dict[str, str]) -> str:
         return '<p class="note">No HOTA without labels.</p>'
     out = []
     head = "".join(f"<th>{HOTA_NAMES[c]} %</th>" for c in HOTA_COLUMNS)
-    names, note = listed_sequences(data, "as in the CLEAR MOT table")
+    listed, note = listed_sequences(data, "as in the CLEAR MOT table")
     if note:
         out.append(note)
-    for mode, h in data.hota.items():
+    for mode, total in data.hota.items():
         rows = []
-        for name, m in [*((n, h.per_sequence[n]) for n in names if n in h.per_sequence),
-                        ("TOTAL", h.total)]:
+        for name, m in [*((r.name, r.hota[mode]) for r in listed if mode in r.hota),
+                        ("TOTAL", total)]:
             d = m.as_dict()
             cells = "".join(f"<td>{cell(d[c], 'pct')}</td>" for c in HOTA_COLUMNS)
             rows.append(f'<tr{" class=total" if name == "TOTAL" else ""}><td class="l">'

@@ -32,7 +32,8 @@ root), at most ``5 x per_group`` of them whatever the number of sequences.
 
 Memory of the reduce: one partial at a time plus what is kept: the bounded error listing
 (:mod:`.listing`), the matching parts of at most :data:`MATCHING_SEQUENCES` sequences (below),
-and a few hundred bytes of metrics per sequence (``python -m benchmarks.report --fleet``). The
+the page's rows of metrics (:mod:`.sequence_metrics`: every sequence's metrics go to a spool
+file) and a name and a frame count per sequence (``python -m benchmarks.scale``). The
 matching table's pairs are scored in the map step under each run's own graph gate (the serial
 report took the first run's for all: the same whenever one model tracked them all).
 
@@ -58,10 +59,10 @@ import numpy as np
 
 from tracker.boxes import BoxesCam
 from tracker.metrics import ClearMot, EvalConfig, MotCounts, clear_mot, evaluate
-from tracker.metrics.hota import HotaCounts, HotaEvaluation, evaluate_hota, hota_from_counts
+from tracker.metrics.hota import Hota, HotaCounts, evaluate_hota, hota_from_counts
 from tracker.metrics.identity import (
+    Identity,
     IdentityCounts,
-    IdentityEvaluation,
     evaluate_identity,
     identity_from_counts,
 )
@@ -75,6 +76,7 @@ from workbench.analysis.histograms import (
 from workbench.analysis.margins import DECISION_LIMIT, DecisionTable
 from workbench.analysis.pipeline import SequenceAnalysis
 from workbench.report.listing import ErrorListing
+from workbench.report.sequence_metrics import SequenceMetrics
 
 #: The correct decisions closest to flipping that the page lists (and each partial keeps).
 FRAGILE_KEPT = 25
@@ -329,11 +331,11 @@ class PartialMerge:
     num_frames: dict[str, int] = field(default_factory=dict)
     missing: set[str] = field(default_factory=set)
     clear: CountsFold = field(default_factory=CountsFold)
-    per_sequence: dict[str, ClearMot] = field(default_factory=dict)
+    #: Every sequence's metrics, spooled; the page's rows kept (:mod:`.sequence_metrics`).
+    sequences: SequenceMetrics = field(default_factory=SequenceMetrics)
     hota: dict[str, HotaCounts] = field(default_factory=dict)
-    hota_per_sequence: dict[str, dict] = field(default_factory=dict)
     identity: IdentityCounts = field(default_factory=lambda: IdentityCounts(0, 0, 0))
-    identity_per_sequence: dict = field(default_factory=dict)
+    n_identity: int = 0
     histograms: list[ConditionHistogram] | None = None
     oracles: dict[str, CountsFold] = field(default_factory=dict)
     sources: dict[str, dict[str, int]] = field(default_factory=dict)
@@ -351,17 +353,19 @@ class PartialMerge:
     def add(self, p: SequencePartial) -> None:
         self.num_frames[p.name] = p.num_frames
         self.missing.update(p.missing)
-        if p.counts is not None:
-            self.clear.add(p.counts)
-            self.per_sequence[p.name] = clear_mot(p.counts)
         for mode, h in p.hota.items():
             running = self.hota.get(mode, HotaCounts.zeros())
             self.hota[mode] = HotaCounts(**{f.name: getattr(running, f.name) + getattr(h, f.name)
                                             for f in fields(HotaCounts)})
-            self.hota_per_sequence.setdefault(mode, {})[p.name] = hota_from_counts(h)
         if p.identity is not None:
             self.identity = IdentityCounts.combine([self.identity, p.identity])
-            self.identity_per_sequence[p.name] = identity_from_counts(p.identity)
+            self.n_identity += 1
+        if p.counts is not None:
+            self.clear.add(p.counts)
+            self.sequences.add(p.name, clear_mot(p.counts),
+                               {mode: hota_from_counts(h) for mode, h in p.hota.items()},
+                               identity_from_counts(p.identity) if p.identity is not None
+                               else None)
         self.histograms = p.histograms if self.histograms is None else [
             _sum_histograms(a, b) for a, b in zip(self.histograms, p.histograms, strict=True)]
         if p.oracles is not None:
@@ -405,21 +409,18 @@ class PartialMerge:
 
     @property
     def n_evaluated(self) -> int:
-        return len(self.per_sequence)
+        return len(self.sequences)
 
     def total(self) -> ClearMot | None:
         return clear_mot(self.clear.counts()) if self.n_evaluated else None
 
-    def hota_evaluations(self) -> dict[str, HotaEvaluation]:
-        return {mode: HotaEvaluation(mode, hota_from_counts(self.hota[mode]),
-                                     self.hota_per_sequence[mode], {})
+    def hota_totals(self) -> dict[str, Hota]:
+        """HOTA of all sequences per mode (their per-sequence metrics: :attr:`sequences`)."""
+        return {mode: hota_from_counts(self.hota[mode])
                 for mode in HOTA_MODES if mode in self.hota and self.n_evaluated}
 
-    def identity_evaluation(self) -> IdentityEvaluation | None:
-        if not self.identity_per_sequence:
-            return None
-        return IdentityEvaluation(self.config.mode, identity_from_counts(self.identity),
-                                  self.identity_per_sequence, {})
+    def identity_total(self) -> Identity | None:
+        return identity_from_counts(self.identity) if self.n_identity else None
 
     def oracle_mota(self) -> dict[str, float]:
         """MOTA per oracle run, when every evaluated sequence has blame (else none)."""

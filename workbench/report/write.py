@@ -56,7 +56,7 @@ def _write(data: ReportData, out: Path, per_group: int, progress: Callable[..., 
             figures["blame"] = plots.blame_figure(counts, out / "blame.png")
         figures["oracles"] = plots.oracle_figure(data.oracle_mota, out / "oracles.png")
     for mode, h in data.hota.items():
-        figures[f"hota_{mode}"] = plots.hota_figure(h.total.per_alpha, ALPHAS, mode,
+        figures[f"hota_{mode}"] = plots.hota_figure(h.per_alpha, ALPHAS, mode,
                                                     out / f"hota_{mode}.png")
     if data.decisions is not None:
         d = data.decisions
