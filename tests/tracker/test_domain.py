@@ -249,3 +249,52 @@ def test_the_learned_model_warns_on_scores_that_mean_something_else(kitti_root, 
     assert check.score_ks > SCORE_KS_MAX or max(check.outside.values()) > OUTSIDE_MAX
     assert check.warning().startswith("warning: model learned_car.npz was trained on "
                                       "pointrcnn Car detections of kitti")
+
+
+def test_the_check_and_the_tracking_after_it_compute_each_sequences_inputs_once(
+        kitti_root, monkeypatch, tmp_path):
+    """tracker.track checks the domain over every sequence, then tracks them (two passes each):
+    the model's input cache (tracker.costs.learned.InputCache) serves the tracking the inputs
+    the check computed, and the result files are those of a model that computes them anew."""
+    import tracker.costs.learned as learned
+    from tracker.cli.track import main
+
+    calls = []
+    real = learned.detection_inputs
+
+    def counted(detections, *args, **kwargs):
+        calls.append(len(detections))
+        return real(detections, *args, **kwargs)
+
+    monkeypatch.setattr(learned, "detection_inputs", counted)
+    seqs = ["0003", "0005", "0017"]
+    args = ["--data", str(kitti_root), "--dets", str(kitti_root / CAR), "--seqs", ",".join(seqs)]
+    assert main([*args, "--out", str(tmp_path / "cached")]) == 0
+    assert len(calls) == len(seqs)                   # each sequence's once, by the check
+    monkeypatch.setattr(learned, "INPUT_CACHE_BYTES", 0)    # the most recent entry only
+    calls.clear()
+    assert main([*args, "--out", str(tmp_path / "recent")]) == 0
+    assert len(calls) == 2 * len(seqs)               # the check's, then the tracking's again
+    for name in seqs:
+        assert (tmp_path / "cached" / f"{name}.txt").read_bytes() == \
+            (tmp_path / "recent" / f"{name}.txt").read_bytes()
+
+
+def test_the_input_cache_keeps_the_most_recent_and_older_entries_within_its_bytes(
+        monkeypatch):
+    import tracker.costs.learned as learned
+    from tracker.nets.inputs import DetectionInputs
+
+    def inputs(rows):                    # 8 float64 features a row: 64 bytes a row
+        return DetectionInputs(np.zeros((rows, 8)), None, None, None)
+
+    monkeypatch.setattr(learned, "INPUT_CACHE_BYTES", 64 * 100)
+    cache = learned.InputCache()
+    cache.put(b"a", inputs(40))
+    cache.put(b"b", inputs(40))
+    assert cache.get(b"a") is not None and len(cache) == 2           # 80 rows fit
+    cache.put(b"c", inputs(40))          # 120 rows: the least recently used (b) goes
+    assert cache.get(b"b") is None and cache.get(b"a") is not None and len(cache) == 2
+    big = inputs(500)
+    cache.put(b"d", big)                 # over the budget alone: kept, every other one goes
+    assert len(cache) == 1 and cache.get(b"d") is big

@@ -11,7 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from tracker.metrics import MotCounts, clear_mot, finite_values
+from tracker.metrics import MotCounts, clear_mot
 from tracker.metrics.hota import ALPHAS, HotaCounts, hota_from_counts
 from tracker.metrics.identity import IdentityCounts, identity_from_counts
 from workbench.report.data_files import spooled, write_json

@@ -57,6 +57,7 @@ import json
 import math
 import os
 import zipfile
+from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -98,8 +99,10 @@ class LearnedCostModel(CostModel):
     benchmarks), ``"numpy"`` only for torch-free branches (ValueError otherwise). ValueError,
     too, when ``state`` does not fit ``config``.
 
-    The model keeps the inputs of the last detections it saw, so the tracker's two passes over
-    a window (same detections, new links) compute them once.
+    The model keeps the inputs of the detections it saw last (:class:`InputCache`: the most
+    recent always, older ones up to :data:`INPUT_CACHE_BYTES`), so the tracker's two passes over
+    a window (same detections, new links) and the domain check before them
+    (:func:`tracker.domain.detection_sample`, every sequence of a run) compute them once.
     """
 
     def __init__(self, config: NetConfig, state: Mapping[str, np.ndarray],
@@ -115,7 +118,7 @@ class LearnedCostModel(CostModel):
         self.source = source
         self._numpy = NumpyTrackingNet(config, state) if backend == "numpy" else None
         self._torch = _torch_net(config, state) if backend == "torch" else None
-        self._cached: tuple[bytes, DetectionInputs] | None = None
+        self._inputs = InputCache()
 
     @classmethod
     def from_net(cls, net: Any, notes: dict[str, Any] | None = None, source: str | None = None,
@@ -142,8 +145,8 @@ class LearnedCostModel(CostModel):
                         inputs: DetectionInputs) -> None:
         """Use ``inputs`` (already computed, e.g. by training) whenever the tracker asks for
         these very detections with these sensors."""
-        self._cached = (_digest(detections, sensors is not None and sensors.image is not None),
-                        inputs)
+        self._inputs.put(_digest(detections, sensors is not None and sensors.image is not None),
+                         inputs)
 
     def inputs(self, graph: DetectionGraph, context: CostContext = NO_CONTEXT
                ) -> tuple[DetectionInputs, LinkInputs]:
@@ -152,12 +155,11 @@ class LearnedCostModel(CostModel):
         crop_px = self.config.crop_px if "appearance" in self.config.branches else None
         branches = set(self.config.branches)
         key = _digest(graph.detections, sensors is not None and sensors.image is not None)
-        if self._cached is not None and self._cached[0] == key:
-            dets = self._cached[1]
-        else:
+        dets = self._inputs.get(key)
+        if dets is None:
             dets = detection_inputs(graph.detections, sensors, crop_px, "bev" in branches,
                                     "frontal" in branches, self.config.det_context)
-            self._cached = (key, dets)
+            self._inputs.put(key, dets)
         features = context.link_features
         if features is None:
             features = link_features(graph, context.velocity_mpf)
@@ -242,6 +244,46 @@ def _torch_net(config: NetConfig, state: Mapping[str, np.ndarray]) -> Any:
 def torch_state_as_arrays(state: Mapping[str, Any]) -> dict[str, np.ndarray]:
     """A torch state dict as float32 numpy copies, in its order."""
     return {k: np.array(v.detach().cpu().numpy(), np.float32) for k, v in state.items()}
+
+
+#: Bytes of detection inputs a model keeps beyond the most recent (:class:`InputCache`): the
+#: geometry model's inputs of the whole KITTI train split take 3.6 MB; a model with crops or
+#: grids keeps about one sequence's.
+INPUT_CACHE_BYTES = 64 << 20
+
+
+class InputCache:
+    """Detection inputs by the digest of their detections, least recently used first out: the
+    most recent entry always stays, older ones while all of them fit :data:`INPUT_CACHE_BYTES`."""
+
+    def __init__(self) -> None:
+        self._entries: OrderedDict[bytes, tuple[DetectionInputs, int]] = OrderedDict()
+        self._bytes = 0
+
+    def get(self, key: bytes) -> DetectionInputs | None:
+        entry = self._entries.get(key)
+        if entry is None:
+            return None
+        self._entries.move_to_end(key)
+        return entry[0]
+
+    def put(self, key: bytes, inputs: DetectionInputs) -> None:
+        if key in self._entries:
+            self._bytes -= self._entries.pop(key)[1]
+        size = _nbytes(inputs)
+        self._entries[key] = (inputs, size)
+        self._bytes += size
+        while len(self._entries) > 1 and self._bytes > INPUT_CACHE_BYTES:
+            self._bytes -= self._entries.popitem(last=False)[1][1]
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+
+def _nbytes(inputs: DetectionInputs) -> int:
+    grids = [g for g in (inputs.bev, inputs.frontal) if g is not None]
+    return (inputs.features.nbytes + (inputs.crops.nbytes if inputs.crops is not None else 0)
+            + sum(g.values.nbytes + g.offsets.nbytes for g in grids))
 
 
 def _digest(boxes: BoxesCam, with_images: bool) -> bytes:

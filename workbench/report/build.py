@@ -119,10 +119,11 @@ class MatchingReport:
 class ReportData:
     """Everything the page shows (see the attributes' names); ``num_frames``: per sequence, its
     number of frames; ``sequences``: each sequence's metrics (spooled; the page's rows kept:
-    :class:`~workbench.report.sequence_metrics.SequenceMetrics`), ``hota`` per mode and
-    ``identity`` those of all sequences; ``missing_sensors``: the sensors some sequence lacks; ``decisions``: the
+    :class:`~workbench.report.sequence_metrics.SequenceMetrics`), ``hota`` per mode those of
+    all sequences; ``missing_sensors``: the sensors some sequence lacks; ``decisions``: the
     decisions' summary (:class:`~workbench.report.partial.DecisionSummary`, None without
-    margins); ``identity``: IDF1 / IDP / IDR in the report's mode (None without labels);
+    margins); ``identity``: IDF1 / IDP / IDR of all sequences in the report's mode (None
+    without labels);
     ``oracle_sources``: per oracle run, its errors by source
     (:func:`workbench.analysis.blame.error_sources`), ``oracle_notes`` the combinations that
     score below a single oracle and why; ``timings_s``: wall time per stage, with the blame
