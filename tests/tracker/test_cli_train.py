@@ -170,15 +170,22 @@ def kitti_cv(kitti_root: Path, out: Path, seqs: str, epochs: int):
     return proc
 
 
+@pytest.fixture(scope="module")
+def cv_two(kitti_root, tmp_path_factory) -> Path:
+    """The 2-fold cross-validation of KITTI 0000 and 0003 (2 epochs): its folder."""
+    out = tmp_path_factory.mktemp("cv_two") / "cv"
+    kitti_cv(kitti_root, out, "0000,0003", epochs=2)
+    return out
+
+
 @pytest.mark.slow
 def test_the_cross_validations_matching_table_is_evaluate_matchings_on_its_folds(kitti_root,
-                                                                                   tmp_path):
+                                                                                   cv_two):
     """On two KITTI sequences, cv.json's matching table is what ``tracker.evaluate_matching
     --model CV_DIR`` gives: both score the net on the velocities of each fold model's first
     pass; without them (``--velocity none``) the net's table differs."""
     dets = kitti_root / "detections" / "pointrcnn" / "Car"
-    out = tmp_path / "cv"
-    kitti_cv(kitti_root, out, "0000,0003", epochs=2)
+    out = cv_two
     matching = json.loads((out / "cv.json").read_text())["matching"]
 
     def table(*extra):
@@ -195,6 +202,55 @@ def test_the_cross_validations_matching_table_is_evaluate_matchings_on_its_folds
             matching[method]["thresholds"], abs=1e-9), method
     assert first_pass["thresholds"]["match_net"] != without["thresholds"]["match_net"]
     assert first_pass["iou_2d"] == without["iou_2d"]
+
+
+@pytest.mark.slow
+def test_each_folds_figures_are_its_models_on_its_sequences_and_their_spread(kitti_root,
+                                                                             cv_two, tmp_path):
+    """cv.json's fold rows: each fold model (fold_K/model.npz, its chosen epoch) run by
+    ``tracker.track`` on its held-out sequence scores the row's MOTA and HOTA; the pooled
+    HOTA and the matching error are the folds' together, the spread their mean and sd."""
+    import numpy as np
+
+    from tracker.kitti import load_tracking_file
+    from tracker.metrics import EvalConfig, evaluate
+    from tracker.metrics.hota import HotaCounts, evaluate_hota, hota_from_counts
+    from tracker.sequence import Sequence
+
+    report = json.loads((cv_two / "cv.json").read_text())
+    rows, spread = report["fold_rows"], report["spread"]
+    assert [r["held_out"] for r in rows] == report["folds"]
+    assert [r["epoch"] for r in rows] == report["nested"]["epochs"]
+    dets = kitti_root / "detections" / "pointrcnn" / "Car"
+    hota_counts = []
+    for k, row in enumerate(rows, start=1):
+        (name,) = row["held_out"]
+        out = tmp_path / f"fold_{k}"
+        proc = run_cli("tracker.track", "--data", kitti_root, "--dets", dets, "--seqs", name,
+                       "--model", cv_two / f"fold_{k}" / "model.npz", "--out", out)
+        assert proc.returncode == 0, proc.stderr
+        seq = Sequence(kitti_root, name)
+        gt, tracks = {name: seq.gt}, {name: load_tracking_file(out / f"{name}.txt")}
+        ev = evaluate(gt, tracks, {name: seq.num_frames}, EvalConfig(cls="car", mode="2d"))
+        hota = evaluate_hota(ev, gt, tracks)
+        hota_counts.append(hota.counts[name])
+        assert row["mota"] == pytest.approx(ev.total.mota, abs=1e-12), name
+        assert row["hota"] == pytest.approx(hota.total.hota, abs=1e-12), name
+        assert row["ids"] == ev.total.ids
+    pooled = hota_from_counts(HotaCounts.combine(hota_counts))
+    assert report["nested"]["hota"] == pytest.approx(pooled.hota, abs=1e-12)
+    net = report["matching"]["match_net"]
+    errors = [r["matching_error"] for r in rows]
+    assert all(e is not None for e in errors) and len(set(errors)) == 2
+    # The folds' errors weighted by their pairs are the table's error.
+    pairs = [r["matching_pairs"] for r in rows]
+    assert sum(pairs) == net["pairs"]
+    assert np.dot(errors, pairs) / sum(pairs) == pytest.approx(net["error"], abs=1e-12)
+    for key in ("mota", "hota", "matching_error"):
+        values = [r[key] for r in rows]
+        assert spread[key]["mean"] == pytest.approx(np.mean(values), abs=1e-12), key
+        assert spread[key]["sd"] == pytest.approx(np.std(values, ddof=1), abs=1e-12), key
+        assert (spread[key]["min"], spread[key]["max"]) == (min(values), max(values))
 
 
 @pytest.mark.slow

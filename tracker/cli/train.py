@@ -457,8 +457,18 @@ def _cross_validate(sequences, config, out: Path, k: int, effective: dict, obser
     write_manifest(out, "cv.json", report)
     nested = report["nested"]
     print(f"cross-validated ({len(folds)} folds, epochs chosen on the other folds): MOTA "
-          f"{100 * nested['mota']:.2f} % IDS {nested['ids']} FP {nested['fp']} FN "
-          f"{nested['fn']}; best common epoch {report['best_epoch']}")
+          f"{100 * nested['mota']:.2f} % HOTA {100 * nested['hota']:.2f} % IDS {nested['ids']} "
+          f"FP {nested['fp']} FN {nested['fn']}; best common epoch {report['best_epoch']}")
+    for i, row in enumerate(report["fold_rows"]):
+        matching = "" if row["matching_error"] is None else \
+            f", matching {100 * row['matching_error']:.2f} %"
+        print(f"  fold {i + 1} ({','.join(row['held_out'])}), epoch {row['epoch']}: MOTA "
+              f"{100 * row['mota']:.2f} % HOTA {100 * row['hota']:.2f} % IDS {row['ids']}"
+              f"{matching}")
+    for key, s in report["spread"].items():
+        name = {"mota": "MOTA", "hota": "HOTA"}.get(key, key.replace("_", " "))
+        print(f"  across folds {name}: {100 * s['mean']:.2f} +- "
+              f"{100 * s['sd']:.2f} % (sd), {100 * s['min']:.2f} .. {100 * s['max']:.2f} %")
     for method, row in report["matching"].items():
         print(f"  matching {method:22s} {100 * row['error']:6.2f} %")
     if not report["matching"]:
@@ -479,5 +489,5 @@ def cv_report(result, folds) -> dict[str, Any]:
                     "thresholds": r.thresholds}
                 for m, r in result.matching().items()}
     return {"folds": folds, "by_epoch": by_epoch, "best_epoch": result.best_epoch() + 1,
-            "nested": result.nested(), "matching": matching,
-            "seconds": [round(f.seconds, 1) for f in result.folds]}
+            "nested": result.nested(), "matching": matching, "fold_rows": result.fold_rows(),
+            "spread": result.spread(), "seconds": [round(f.seconds, 1) for f in result.folds]}

@@ -12,13 +12,18 @@ every fold, the epoch with the best summed MOTA over the *other* folds' held-out
 taken, and that fold's counts at that epoch are what the cross-validated figures sum
 (:attr:`CVResult.nested`). The plain per-epoch table (all folds at the same epoch) is reported
 too; the shipped model is trained on every sequence for the epoch count that table picks.
+
+Next to the figures of all folds together, each fold's own at its nested epoch
+(:meth:`CVResult.fold_rows`: MOTA, HOTA, the match net's error on its sequences) and their
+spread across folds (:meth:`CVResult.spread`: mean, standard deviation, lowest, highest): how
+far one unseen group of sequences can fall from the pooled figure.
 """
 
 from __future__ import annotations
 
 import copy
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -27,7 +32,7 @@ import numpy as np
 from tracker.config import TrackerConfig
 from tracker.costs.learned import LearnedCostModel
 from tracker.learn.data import LabelledSequence, first_pass_velocity
-from tracker.learn.evaluate import sequence_counts, summarise, track_sequences
+from tracker.learn.evaluate import sequence_metrics, summarise, track_sequences
 from tracker.learn.matching import (
     CandidatePairs,
     MatchingResult,
@@ -39,6 +44,7 @@ from tracker.learn.matching import (
 from tracker.learn.records import EpochRecord, StepRecord, TrainedModel
 from tracker.learn.train import TrainConfig, train
 from tracker.metrics.clear import MotCounts
+from tracker.metrics.hota import HotaCounts, hota_from_counts
 from tracker.nets import TrackingNet
 
 
@@ -48,6 +54,7 @@ class FoldResult:
 
     held_out: list[str]
     counts: list[dict[str, MotCounts]] = field(default_factory=list)
+    hota: list[dict[str, HotaCounts]] = field(default_factory=list)
     match_scores: list[dict[str, np.ndarray]] = field(default_factory=list)
     models: list[TrackingNet] = field(default_factory=list)
     trackers: list[TrackerConfig] = field(default_factory=list)
@@ -66,7 +73,8 @@ class CVResult:
 
     def epoch_summary(self, epoch: int) -> dict[str, Any]:
         """All folds at the same epoch (0-based)."""
-        return summarise(c for f in self.folds for c in f.counts[epoch].values())
+        return {**summarise(c for f in self.folds for c in f.counts[epoch].values()),
+                **_hota_summary(c for f in self.folds for c in f.hota[epoch].values())}
 
     def best_epoch(self) -> int:
         return int(np.argmax([self.epoch_summary(e)["mota"] for e in range(self.n_epochs)]))
@@ -85,11 +93,48 @@ class CVResult:
         return picks
 
     def nested(self) -> dict[str, Any]:
-        """Cross-validated tracking figures with the epoch chosen on the other folds."""
+        """Cross-validated tracking figures with the epoch chosen on the other folds (HOTA
+        of all folds' counts together: ``hota``, ``deta``, ``assa``)."""
         picks = self.nested_epochs()
         out = summarise(c for f, e in zip(self.folds, picks, strict=True)
                         for c in f.counts[e].values())
+        out.update(_hota_summary(c for f, e in zip(self.folds, picks, strict=True)
+                                 for c in f.hota[e].values()))
         out["epochs"] = [e + 1 for e in picks]
+        return out
+
+    def fold_rows(self) -> list[dict[str, Any]]:
+        """Per fold at its nested epoch: its held-out sequences, the epoch, their tracking
+        figures (as :meth:`nested`) and the match net's error on their candidate pairs at the
+        thresholds chosen leaving each sequence out (:meth:`matching`; None without pairs), and
+        how many pairs that is."""
+        net = self.matching().get("match_net")
+        rows = []
+        for f, e in zip(self.folds, self.nested_epochs(), strict=True):
+            row = {"held_out": list(f.held_out), "epoch": e + 1,
+                   **summarise(f.counts[e].values()), **_hota_summary(f.hota[e].values())}
+            errors = [net.sequence_errors[n] for n in f.held_out
+                      if net is not None and n in net.sequence_errors]
+            pairs = sum(p for _, p in errors)
+            row["matching_error"] = sum(x for x, _ in errors) / pairs if pairs else None
+            row["matching_pairs"] = pairs
+            rows.append(row)
+        return rows
+
+    def spread(self) -> dict[str, dict[str, float]]:
+        """Across folds (:meth:`fold_rows`): mean, standard deviation (n - 1), lowest and
+        highest of MOTA, HOTA and the matching error (folds without a value left out: a fold
+        without labels of the class, or without pairs)."""
+        rows = self.fold_rows()
+        out = {}
+        for key in ("mota", "hota", "matching_error"):
+            values = np.array([r[key] for r in rows if r[key] is not None
+                               and np.isfinite(r[key])], np.float64)
+            if len(values):
+                out[key] = {"mean": float(values.mean()),
+                            "sd": float(values.std(ddof=1)) if len(values) > 1 else 0.0,
+                            "min": float(values.min()), "max": float(values.max()),
+                            "folds": len(values)}
         return out
 
     def matching(self) -> dict[str, MatchingResult]:
@@ -141,8 +186,9 @@ def cross_validate(sequences: list[LabelledSequence], config: TrainConfig,
             model = epoch_model()
             cost_model = LearnedCostModel.from_net(model.net)
             tracks = track_sequences(cost_model, held, model.tracker)
-            counts = sequence_counts(held, tracks, config.tracker.cls)
+            counts, hota = sequence_metrics(held, tracks, config.tracker.cls)
             fold.counts.append(counts)
+            fold.hota.append(hota)
             # The match net on the inputs the tracker's final pass gives it: the velocities of
             # this epoch's first pass (the same pairs as ``pairs``).
             fold.match_scores.append({s.name: net_pair_scores(model.net, candidate_pairs(
@@ -161,3 +207,9 @@ def cross_validate(sequences: list[LabelledSequence], config: TrainConfig,
         fold.seconds = time.perf_counter() - started
         results.append(fold)
     return CVResult(results, pairs, classic)
+
+
+def _hota_summary(counts: Iterable[HotaCounts]) -> dict[str, float]:
+    """HOTA, DetA, AssA (fractions) of summed counts."""
+    h = hota_from_counts(HotaCounts.combine(counts))
+    return {"hota": h.hota, "deta": h.deta, "assa": h.assa}

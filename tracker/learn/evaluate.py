@@ -14,8 +14,9 @@ from tracker.config import TrackerConfig
 from tracker.costs import CostModel
 from tracker.costs.learned import LearnedCostModel
 from tracker.learn.data import LabelledSequence
-from tracker.metrics import EvalConfig, evaluate
+from tracker.metrics import EvalConfig, Evaluation, evaluate
 from tracker.metrics.clear import MotCounts, clear_mot
+from tracker.metrics.hota import HotaCounts, evaluate_hota
 from tracker.tracking import Tracker
 
 
@@ -39,11 +40,26 @@ def track_sequences(model: CostModel, sequences: Iterable[LabelledSequence],
 def sequence_counts(sequences: Iterable[LabelledSequence], tracks: dict[str, BoxesCam],
                     cls: str = "car") -> dict[str, MotCounts]:
     """Devkit counts (2D) per sequence name of ``tracks`` (by name) against the labels."""
+    return dict(evaluation(sequences, tracks, cls).counts)
+
+
+def sequence_metrics(sequences: Iterable[LabelledSequence], tracks: dict[str, BoxesCam],
+                     cls: str = "car") -> tuple[dict[str, MotCounts], dict[str, HotaCounts]]:
+    """:func:`sequence_counts` and the HOTA counts (2D, :mod:`tracker.metrics.hota`, on the
+    boxes the devkit's rules score) per sequence name, of one evaluation."""
     sequences = list(sequences)
-    ev = evaluate({s.name: s.gt for s in sequences}, tracks,
-                  {s.name: s.num_frames for s in sequences}, EvalConfig(cls=cls.lower(),
-                                                                        mode="2d"))
-    return dict(ev.counts)
+    ev = evaluation(sequences, tracks, cls)
+    hota = evaluate_hota(ev, {s.name: s.gt for s in sequences}, tracks)
+    return dict(ev.counts), dict(hota.counts)
+
+
+def evaluation(sequences: Iterable[LabelledSequence], tracks: dict[str, BoxesCam],
+               cls: str = "car") -> Evaluation:
+    """The devkit evaluation (2D) of ``tracks`` against the sequences' labels."""
+    sequences = list(sequences)
+    return evaluate({s.name: s.gt for s in sequences}, tracks,
+                    {s.name: s.num_frames for s in sequences},
+                    EvalConfig(cls=cls.lower(), mode="2d"))
 
 
 def summarise(counts: Iterable[MotCounts]) -> dict[str, Any]:

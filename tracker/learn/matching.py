@@ -193,6 +193,8 @@ class MatchingResult:
     positives: int
     thresholds: dict[str, float] = field(default_factory=dict)
     pooled_errors: int = 0
+    #: Per sequence, (errors, pairs) at the threshold chosen on the others.
+    sequence_errors: dict[str, tuple[int, int]] = field(default_factory=dict)
 
     @property
     def threshold_spread(self) -> tuple[float, float]:
@@ -226,11 +228,14 @@ def leave_one_out_errors(scores: dict[str, np.ndarray], positive: dict[str, np.n
     pos_errors = neg_errors = pairs = positives = 0
     chosen = leave_one_out_thresholds({n: scores[n] for n in names},
                                       {n: positive[n] for n in names})
+    per_sequence = {}
     for name in names:
         truth = positive[name]
         same = scores[name] > chosen[name]
-        pos_errors += int((~same & truth).sum())
-        neg_errors += int((same & ~truth).sum())
+        pos, neg = int((~same & truth).sum()), int((same & ~truth).sum())
+        per_sequence[name] = (pos + neg, len(truth))
+        pos_errors += pos
+        neg_errors += neg
         pairs += len(truth)
         positives += int(truth.sum())
     thresholds = {n: best_threshold(scores[n], positive[n]) for n in names}
@@ -240,7 +245,7 @@ def leave_one_out_errors(scores: dict[str, np.ndarray], positive: dict[str, np.n
         every = np.concatenate([scores[n] for n in names])
         pooled = int(((every > best_threshold(every, truth_all)) != truth_all).sum())
     return MatchingResult(pos_errors + neg_errors, pos_errors, neg_errors, pairs, positives,
-                          thresholds, pooled)
+                          thresholds, pooled, per_sequence)
 
 
 def leave_one_out_thresholds(scores: dict[str, np.ndarray], positive: dict[str, np.ndarray]
