@@ -112,3 +112,23 @@ def test_tracker_velocity_windows_use_no_labels_and_take_the_world_frame(kitti_r
         expected.residual_m / expected.gap, 100.0).astype(np.float32))
     wrong = link_features(w.graph, world[rows] @ rotation.T)
     assert not np.allclose(wrong.residual_m, expected.residual_m)
+
+
+def test_default_folds_partition_the_sequences_balancing_their_frames():
+    """Every sequence in exactly one fold; largest first, each to the fold with the fewest
+    frames so far (ties to the lower fold); k clipped to the number of sequences."""
+    from types import SimpleNamespace
+
+    from tracker.learn.data import default_folds
+
+    frames = {"a": 800, "b": 300, "c": 300, "d": 250, "e": 100, "f": 90, "g": 60}
+    seqs = [SimpleNamespace(name=n, num_frames=f) for n, f in frames.items()]
+    folds = default_folds(seqs, 3)
+    assert sorted(n for f in folds for n in f) == sorted(frames)
+    # a -> 0; b -> 1; c -> 2; d -> 1 (300 < 800, tie with 2 to the lower); e -> 2; f -> 2
+    # (400 < 550); g -> 2 (490 < 550).
+    assert folds == [["a"], ["b", "d"], ["c", "e", "f", "g"]]
+    totals = [sum(frames[n] for n in f) for f in folds]
+    assert max(totals) - min(totals) <= max(frames.values())
+    assert len(default_folds(seqs, 20)) == len(seqs)
+    assert default_folds(seqs, 0) == [sorted(frames)]
