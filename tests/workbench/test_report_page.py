@@ -209,7 +209,7 @@ def test_a_fleet_page_lists_the_sequences_of_lowest_mota(world_root, tmp_path, m
     html = (out / "index.html").read_text()
     clear = html[html.index('id="clear"'):html.index('id="hota"')]
     assert f'<td class="l">{low}</td>' in clear and f'<td class="l">{high}</td>' not in clear
-    assert "The 1 sequences of lowest MOTA of 2, lowest first" in clear
+    assert "The sequence of lowest MOTA of 2, lowest first" in clear
     hota = html[html.index('id="hota"'):]
     hota = hota[:hota.index("</section>")] if "</section>" in hota else hota
     assert f'<td class="l">{low}</td>' in hota and f'<td class="l">{high}</td>' not in hota

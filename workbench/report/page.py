@@ -131,8 +131,9 @@ def listed_sequences(data: ReportData, order_words: str = "lowest first"
     rows = s.page_rows()
     if not s.capped:
         return rows, ""
-    return rows, (f'<p class="note">The {len(rows)} sequences of lowest MOTA of '
-                  f"{len(s):,}, {order_words}; metrics.json lists every one.</p>")
+    which = "sequence" if len(rows) == 1 else f"{len(rows)} sequences"
+    return rows, (f'<p class="note">The {which} of lowest MOTA of {len(s):,}, {order_words}; '
+                  f"metrics.json lists every one.</p>")
 
 
 def _clear_table(data: ReportData) -> str:
