@@ -231,8 +231,7 @@ def merge_partials(options: ReportOptions, folder: Path) -> ReportData:
     timings = {"tracking": 0.0, "conditions": 0.0, "candidates": 0.0, "blame": 0.0,
                "margins": 0.0}
     config = report_config(options)
-    merge = PartialMerge(config, options.matching_sequences,
-                         sequences=SequenceMetrics(Path(folder)))
+    merge = PartialMerge(config, options.matching_sequences)
     start = time.perf_counter()
     for name in options.seqs:
         merge.add(read_partial(folder, name, boxes=False))

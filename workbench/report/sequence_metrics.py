@@ -5,8 +5,9 @@ a spool file as the partials are merged, and only the page's rows are kept in me
 per-sequence dicts (:func:`workbench.report.data_files.write_metrics`), the same bytes as
 ``json.dump(..., indent=1)`` of the whole payload.
 
-About 9 kB of JSON a sequence go to the spool (a temporary file beside the partials, gone when the
-report is written or the process ends); what stays in memory a sequence is its name.
+About 9 kB of JSON a sequence go to the spool: anonymous temporary files in the system's
+temporary folder (``TMPDIR``; a partials folder may be read-only), gone when the report is
+written or the process ends. What stays in memory a sequence is its name.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ class SequenceRow:
 class SequenceMetrics:
     """The per-sequence metrics of a report: every one spooled as metrics.json entries per
     section (``clear``, ``hota/<mode>``, ``identity``), the page's rows kept (:meth:`page_rows`).
-    ``folder``: where the spool file lives (the system's temporary folder when None)."""
+    ``folder``: where the spool files live (None: the system's temporary folder)."""
 
     def __init__(self, folder: Path | None = None, page_limit: int | None = None) -> None:
         self.folder = folder
