@@ -470,7 +470,10 @@ def _cross_validate(sequences, config, out: Path, k: int, effective: dict, obser
         print(f"  across folds {name}: {100 * s['mean']:.2f} +- "
               f"{100 * s['sd']:.2f} % (sd), {100 * s['min']:.2f} .. {100 * s['max']:.2f} %")
     for method, row in report["matching"].items():
-        print(f"  matching {method:22s} {100 * row['error']:6.2f} %")
+        best = list(row["thresholds"].values())
+        spread = f"; its sequences' best thresholds {min(best):.3g} .. {max(best):.3g}" \
+            if best else ""
+        print(f"  matching {method:22s} {100 * row['error']:6.2f} %{spread}")
     if not report["matching"]:
         print("  no matching table: fewer than two sequences have candidate pairs (each one's "
               "thresholds are chosen on the others)")
