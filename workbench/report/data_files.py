@@ -121,7 +121,8 @@ def write_json(payload: dict, sequences: SequenceMetrics, path: Path) -> None:
     :func:`spooled` stand-ins replaced by the dicts of ``sequences``' sections, streamed: the
     encoder's pieces are written as they come and each stand-in's section is copied from the
     spool at the encoder's indentation, so a fleet's per-sequence metrics (~9 kB of JSON a
-    sequence) are never in memory."""
+    sequence) are never in memory. Stand-ins are dict values (the encoder yields a dict's
+    string value as a piece of its own; in a list it would be written as text)."""
     stand_in = json.dumps(SPOOLED)[:-1]           # the encoded stand-ins' common start
     level = 0
     with open(path, "w") as f:
