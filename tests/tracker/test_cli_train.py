@@ -263,4 +263,9 @@ def test_a_cross_validation_with_one_sequence_of_pairs_still_writes_its_report(k
     proc = kitti_cv(kitti_root, out, "0003,0017", epochs=1)
     report = json.loads((out / "cv.json").read_text())
     assert report["matching"] == {} and report["nested"]["mota"] is not None
+    # 0017's fold has no labelled car: its MOTA (-inf) and HOTA (0) stay out of the spread.
+    gt = {row["held_out"][0]: row["gt"] for row in report["fold_rows"]}
+    assert gt["0017"] == 0 < gt["0003"]
+    assert report["spread"]["mota"]["folds"] == report["spread"]["hota"]["folds"] == 1
+    assert "matching_error" not in report["spread"]
     assert "no matching table: fewer than two sequences have candidate pairs" in proc.stdout

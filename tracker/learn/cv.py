@@ -105,14 +105,15 @@ class CVResult:
 
     def fold_rows(self) -> list[dict[str, Any]]:
         """Per fold at its nested epoch: its held-out sequences, the epoch, their tracking
-        figures (as :meth:`nested`) and the match net's error on their candidate pairs at the
-        thresholds chosen leaving each sequence out (:meth:`matching`; None without pairs), and
-        how many pairs that is."""
+        figures (as :meth:`nested`), their number of labelled boxes (``gt``, the devkit's) and
+        the match net's error on their candidate pairs at the thresholds chosen leaving each
+        sequence out (:meth:`matching`; None without pairs), and how many pairs that is."""
         net = self.matching().get("match_net")
         rows = []
         for f, e in zip(self.folds, self.nested_epochs(), strict=True):
             row = {"held_out": list(f.held_out), "epoch": e + 1,
-                   **summarise(f.counts[e].values()), **_hota_summary(f.hota[e].values())}
+                   **summarise(f.counts[e].values()), **_hota_summary(f.hota[e].values()),
+                   "gt": sum(c.n_gt for c in f.counts[e].values())}
             errors = [net.sequence_errors[n] for n in f.held_out
                       if net is not None and n in net.sequence_errors]
             pairs = sum(p for _, p in errors)
@@ -123,13 +124,14 @@ class CVResult:
 
     def spread(self) -> dict[str, dict[str, float]]:
         """Across folds (:meth:`fold_rows`): mean, standard deviation (n - 1), lowest and
-        highest of MOTA, HOTA and the matching error (folds without a value left out: a fold
-        without labels of the class, or without pairs)."""
+        highest of MOTA, HOTA and the matching error, over the folds that have a value: labels
+        of the class (MOTA, HOTA: a fold without is -inf and 0) and candidate pairs (the
+        matching error)."""
         rows = self.fold_rows()
         out = {}
         for key in ("mota", "hota", "matching_error"):
-            values = np.array([r[key] for r in rows if r[key] is not None
-                               and np.isfinite(r[key])], np.float64)
+            values = np.array([r[key] for r in rows if r[key] is not None and r["gt"] > 0],
+                              np.float64)
             if len(values):
                 out[key] = {"mean": float(values.mean()),
                             "sd": float(values.std(ddof=1)) if len(values) > 1 else 0.0,
