@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import itertools
 import zipfile
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -88,13 +89,13 @@ def window(seed: int, ego_motion: bool):
     return graph, dets, links
 
 
-def random_net(branches: tuple[str, ...], seed: int, dets, links, grid_pair: str = "concat"
-               ) -> TrackingNet:
+def random_net(branches: tuple[str, ...], seed: int, dets, links, grid_pair: str = "concat",
+               det_grids: bool = True) -> TrackingNet:
     """A net with weights of a trained net's scale: unit-variance layers, biases that switch
     some ReLUs on and some off, the standardisation fitted to the window's features."""
     g = torch.Generator().manual_seed(seed)
     net = TrackingNet(NetConfig(branches=branches, hidden=16, grid_hidden=8,
-                                grid_pair=grid_pair), g)
+                                grid_pair=grid_pair, det_grids=det_grids), g)
     with torch.no_grad():
         for name, p in net.named_parameters():
             if p.dim() == 2 and "table" not in name and "_src" not in name \
@@ -128,6 +129,33 @@ def test_state_names_and_shapes_are_the_torch_state_dict(case):
     assert state_shapes(config) == {k: tuple(v.shape) for k, v in torch_state.items()}
     with pytest.raises(ValueError, match="numpy inference computes only"):
         state_shapes(NetConfig(branches=("geometry", "appearance")))
+
+
+@pytest.mark.parametrize("grid_pair", ["concat", "difference"])
+def test_grid_branches_in_the_match_net_only(grid_pair):
+    """``det_grids=False``: the detection net has no BEV / frontal-view weights or parts, the
+    match net keeps its own; numpy and torch agree on the state and on theta."""
+    branches = ("geometry", "bev", "frontal")
+    config = NetConfig(branches=branches, hidden=16, grid_hidden=4, grid_pair=grid_pair,
+                       det_grids=False)
+    shapes = state_shapes(config)
+    assert shapes == {k: tuple(v.shape) for k, v in TrackingNet(config).state_dict().items()}
+    assert not [k for k in shapes if k.startswith(("detection.bev", "detection.frontal"))]
+    assert [k for k in shapes if k.startswith("match.bev")]
+    assert set(shapes) < set(state_shapes(replace(config, det_grids=True)))
+    graph, dets, links = window(77, True)
+    net = random_net(branches, 77, dets, links, grid_pair, det_grids=False)
+    expected = torch_theta(net, dets, links)
+    got = NumpyTrackingNet(net.config, {k: v.numpy() for k, v in net.state_dict().items()}
+                           )(dets, links)
+    scale = max(1.0, float(expected.det.abs().max()), float(expected.link.abs().max()))
+    assert_close(got.det, expected.det, scale)
+    assert_close(got.link, expected.link, scale)
+    assert list(got.det_parts) == list(expected.det_parts) == ["geometry", "bias"]
+    assert list(got.link_parts) == [*branches, "bias"]
+    assert NetConfig.from_dict(config.to_dict()) == config
+    old_file = {k: v for k, v in config.to_dict().items() if k != "det_grids"}
+    assert NetConfig.from_dict(old_file).det_grids        # files before the setting: True
 
 
 @pytest.mark.parametrize("ego_motion", [False, True], ids=["no-poses", "ego-motion"])

@@ -3,7 +3,7 @@
     python -m tracker.train --data ROOT --dets DIR --out runs/NAME [--mode end2end|piecewise]
         [--seqs 0000,0002] [--val-seqs 0020] [--epochs N] [--window F]
         [--resume | --overwrite] [--rrd runs/NAME/train.rrd] [--cv K] [--crop-px 32]
-        [--grid-pair concat|difference] [--det-context]
+        [--grid-pair concat|difference] [--det-context] [--no-det-grids]
 
 Writes into ``--out``: ``config.json`` (the effective training configuration, data and command),
 ``checkpoint.pt`` after every epoch (``--resume`` continues from it), ``steps.jsonl`` (one record
@@ -108,6 +108,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--det-context", action="store_true",
                         help="the detection net also reads each detection's support in the "
                              "frames around it (tracker.nets.inputs.NET_DET_CONTEXT_NAMES)")
+    parser.add_argument("--no-det-grids", action="store_true",
+                        help="the BEV / frontal-view branches in the match net only, not in the "
+                             "detection net (tracker.nets.config.NetConfig.det_grids)")
     parser.add_argument("--seed", type=int, default=None)
     parser.add_argument("--base-model", default=None,
                         help="model file whose tracker settings the learned model uses "
@@ -215,6 +218,8 @@ def training_config(args: argparse.Namespace, cls: str):
             net = replace(net, grid_pair=args.grid_pair)
         if args.det_context:
             net = replace(net, det_context=True)
+        if args.no_det_grids:
+            net = replace(net, det_grids=False)
         return TrainConfig(net=net, **changes), str(base)
     except ValueError as exc:
         raise DataError(str(exc)) from None

@@ -59,6 +59,11 @@ class NetConfig:
     det_context:    the detection net's geometry branch also reads the detection's support in
                     the frames around it (:data:`~tracker.nets.inputs.NET_DET_CONTEXT_NAMES`);
                     False in model files written before it existed.
+    det_grids:      the detection net has the BEV / frontal-view branches of ``branches``
+                    too (False: only the match net does). A detection's own grid is its
+                    footprint where it stands, so without LIDAR or images it says where the
+                    detection is and nothing more, a position prior; a link's two grids paired
+                    by difference do not. True in model files written before it existed.
 
     The ranges (checked when made: a ConfigError names the setting) keep a model file from
     declaring an architecture whose weights would not fit in memory.
@@ -72,6 +77,7 @@ class NetConfig:
     skip_pool_px: int = 4
     grid_pair: str = "concat"
     det_context: bool = False
+    det_grids: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.branches, tuple) or not all(isinstance(b, str)
@@ -93,14 +99,19 @@ class NetConfig:
         check_int("grid_hidden", self.grid_hidden, 1, MAX_WIDTH)
         check_int("crop_px", self.crop_px, MIN_CROP_PX, MAX_CROP_PX)
         check_int("skip_pool_px", self.skip_pool_px, 1, MAX_SKIP_POOL_PX)
-        if not isinstance(self.det_context, bool):
-            raise ConfigError(f"det_context must be true or false, got {self.det_context!r}")
+        for name in ("det_context", "det_grids"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{name} must be true or false, got {getattr(self, name)!r}")
 
     @property
     def n_det_features(self) -> int:
         """Columns of the detection features the detection net's geometry branch reads."""
         return len(NET_DET_FEATURE_NAMES) + (len(NET_DET_CONTEXT_NAMES) if self.det_context
                                              else 0)
+
+    def det_has(self, branch: str) -> bool:
+        """Whether the detection net has ``branch`` (a grid branch only with ``det_grids``)."""
+        return branch in self.branches and (self.det_grids or branch not in ("bev", "frontal"))
 
     @property
     def torch_free(self) -> bool:

@@ -182,11 +182,11 @@ class DetectionNet(nn.Module):
         has = set(config.branches)
         self.geometry = _Geometry(config.n_det_features, config.hidden) \
             if "geometry" in has else None
-        self.bev_table = _grid_table(BEV_CELLS, config.grid_hidden) if "bev" in has else None
-        self.bev_head = _GridHead(config.grid_hidden) if "bev" in has else None
-        self.frontal_table = _grid_table(FRONTAL_CELLS, config.grid_hidden) \
-            if "frontal" in has else None
-        self.frontal_head = _GridHead(config.grid_hidden) if "frontal" in has else None
+        bev, frontal = config.det_has("bev"), config.det_has("frontal")
+        self.bev_table = _grid_table(BEV_CELLS, config.grid_hidden) if bev else None
+        self.bev_head = _GridHead(config.grid_hidden) if bev else None
+        self.frontal_table = _grid_table(FRONTAL_CELLS, config.grid_hidden) if frontal else None
+        self.frontal_head = _GridHead(config.grid_hidden) if frontal else None
         if "appearance" in has:
             self.trunk = VggTrunk(LAYOUTS[config.trunk])
             channels = self.trunk.stage_channels[-1]

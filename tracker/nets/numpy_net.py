@@ -76,6 +76,8 @@ def state_shapes(config: NetConfig) -> dict[str, tuple[int, ...]]:
         for branch, cells, det_table, match_tables in _GRIDS:
             if branch not in has:
                 continue
+            if net == "detection" and not config.det_has(branch):
+                continue
             tables = match_tables[:1] if config.grid_pair == "difference" else match_tables
             for table in ((det_table,) if net == "detection" else tables):
                 shapes[f"{net}.{table}.weight"] = (cells, width)
@@ -251,7 +253,7 @@ class NumpyTrackingNet:
                                                dets.features[:, :self.config.n_det_features])
         for branch, _, table, _ in _GRIDS:
             cells = getattr(dets, branch)
-            if branch in has and cells is not None:
+            if self.config.det_has(branch) and cells is not None:
                 first = bag_sum(self.weights[f"detection.{table}.weight"], cells)
                 parts[branch] = self._grid_head(f"detection.{branch}_head", first)
         parts["bias"] = np.full(len(dets), self.weights["detection.bias"], np.float32)
