@@ -114,6 +114,18 @@ def torch_theta(net: TrackingNet, dets, links):
         return net(TorchDetections.of(dets), TorchLinks.of(links))
 
 
+def numpy_and_torch_theta(net: TrackingNet, dets, links):
+    """(numpy theta, torch theta, the scale of theta) of ``net`` on a window, its total theta_det
+    and theta_link checked to agree."""
+    expected = torch_theta(net, dets, links)
+    got = NumpyTrackingNet(net.config, {k: v.numpy() for k, v in net.state_dict().items()}
+                           )(dets, links)
+    scale = max(1.0, float(expected.det.abs().max()), float(expected.link.abs().max()))
+    assert_close(got.det, expected.det, scale)
+    assert_close(got.link, expected.link, scale)
+    return got, expected, scale
+
+
 def assert_close(numpy_value: np.ndarray, torch_value: torch.Tensor, scale: float) -> float:
     diff = float(np.max(np.abs(numpy_value - torch_value.numpy()), initial=0.0))
     assert numpy_value.dtype == np.float32 and numpy_value.shape == tuple(torch_value.shape)
@@ -145,12 +157,7 @@ def test_grid_branches_in_the_match_net_only(grid_pair):
     assert set(shapes) < set(state_shapes(replace(config, det_grids=True)))
     graph, dets, links = window(77, True)
     net = random_net(branches, 77, dets, links, grid_pair, det_grids=False)
-    expected = torch_theta(net, dets, links)
-    got = NumpyTrackingNet(net.config, {k: v.numpy() for k, v in net.state_dict().items()}
-                           )(dets, links)
-    scale = max(1.0, float(expected.det.abs().max()), float(expected.link.abs().max()))
-    assert_close(got.det, expected.det, scale)
-    assert_close(got.link, expected.link, scale)
+    got, expected, scale = numpy_and_torch_theta(net, dets, links)
     assert list(got.det_parts) == list(expected.det_parts) == ["geometry", "bias"]
     assert list(got.link_parts) == [*branches, "bias"]
     assert NetConfig.from_dict(config.to_dict()) == config
@@ -165,12 +172,7 @@ def test_numpy_forward_equals_the_torch_forward(case, ego_motion):
     seed = 10 + CASES.index(case) + 100 * ego_motion
     graph, dets, links = window(seed, ego_motion)
     net = random_net(branches, seed, dets, links, grid_pair)
-    expected = torch_theta(net, dets, links)
-    got = NumpyTrackingNet(net.config, {k: v.numpy() for k, v in net.state_dict().items()}
-                           )(dets, links)
-    scale = max(1.0, float(expected.det.abs().max()), float(expected.link.abs().max()))
-    assert_close(got.det, expected.det, scale)
-    assert_close(got.link, expected.link, scale)
+    got, expected, scale = numpy_and_torch_theta(net, dets, links)
     assert list(got.det_parts) == list(expected.det_parts)
     assert list(got.link_parts) == list(expected.link_parts) == [*branches, "bias"]
     for name in branches:
