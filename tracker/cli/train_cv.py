@@ -63,12 +63,16 @@ def cross_validate_run(sequences, config, out: Path, k: int, effective: dict, ob
 
 def cv_report(result, folds) -> dict[str, Any]:
     """The content of ``cv.json``."""
+    from tracker.learn.cv import fold_spread
+
     by_epoch = [result.epoch_summary(e) for e in range(result.n_epochs)]
+    table = result.matching()
     matching = {m: {"error": r.error_rate, "positive_error": r.positive_error_rate,
                     "negative_error": r.negative_error_rate, "pairs": r.pairs,
                     "positives": r.positives, "pooled_error": r.pooled_error_rate,
                     "thresholds": r.thresholds}
-                for m, r in result.matching().items()}
+                for m, r in table.items()}
+    rows = result.fold_rows(table.get("match_net"))
     return {"folds": folds, "by_epoch": by_epoch, "best_epoch": result.best_epoch() + 1,
-            "nested": result.nested(), "matching": matching, "fold_rows": result.fold_rows(),
-            "spread": result.spread(), "seconds": [round(f.seconds, 1) for f in result.folds]}
+            "nested": result.nested(), "matching": matching, "fold_rows": rows,
+            "spread": fold_spread(rows), "seconds": [round(f.seconds, 1) for f in result.folds]}

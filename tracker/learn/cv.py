@@ -15,7 +15,7 @@ too; the shipped model is trained on every sequence for the epoch count that tab
 
 Next to the figures of all folds together, each fold's own at its nested epoch
 (:meth:`CVResult.fold_rows`: MOTA, HOTA, the match net's error on its sequences) and their
-spread across folds (:meth:`CVResult.spread`: mean, standard deviation, lowest, highest): how
+spread across folds (:func:`fold_spread`: mean, standard deviation, lowest, highest): how
 far one unseen group of sequences can fall from the pooled figure.
 """
 
@@ -103,12 +103,12 @@ class CVResult:
         out["epochs"] = [e + 1 for e in picks]
         return out
 
-    def fold_rows(self) -> list[dict[str, Any]]:
+    def fold_rows(self, net: MatchingResult | None) -> list[dict[str, Any]]:
         """Per fold at its nested epoch: its held-out sequences, the epoch, their tracking
         figures (as :meth:`nested`), their number of labelled boxes (``gt``, the devkit's) and
         the match net's error on their candidate pairs at the thresholds chosen leaving each
-        sequence out (:meth:`matching`; None without pairs), and how many pairs that is."""
-        net = self.matching().get("match_net")
+        sequence out (``net``: :meth:`matching`'s ``match_net``; None without pairs), and how
+        many pairs that is."""
         rows = []
         for f, e in zip(self.folds, self.nested_epochs(), strict=True):
             row = {"held_out": list(f.held_out), "epoch": e + 1,
@@ -121,23 +121,6 @@ class CVResult:
             row["matching_pairs"] = pairs
             rows.append(row)
         return rows
-
-    def spread(self) -> dict[str, dict[str, float]]:
-        """Across folds (:meth:`fold_rows`): mean, standard deviation (n - 1), lowest and
-        highest of MOTA, HOTA and the matching error, over the folds that have a value: labels
-        of the class (MOTA, HOTA: a fold without is -inf and 0) and candidate pairs (the
-        matching error)."""
-        rows = self.fold_rows()
-        out = {}
-        for key in ("mota", "hota", "matching_error"):
-            values = np.array([r[key] for r in rows if r[key] is not None and r["gt"] > 0],
-                              np.float64)
-            if len(values):
-                out[key] = {"mean": float(values.mean()),
-                            "sd": float(values.std(ddof=1)) if len(values) > 1 else 0.0,
-                            "min": float(values.min()), "max": float(values.max()),
-                            "folds": len(values)}
-        return out
 
     def matching(self) -> dict[str, MatchingResult]:
         """The matching table over all sequences: the match net scored by its fold's model at
@@ -215,3 +198,20 @@ def _hota_summary(counts: Iterable[HotaCounts]) -> dict[str, float]:
     """HOTA, DetA, AssA (fractions) of summed counts."""
     h = hota_from_counts(HotaCounts.combine(counts))
     return {"hota": h.hota, "deta": h.deta, "assa": h.assa}
+
+
+def fold_spread(rows: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """Across folds (:meth:`CVResult.fold_rows`): mean, standard deviation (n - 1), lowest and
+    highest of MOTA, HOTA and the matching error, over the folds that have a value: labels of
+    the class (MOTA, HOTA: a fold without is -inf and 0) and candidate pairs (the matching
+    error)."""
+    out = {}
+    for key in ("mota", "hota", "matching_error"):
+        values = np.array([r[key] for r in rows if r[key] is not None and r["gt"] > 0],
+                          np.float64)
+        if len(values):
+            out[key] = {"mean": float(values.mean()),
+                        "sd": float(values.std(ddof=1)) if len(values) > 1 else 0.0,
+                        "min": float(values.min()), "max": float(values.max()),
+                        "folds": len(values)}
+    return out
