@@ -31,12 +31,12 @@ def _hota(rng):
                                        tp * 0.7, tp * 0.8, tp * 0.9, tp * 0.85))
 
 
-def _world(tmp_path, limit=3):
+def _world(limit=3):
     """Seven sequences: MOTA falls with their FP count, the second and sixth tied, the fifth
     without GT (the devkit's -inf), the last undefined (NaN); identity for some, HOTA 3D for
     none."""
     rng = np.random.default_rng(0)
-    s = SequenceMetrics(tmp_path, page_limit=limit)
+    s = SequenceMetrics(page_limit=limit)
     fps = [3, 20, 9, 1, 0, 20, 12]
     for i, fp in enumerate(fps):
         clear = _clear(rng, fp, n_gt=0 if i == 4 else 50)
@@ -61,7 +61,7 @@ def _filled(payload, s: SequenceMetrics):
 
 
 def test_metrics_json_from_the_spool_is_json_dump_of_the_whole_payload(tmp_path):
-    s = _world(tmp_path)
+    s = _world()
     payload = {"sequences": [f"seq{i}" for i in range(7)], "total": {"mota": 0.5, "a": [1.5, 2]},
                "per_sequence": spooled("clear"),
                "hota": {"2d": {"total": {"curve": [0.1, 0.2]}, "per_sequence": spooled("hota/2d")},
@@ -79,14 +79,14 @@ def test_metrics_json_from_the_spool_is_json_dump_of_the_whole_payload(tmp_path)
     assert metrics["per_sequence"]["seq6"]["mota"] is None          # NaN -> null
 
 
-def test_the_page_keeps_the_rows_of_lowest_mota(tmp_path):
-    s = _world(tmp_path, limit=3)
+def test_the_page_keeps_the_rows_of_lowest_mota():
+    s = _world(limit=3)
     assert len(s) == 7 and s.capped
     rows = s.page_rows()
     # No GT (-inf: the lowest), FP 20 (seq1, seq5: tied, in the report's order); NaN not yet.
     assert [r.name for r in rows] == ["seq4", "seq1", "seq5"]
     assert rows[1].clear.fp == 20 and rows[1].identity is None and rows[0].identity is not None
-    everything = _world(tmp_path, limit=7).page_rows()
+    everything = _world(limit=7).page_rows()
     assert [r.name for r in everything] == [f"seq{i}" for i in range(7)]   # uncapped: in order
-    low = [r.name for r in _world(tmp_path, limit=6).page_rows()]
+    low = [r.name for r in _world(limit=6).page_rows()]
     assert low == ["seq4", "seq1", "seq5", "seq2", "seq0", "seq3"]     # NaN (seq6) after all

@@ -74,9 +74,7 @@ def state_shapes(config: NetConfig) -> dict[str, tuple[int, ...]]:
                        f"{g}.hidden.bias": (config.hidden,),
                        f"{g}.out.weight": (1, config.hidden + n_features)}
         for branch, cells, det_table, match_tables in _GRIDS:
-            if branch not in has:
-                continue
-            if net == "detection" and not config.det_has(branch):
+            if not (config.det_has(branch) if net == "detection" else branch in has):
                 continue
             tables = match_tables[:1] if config.grid_pair == "difference" else match_tables
             for table in ((det_table,) if net == "detection" else tables):

@@ -18,7 +18,6 @@ import math
 import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
-from pathlib import Path
 from typing import IO
 
 from tracker.metrics import ClearMot, finite_values
@@ -43,11 +42,9 @@ class SequenceRow:
 
 class SequenceMetrics:
     """The per-sequence metrics of a report: every one spooled as metrics.json entries per
-    section (``clear``, ``hota/<mode>``, ``identity``), the page's rows kept (:meth:`page_rows`).
-    ``folder``: where the spool files live (None: the system's temporary folder)."""
+    section (``clear``, ``hota/<mode>``, ``identity``), the page's rows kept (:meth:`page_rows`)."""
 
-    def __init__(self, folder: Path | None = None, page_limit: int | None = None) -> None:
-        self.folder = folder
+    def __init__(self, page_limit: int | None = None) -> None:
         self.page_limit = PAGE_SEQUENCES if page_limit is None else page_limit
         self.count = 0
         self._spools: dict[str, IO[str]] = {}
@@ -81,7 +78,7 @@ class SequenceMetrics:
         f = self._spools.get(section)
         if f is None:
             f = self._spools[section] = tempfile.TemporaryFile(
-                "w+", dir=self.folder, prefix=f"metrics-{section.replace('/', '-')}-")
+                "w+", prefix=f"metrics-{section.replace('/', '-')}-")
         else:
             f.write(",\n")
         f.write(entry)
@@ -118,11 +115,6 @@ class SequenceMetrics:
             out.write(chunk.replace("\n", pad))
         out.write("\n" + " " * (level - 1) + "}")
         f.seek(0, 2)
-
-    def close(self) -> None:
-        for f in self._spools.values():
-            f.close()
-        self._spools.clear()
 
 
 def _page_key(clear: ClearMot) -> float:
